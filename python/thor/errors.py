@@ -1,0 +1,67 @@
+"""Typed errors raised by thor.
+
+Every error thor raises for bad input is a :class:`ThorValueError` (a ``ValueError``), and
+its message names the offending input, the limit it broke and how to fix it.  Errors raised
+by the Rust core (``thor._tops``) are instances of the classes below too: the binding looks
+them up here, so there is one hierarchy for the whole package.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ThorError",
+    "ThorValueError",
+    "InvalidCloudError",
+    "DegenerateCloudError",
+    "InvalidParameterError",
+    "GridRangeError",
+    "SliceCountError",
+    "IntrinsicsError",
+    "FrameError",
+    "MeshError",
+    "SceneError",
+]
+
+
+class ThorError(Exception):
+    """Base class of every error raised by thor."""
+
+
+class ThorValueError(ThorError, ValueError):
+    """Bad input: a value that thor cannot work with.  Subclasses say which kind."""
+
+
+class InvalidCloudError(ThorValueError):
+    """A point cloud that is empty, of the wrong shape or dtype, or holds NaN/inf."""
+
+
+class DegenerateCloudError(InvalidCloudError):
+    """A cloud with too few points, or coplanar/collinear points, for the requested step."""
+
+
+class InvalidParameterError(ThorValueError):
+    """A parameter outside its valid range (e.g. a non-positive slice thickness)."""
+
+
+class GridRangeError(ThorValueError):
+    """A persistence pair falls outside the persistence-image grid (object too wide)."""
+
+
+class SliceCountError(ThorValueError):
+    """A cloud has more TOPS slices than the descriptor length (``n_slices``) allows."""
+
+
+class IntrinsicsError(ThorValueError):
+    """Camera intrinsics that are malformed (non-positive focal length, bad size, ...)."""
+
+
+class FrameError(ThorValueError):
+    """An RGB-D frame whose images disagree (shapes, dtypes, label ids)."""
+
+
+class MeshError(ThorValueError):
+    """A mesh file that cannot be read, is empty, or is not in metres."""
+
+
+class SceneError(ThorValueError):
+    """A scene that cannot be generated or read (objects do not fit, bad metadata)."""
