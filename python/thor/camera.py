@@ -1,0 +1,308 @@
+"""Pinhole camera intrinsics, depth conversion and back-projection (SPEC §1).
+
+Conventions: the camera frame is OpenCV's -- x right, y down, z forward (the viewing
+direction), origin at the optical centre, units metres.  Pixel ``(row, col)`` has its
+centre at image coordinates ``u = col``, ``v = row`` (Open3D's and OpenCV's convention),
+so ``x = (u - cx) z / fx`` and ``y = (v - cy) z / fy``.
+
+Invalid depth: :func:`depth_to_metres` returns ``NaN`` for every pixel without a usable
+reading (raw 0, negative, non-finite, or outside the depth range), never 0, so a depth of
+0 m can never be mistaken for a measurement.  :func:`backproject` skips non-finite and
+non-positive depths, so it accepts either convention.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from thor.errors import FrameError, IntrinsicsError, InvalidParameterError
+
+if TYPE_CHECKING:  # Open3D is imported lazily: ``import thor.camera`` stays cheap.
+    import open3d as o3d
+
+__all__ = [
+    "CameraIntrinsics",
+    "backproject",
+    "depth_to_metres",
+    "pixels_to_points",
+    "CAMERA_POSITION",
+    "CAMERA_DIRECTION",
+]
+
+#: Camera position in its own frame (metres): the optical centre.
+CAMERA_POSITION = np.zeros(3)
+#: Viewing direction in the camera frame: the optical axis, +z (OpenCV convention).
+CAMERA_DIRECTION = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics: focal lengths and principal point in pixels, image size."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+                raise IntrinsicsError(
+                    f"intrinsics field {name}={value!r} is not a number; pass a float in pixels"
+                )
+            if not math.isfinite(float(value)):
+                raise IntrinsicsError(
+                    f"intrinsics field {name}={value!r} is not finite; pass a finite value "
+                    "in pixels"
+                )
+            object.__setattr__(self, name, float(value))
+        for name in ("fx", "fy"):
+            value = getattr(self, name)
+            if value <= 0.0:
+                raise IntrinsicsError(
+                    f"intrinsics focal length {name}={value!r} must be > 0 pixels; check the "
+                    "calibration file (a focal length is never zero or negative)"
+                )
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)):
+                raise IntrinsicsError(
+                    f"intrinsics field {name}={value!r} is not an integer pixel count"
+                )
+            if isinstance(value, float) and (not math.isfinite(value) or value != int(value)):
+                raise IntrinsicsError(
+                    f"intrinsics field {name}={value!r} is not a whole number of pixels"
+                )
+            if int(value) <= 0:
+                raise IntrinsicsError(
+                    f"intrinsics image size {name}={value!r} must be a positive pixel count"
+                )
+            object.__setattr__(self, name, int(value))
+
+    # -- construction -----------------------------------------------------------------
+    @classmethod
+    def from_json(cls, source: str | PathLike[str] | dict[str, Any]) -> CameraIntrinsics:
+        """Read intrinsics from a JSON file path or an already-parsed dict.
+
+        Accepts either flat keys ``fx, fy, cx, cy, width, height`` (extra keys such as
+        ``depth_scale`` are ignored) or Open3D's layout ``{"width", "height",
+        "intrinsic_matrix": [9 values, column-major]}``.
+        """
+        if isinstance(source, dict):
+            data: Any = source
+            where = "intrinsics dict"
+        else:
+            path = Path(source)
+            where = str(path)
+            try:
+                data = json.loads(path.read_text())
+            except FileNotFoundError:
+                raise IntrinsicsError(f"intrinsics file {where} does not exist") from None
+            except json.JSONDecodeError as exc:
+                raise IntrinsicsError(f"intrinsics file {where} is not valid JSON: {exc}") from exc
+        if not isinstance(data, dict):
+            raise IntrinsicsError(f"{where}: expected a JSON object, got {type(data).__name__}")
+        if "intrinsic_matrix" in data:
+            matrix = np.asarray(data["intrinsic_matrix"], dtype=float)
+            if matrix.shape != (9,):
+                raise IntrinsicsError(
+                    f"{where}: intrinsic_matrix must hold 9 values (column-major 3x3), "
+                    f"got shape {matrix.shape}"
+                )
+            k = matrix.reshape(3, 3).T  # column-major -> K
+            missing = [key for key in ("width", "height") if key not in data]
+            if missing:
+                raise IntrinsicsError(f"{where}: missing key(s) {missing} next to intrinsic_matrix")
+            return cls(
+                fx=float(k[0, 0]),
+                fy=float(k[1, 1]),
+                cx=float(k[0, 2]),
+                cy=float(k[1, 2]),
+                width=data["width"],
+                height=data["height"],
+            )
+        keys = ("fx", "fy", "cx", "cy", "width", "height")
+        missing = [key for key in keys if key not in data]
+        if missing:
+            raise IntrinsicsError(
+                f"{where}: missing key(s) {missing}; expected {list(keys)} or Open3D's "
+                "{width, height, intrinsic_matrix}"
+            )
+        return cls(**{key: data[key] for key in keys})
+
+    @classmethod
+    def from_open3d(cls, intrinsic: o3d.camera.PinholeCameraIntrinsic) -> CameraIntrinsics:
+        """Build from an Open3D ``PinholeCameraIntrinsic``."""
+        fx, fy = intrinsic.get_focal_length()
+        cx, cy = intrinsic.get_principal_point()
+        return cls(
+            fx=float(fx),
+            fy=float(fy),
+            cx=float(cx),
+            cy=float(cy),
+            width=int(intrinsic.width),
+            height=int(intrinsic.height),
+        )
+
+    # -- export -----------------------------------------------------------------------
+    def to_json(self, path: str | PathLike[str] | None = None) -> dict[str, float | int]:
+        """Return the flat-key dict; also write it as JSON to ``path`` if given."""
+        data: dict[str, float | int] = {
+            "fx": self.fx,
+            "fy": self.fy,
+            "cx": self.cx,
+            "cy": self.cy,
+            "width": self.width,
+            "height": self.height,
+        }
+        if path is not None:
+            Path(path).write_text(json.dumps(data, indent=2) + "\n")
+        return data
+
+    def to_open3d(self) -> o3d.camera.PinholeCameraIntrinsic:
+        """Return an Open3D ``PinholeCameraIntrinsic`` with the same values."""
+        import open3d as o3d
+
+        return o3d.camera.PinholeCameraIntrinsic(
+            self.width, self.height, self.fx, self.fy, self.cx, self.cy
+        )
+
+    @property
+    def matrix(self) -> NDArray[np.float64]:
+        """The 3x3 camera matrix K (pixels)."""
+        return np.array(
+            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
+        )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Image shape ``(height, width)`` as NumPy orders it."""
+        return (self.height, self.width)
+
+    def scaled(self, factor: float) -> CameraIntrinsics:
+        """Intrinsics of the same camera with the image resized by ``factor`` (> 0).
+
+        Uses the pixel-centre convention above: ``c' = (c + 0.5) * factor - 0.5``.  The
+        new size is rounded to whole pixels.
+        """
+        if not (isinstance(factor, (int, float)) and math.isfinite(factor) and factor > 0):
+            raise InvalidParameterError(f"scale factor {factor!r} must be a finite number > 0")
+        return CameraIntrinsics(
+            fx=self.fx * factor,
+            fy=self.fy * factor,
+            cx=(self.cx + 0.5) * factor - 0.5,
+            cy=(self.cy + 0.5) * factor - 0.5,
+            width=max(1, round(self.width * factor)),
+            height=max(1, round(self.height * factor)),
+        )
+
+
+def _check_depth_range(depth_range: tuple[float, float] | None) -> tuple[float, float]:
+    if depth_range is None:
+        return (0.0, math.inf)
+    if len(depth_range) != 2:
+        raise InvalidParameterError(
+            f"depth_range={depth_range!r} must be a pair (min, max) in metres"
+        )
+    lo, hi = float(depth_range[0]), float(depth_range[1])
+    if not (math.isfinite(lo) and lo >= 0.0 and hi > lo):
+        raise InvalidParameterError(
+            f"depth_range={depth_range!r} must satisfy 0 <= min < max (metres, max may be inf)"
+        )
+    return (lo, hi)
+
+
+def _check_depth_unit(depth_unit: float) -> float:
+    unit = float(depth_unit)
+    if not (math.isfinite(unit) and unit > 0.0):
+        raise InvalidParameterError(
+            f"depth_unit={depth_unit!r} must be a finite number of metres per raw unit > 0 "
+            "(1e-3 for millimetre PNGs, 1/depth_scale in general, 1.0 for metres)"
+        )
+    return unit
+
+
+def depth_to_metres(
+    depth: NDArray[Any],
+    depth_unit: float = 0.001,
+    depth_range: tuple[float, float] | None = (0.26, 2.5),
+) -> NDArray[np.float64]:
+    """Convert a raw depth image (H, W) to metres, float64, ``NaN`` where invalid.
+
+    ``depth_unit`` is metres per raw unit (1 mm default; 1e-4 for ``depth_scale`` 10000;
+    1.0 for float depth already in metres).  Invalid: raw value 0, negative, non-finite,
+    or outside the inclusive ``depth_range`` (metres; ``None`` keeps every positive depth).
+    """
+    arr = np.asarray(depth)
+    if arr.ndim != 2:
+        raise FrameError(f"depth image must be 2-D (H, W), got shape {arr.shape}")
+    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise FrameError(f"depth image dtype {arr.dtype} is neither integer nor float")
+    unit = _check_depth_unit(depth_unit)
+    lo, hi = _check_depth_range(depth_range)
+    metres = arr.astype(np.float64) * unit
+    with np.errstate(invalid="ignore"):
+        valid = (metres > 0.0) & (metres >= lo) & (metres <= hi)  # NaN compares False
+    metres[~valid] = np.nan
+    return metres
+
+
+def backproject(
+    depth_m: NDArray[np.floating[Any]],
+    intrinsics: CameraIntrinsics,
+    mask: NDArray[np.bool_] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Back-project valid depth pixels to 3-D points in the camera frame.
+
+    ``depth_m`` is (H, W) in metres; pixels with non-finite or non-positive depth are
+    skipped, as are pixels outside ``mask`` ((H, W) bool) if given.  Returns
+    ``(points, pixels)``: points (n, 3) float64 metres (x right, y down, z forward) and
+    the flat (row-major) pixel index (n,) of each point, in increasing order.
+    """
+    depth = np.asarray(depth_m)
+    if depth.ndim != 2:
+        raise FrameError(f"depth image must be 2-D (H, W), got shape {depth.shape}")
+    if depth.shape != intrinsics.shape:
+        raise FrameError(
+            f"depth image shape {depth.shape} differs from the intrinsics' image size "
+            f"(height, width) = {intrinsics.shape}; use CameraIntrinsics.scaled or the "
+            "intrinsics of this image"
+        )
+    flat = depth.reshape(-1)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(flat) & (flat > 0)
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.shape != depth.shape:
+            raise FrameError(f"mask shape {m.shape} differs from depth image shape {depth.shape}")
+        if m.dtype != np.bool_:
+            raise FrameError(f"mask dtype {m.dtype} must be bool")
+        valid &= m.reshape(-1)
+    pixels = np.flatnonzero(valid)
+    points = pixels_to_points(pixels, flat[pixels].astype(np.float64), intrinsics)
+    return points, pixels
+
+
+def pixels_to_points(
+    pixels: NDArray[np.integer[Any]], z: NDArray[np.float64], intrinsics: CameraIntrinsics
+) -> NDArray[np.float64]:
+    """Points (n, 3) metres for flat pixel indices (n,) with depths ``z`` (n,) in metres."""
+    rows, cols = np.divmod(pixels, intrinsics.width)
+    points = np.empty((pixels.shape[0], 3), dtype=np.float64)
+    np.multiply(cols - intrinsics.cx, z, out=points[:, 0])
+    points[:, 0] /= intrinsics.fx
+    np.multiply(rows - intrinsics.cy, z, out=points[:, 1])
+    points[:, 1] /= intrinsics.fy
+    points[:, 2] = z
+    return points

@@ -1,0 +1,149 @@
+"""Camera intrinsics, depth conversion and back-projection."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from thor.camera import CameraIntrinsics, backproject, depth_to_metres
+from thor.errors import FrameError, IntrinsicsError, InvalidParameterError
+
+K = CameraIntrinsics(fx=920.458618, fy=921.8078, cx=626.486084, cy=358.848206, width=1280, height=720)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("fx", 0.0),
+        ("fx", -1.0),
+        ("fy", 0.0),
+        ("fy", -500.0),
+        ("cx", math.nan),
+        ("fx", math.inf),
+        ("width", 0),
+        ("height", -3),
+        ("width", 2.5),
+    ],
+)
+def test_bad_intrinsics_name_field_and_value(field: str, value: float) -> None:
+    kwargs = dict(fx=500.0, fy=500.0, cx=320.0, cy=240.0, width=640, height=480)
+    kwargs[field] = value
+    with pytest.raises(IntrinsicsError, match=field) as info:
+        CameraIntrinsics(**kwargs)  # type: ignore[arg-type]
+    assert repr(value) in str(info.value)
+
+
+def test_intrinsics_json_roundtrip_flat_and_open3d(tmp_path: Path) -> None:
+    path = tmp_path / "k.json"
+    assert K.to_json(path) == json.loads(path.read_text())
+    assert CameraIntrinsics.from_json(path) == K
+    o3d_path = tmp_path / "o3d.json"
+    o3d.io.write_pinhole_camera_intrinsic(str(o3d_path), K.to_open3d())
+    assert CameraIntrinsics.from_json(o3d_path) == K
+    assert CameraIntrinsics.from_open3d(K.to_open3d()) == K
+    np.testing.assert_array_equal(K.matrix, K.to_open3d().intrinsic_matrix)
+
+
+def test_intrinsics_json_errors(tmp_path: Path) -> None:
+    with pytest.raises(IntrinsicsError, match="missing key"):
+        CameraIntrinsics.from_json({"fx": 1.0, "fy": 1.0})
+    with pytest.raises(IntrinsicsError, match="does not exist"):
+        CameraIntrinsics.from_json(tmp_path / "nope.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(IntrinsicsError, match="not valid JSON"):
+        CameraIntrinsics.from_json(bad)
+    with pytest.raises(IntrinsicsError, match="fx"):
+        CameraIntrinsics.from_json(
+            {"width": 4, "height": 4, "intrinsic_matrix": [0, 0, 0, 0, 1, 0, 2, 2, 1]}
+        )
+
+
+def test_real_camera_json(realscenes_dir: Path) -> None:
+    k = CameraIntrinsics.from_json(realscenes_dir / "ycbv-demo" / "camera.json")
+    assert (k.width, k.height) == (640, 480)
+    assert k.fx == pytest.approx(1066.778)
+
+
+def test_depth_to_metres_units_range_and_invalid() -> None:
+    raw = np.array([[0, 250, 300], [2500, 2600, 65535]], dtype=np.uint16)
+    m = depth_to_metres(raw, depth_unit=0.001, depth_range=(0.26, 2.5))
+    expected = np.array([[np.nan, np.nan, 0.3], [2.5, np.nan, np.nan]])
+    np.testing.assert_array_equal(np.isnan(m), np.isnan(expected))
+    np.testing.assert_allclose(m[~np.isnan(m)], expected[~np.isnan(expected)])
+    assert m.dtype == np.float64
+    f = depth_to_metres(np.array([[np.nan, -1.0, 0.7]]), depth_unit=1.0, depth_range=None)
+    assert np.isnan(f[0, 0]) and np.isnan(f[0, 1]) and f[0, 2] == 0.7
+    scaled = depth_to_metres(np.array([[10000]], dtype=np.uint16), depth_unit=1e-4, depth_range=None)
+    assert scaled[0, 0] == pytest.approx(1.0)
+    with pytest.raises(InvalidParameterError, match="depth_unit"):
+        depth_to_metres(raw, depth_unit=0.0)
+    with pytest.raises(InvalidParameterError, match="depth_range"):
+        depth_to_metres(raw, depth_range=(1.0, 0.5))
+    with pytest.raises(FrameError, match="2-D"):
+        depth_to_metres(np.zeros((2, 2, 2)))
+
+
+def test_backproject_matches_open3d() -> None:
+    rng = np.random.default_rng(0)
+    k = CameraIntrinsics(fx=600.0, fy=610.0, cx=319.3, cy=241.7, width=640, height=480)
+    raw = rng.integers(0, 3000, size=(480, 640)).astype(np.uint16)
+    raw[rng.random(raw.shape) < 0.2] = 0
+    points, pixels = backproject(depth_to_metres(raw, 0.001, None), k)
+    cloud = o3d.geometry.PointCloud.create_from_depth_image(
+        o3d.geometry.Image(raw), k.to_open3d(), depth_scale=1000.0, depth_trunc=1e6
+    )
+    reference = np.asarray(cloud.points)
+    assert points.shape == reference.shape
+    np.testing.assert_allclose(points, reference, atol=1e-6)  # Open3D computes in float32
+    assert np.all(np.diff(pixels) > 0)
+    assert np.all(raw.reshape(-1)[pixels] > 0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    row=st.integers(0, 719),
+    col=st.integers(0, 1279),
+    z=st.floats(0.1, 5.0),
+)
+def test_backproject_reprojects_to_its_pixel(row: int, col: int, z: float) -> None:
+    depth = np.full(K.shape, np.nan)
+    depth[row, col] = z
+    points, pixels = backproject(depth, K)
+    assert pixels.tolist() == [row * K.width + col]
+    uvw = K.matrix @ points[0]
+    np.testing.assert_allclose(uvw[:2] / uvw[2], [col, row], atol=1e-9)
+    assert points[0, 2] == z
+
+
+def test_backproject_mask_and_shape_errors() -> None:
+    depth = np.ones(K.shape)
+    mask = np.zeros(K.shape, dtype=bool)
+    mask[10, 20] = True
+    points, pixels = backproject(depth, K, mask)
+    assert pixels.tolist() == [10 * 1280 + 20] and points.shape == (1, 3)
+    with pytest.raises(FrameError, match="intrinsics"):
+        backproject(np.ones((480, 640)), K)
+    with pytest.raises(FrameError, match="mask shape"):
+        backproject(depth, K, np.ones((2, 2), dtype=bool))
+    with pytest.raises(FrameError, match="bool"):
+        backproject(depth, K, np.ones(K.shape, dtype=np.uint8))
+
+
+def test_scaled_intrinsics_keep_rays() -> None:
+    half = K.scaled(0.5)
+    assert (half.width, half.height) == (640, 360)
+    # The ray through the centre of full-res pixel block (2r..2r+1, 2c..2c+1) is the ray
+    # through half-res pixel (r, c).
+    ray_full = np.linalg.solve(K.matrix, [2 * 7 + 0.5, 2 * 5 + 0.5, 1.0])
+    ray_half = np.linalg.solve(half.matrix, [7.0, 5.0, 1.0])
+    np.testing.assert_allclose(ray_full, ray_half, atol=1e-12)
+    with pytest.raises(InvalidParameterError):
+        K.scaled(0.0)
