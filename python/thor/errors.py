@@ -20,6 +20,7 @@ __all__ = [
     "FrameError",
     "MeshError",
     "SceneError",
+    "MeshScaleWarning",
 ]
 
 
@@ -65,3 +66,8 @@ class MeshError(ThorValueError):
 
 class SceneError(ThorValueError):
     """A scene that cannot be generated or read (objects do not fit, bad metadata)."""
+
+
+class MeshScaleWarning(UserWarning):
+    """A mesh whose size suggests it is not in metres (e.g. millimetres); the message names
+    the file, the extent found and the scale factor that would fix it."""
