@@ -1,0 +1,494 @@
+"""Synthetic training views of one mesh: camera on a sphere, CPU ray-cast depth (SPEC §4).
+
+Frames and conventions
+----------------------
+- **Object frame**: the mesh's own coordinates (metres).  The view sphere is centred on the
+  centre of the mesh's axis-aligned bounding box.
+- **Sphere angles**: a camera at polar angle θ (from the object's +z axis) and azimuth φ
+  (from +x towards +y) sits at ``centre + d (sinθ cosφ, sinθ sinφ, cosθ)`` and looks at
+  the centre.  Its image "down" (camera +y) is the sphere's e_θ (towards increasing θ, i.e.
+  the object's −z side for θ away from the poles), its image "right" (camera +x) is e_φ.
+- **Camera frame**: OpenCV (x right, y down, z forward), as in :mod:`thor.camera`.  Every
+  :class:`RenderedView` holds its cloud **in the camera frame**, so the camera is at the
+  origin looking along +z (:data:`thor.camera.CAMERA_POSITION`/``CAMERA_DIRECTION``);
+  ``camera_to_object`` (4×4) maps it to the object frame.
+- **Depth**: z-depth in metres (not ray length).  Rays have direction ``((u−cx)/fx,
+  (v−cy)/fy, 1)`` in the camera frame, so Open3D's hit distance is the z-depth directly.
+  Depth is quantized to ``depth_unit`` (1 mm) before back-projection, like a sensor PNG.
+
+Front / side / top (SPEC §4): the three main orthographic views look along the object
+frame's x, y and z axes.  The one whose projection has the largest bounding-box area
+(product of the other two axis-aligned extents) is *front*, the smallest *top*, the other
+*side*.  A view belongs to the group of the main axis nearest to its viewing direction
+(angle to the axis, either sign) and also to every group whose axis is at most
+``overlap`` (10°) farther than the nearest — the reference's 10° overlap bands.
+
+Speed: one :class:`MeshRaycaster` (an Open3D ``RaycastingScene``) per mesh is reused for
+all views, and only the pixels inside the projection of the mesh's bounding box are cast
+(exact: no other ray can hit the mesh).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import open3d as o3d
+import trimesh
+from numpy.typing import NDArray
+
+from thor.camera import CameraIntrinsics, pixels_to_points
+from thor.errors import InvalidParameterError, MeshError
+
+__all__ = [
+    "DEFAULT_INTRINSICS",
+    "GROUPS",
+    "MeshRaycaster",
+    "RenderedView",
+    "ViewSphere",
+    "camera_pose_on_sphere",
+    "cast_depth",
+    "look_at_pose",
+    "main_view_axes",
+    "quantize_depth",
+    "render_view",
+    "render_views",
+    "iter_views",
+    "sphere_angles",
+    "view_groups",
+]
+
+#: Group names, in the order front, side, top.
+GROUPS: tuple[str, str, str] = ("front", "side", "top")
+
+#: A 640×480 structured-light camera (PrimeSense / Kinect v1 class), the default.
+DEFAULT_INTRINSICS = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
+
+
+@dataclass(frozen=True)
+class ViewSphere:
+    """Camera positions on a sphere around the object (angles in radians, distance in metres).
+
+    Polar angles are ``k * polar_step`` for k = 0, 1, … within [``polar_min``,
+    ``polar_max``]; the defaults (step π/36, 10°…170°) drop 0°, 5°, 175° and 180° as the
+    reference does, giving 33 polar × 72 azimuth = 2,376 views.  ``distance_m=None`` picks
+    the smallest distance ≥ ``min_distance_m`` at which the mesh's bounding sphere fills at
+    most ``fill`` of the half-height/half-width of the image.
+    """
+
+    polar_step: float = math.pi / 36
+    azimuth_step: float = math.pi / 36
+    polar_min: float = math.pi / 18
+    polar_max: float = 17 * math.pi / 18
+    distance_m: float | None = None
+    min_distance_m: float = 0.6
+    fill: float = 0.8
+    overlap: float = math.radians(10.0)
+
+    def __post_init__(self) -> None:
+        for name in ("polar_step", "azimuth_step"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 < v <= math.pi):
+                raise InvalidParameterError(f"ViewSphere.{name}={v!r} must be in (0, π] radians")
+        if not (0 <= self.polar_min <= self.polar_max <= math.pi):
+            raise InvalidParameterError(
+                f"ViewSphere polar range [{self.polar_min!r}, {self.polar_max!r}] must satisfy "
+                "0 <= polar_min <= polar_max <= π (radians)"
+            )
+        if self.distance_m is not None and not (
+            math.isfinite(self.distance_m) and self.distance_m > 0
+        ):
+            raise InvalidParameterError(f"ViewSphere.distance_m={self.distance_m!r} must be > 0 m")
+        if not (math.isfinite(self.min_distance_m) and self.min_distance_m > 0):
+            raise InvalidParameterError(
+                f"ViewSphere.min_distance_m={self.min_distance_m!r} must be > 0 m"
+            )
+        if not (0 < self.fill <= 1):
+            raise InvalidParameterError(f"ViewSphere.fill={self.fill!r} must be in (0, 1]")
+        if not (0 <= self.overlap < math.pi / 2):
+            raise InvalidParameterError(
+                f"ViewSphere.overlap={self.overlap!r} must be in [0, π/2) radians"
+            )
+
+    def distance_for(self, mesh: trimesh.Trimesh, intrinsics: CameraIntrinsics) -> float:
+        """Camera distance (m) from the bounding-box centre for this mesh and camera."""
+        if self.distance_m is not None:
+            return self.distance_m
+        radius = 0.5 * float(np.linalg.norm(mesh.extents))
+        half_fov = min(
+            math.atan(self.fill * intrinsics.width / 2 / intrinsics.fx),
+            math.atan(self.fill * intrinsics.height / 2 / intrinsics.fy),
+        )
+        return max(self.min_distance_m, radius / math.sin(half_fov))
+
+
+def sphere_angles(sphere: ViewSphere) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Polar and azimuth angles (n,) of every view, polar-major (view index order)."""
+    eps = 1e-9
+    n_polar = int(math.floor(math.pi / sphere.polar_step + eps)) + 1
+    polar = np.arange(n_polar) * sphere.polar_step
+    polar = polar[(polar >= sphere.polar_min - eps) & (polar <= sphere.polar_max + eps)]
+    n_az = int(math.ceil(2 * math.pi / sphere.azimuth_step - eps))
+    azimuth = np.arange(n_az) * sphere.azimuth_step
+    pp, aa = np.meshgrid(polar, azimuth, indexing="ij")
+    return pp.reshape(-1), aa.reshape(-1)
+
+
+def camera_pose_on_sphere(
+    polar: float, azimuth: float, distance: float, centre: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """4×4 camera-to-object transform of the camera at (polar, azimuth) looking at ``centre``."""
+    st, ct, sp, cp = math.sin(polar), math.cos(polar), math.sin(azimuth), math.cos(azimuth)
+    r_hat = np.array([st * cp, st * sp, ct])
+    e_theta = np.array([ct * cp, ct * sp, -st])
+    e_phi = np.array([-sp, cp, 0.0])
+    pose = np.eye(4)
+    pose[:3, 0] = e_phi
+    pose[:3, 1] = e_theta
+    pose[:3, 2] = -r_hat
+    pose[:3, 3] = np.asarray(centre, dtype=np.float64) + distance * r_hat
+    return pose
+
+
+def look_at_pose(
+    position: NDArray[np.float64], target: NDArray[np.float64], down: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """4×4 camera-to-world pose of a camera at ``position`` looking at ``target``.
+
+    ``down`` is the world direction that should appear downwards in the image (e.g. −z for
+    a z-up world); it must not be parallel to the viewing direction.
+    """
+    pos = np.asarray(position, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - pos
+    nz = np.linalg.norm(z)
+    if nz == 0:
+        raise InvalidParameterError("look_at_pose: position and target coincide")
+    z /= nz
+    d = np.asarray(down, dtype=np.float64)
+    y = d - (d @ z) * z
+    ny = np.linalg.norm(y)
+    if ny < 1e-9:
+        raise InvalidParameterError("look_at_pose: 'down' is parallel to the viewing direction")
+    y /= ny
+    x = np.cross(y, z)
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, y, z, pos
+    return pose
+
+
+def main_view_axes(mesh: trimesh.Trimesh) -> dict[str, int]:
+    """Group name -> object-frame axis (0 = x, 1 = y, 2 = z) of that main orthographic view.
+
+    The projection along axis k has bounding-box area ``prod(extents) / extents[k]``;
+    largest -> front, smallest -> top (ties broken by axis order x, y, z).
+    """
+    ext = np.asarray(mesh.extents, dtype=np.float64)
+    areas = np.array([ext[1] * ext[2], ext[0] * ext[2], ext[0] * ext[1]])
+    order = np.argsort(-areas, kind="stable")
+    return {GROUPS[i]: int(order[i]) for i in range(3)}
+
+
+def view_groups(
+    directions: NDArray[np.float64], axes: dict[str, int], overlap: float = math.radians(10.0)
+) -> list[frozenset[str]]:
+    """Groups of each view from its viewing direction (n, 3) in the object frame.
+
+    A view joins the group of the nearest main axis (angle to ±axis) and every group whose
+    axis is within ``overlap`` radians of that nearest angle.
+    """
+    d = np.asarray(directions, dtype=np.float64)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    ang = np.arccos(np.clip(np.abs(d), 0.0, 1.0))  # (n, 3): angle to x, y, z axes
+    nearest = ang.min(axis=1, keepdims=True)
+    member = ang <= nearest + overlap + 1e-9
+    names = [None, None, None]
+    for g, k in axes.items():
+        names[k] = g
+    return [frozenset(names[k] for k in range(3) if row[k]) for row in member]  # type: ignore[misc]
+
+
+def quantize_depth(depth_m: NDArray[np.floating], depth_unit: float = 0.001) -> NDArray[np.uint16]:
+    """Depth in metres (0 or non-finite = none) -> uint16 counts of ``depth_unit``.
+
+    Depths that do not fit in uint16 become 0 (invalid), never a clipped wrong value.
+    """
+    if not (math.isfinite(depth_unit) and depth_unit > 0):
+        raise InvalidParameterError(f"depth_unit={depth_unit!r} must be > 0 metres")
+    d = np.asarray(depth_m, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        q = np.rint(np.where(np.isfinite(d) & (d > 0), d, 0.0) / depth_unit)
+    q[(q > 65535) | (q < 0)] = 0
+    return q.astype(np.uint16)
+
+
+class _RayGrid:
+    """Per-pixel camera-frame ray directions (H, W, 3) float32 with z = 1, for one camera."""
+
+    def __init__(self, intrinsics: CameraIntrinsics) -> None:
+        k = intrinsics
+        u = (np.arange(k.width, dtype=np.float64) - k.cx) / k.fx
+        v = (np.arange(k.height, dtype=np.float64) - k.cy) / k.fy
+        grid = np.empty((k.height, k.width, 3), dtype=np.float32)
+        grid[:, :, 0] = u[None, :]
+        grid[:, :, 1] = v[:, None]
+        grid[:, :, 2] = 1.0
+        self.intrinsics = k
+        self.dirs = grid
+
+
+def _roi(
+    corners_world: NDArray[np.float64], pose: NDArray[np.float64], k: CameraIntrinsics
+) -> tuple[int, int, int, int] | None:
+    """Pixel rectangle (r0, r1, c0, c1) holding the projection of the box corners (8, 3).
+
+    ``None`` if the box is entirely behind the camera; the full image if it straddles the
+    camera plane.
+    """
+    pc = (corners_world - pose[:3, 3]) @ pose[:3, :3]
+    z = pc[:, 2]
+    if np.all(z <= 0):
+        return None
+    if np.any(z <= 1e-6):
+        return 0, k.height, 0, k.width
+    u = k.fx * pc[:, 0] / z + k.cx
+    v = k.fy * pc[:, 1] / z + k.cy
+    c0 = max(0, int(math.floor(u.min())) - 1)
+    c1 = min(k.width, int(math.ceil(u.max())) + 2)
+    r0 = max(0, int(math.floor(v.min())) - 1)
+    r1 = min(k.height, int(math.ceil(v.max())) + 2)
+    if c0 >= c1 or r0 >= r1:
+        return None
+    return r0, r1, c0, c1
+
+
+def cast_depth(
+    scene: o3d.t.geometry.RaycastingScene,
+    pose: NDArray[np.float64],
+    grid: _RayGrid,
+    roi: tuple[int, int, int, int] | None = None,
+    *,
+    nthreads: int = 0,
+) -> tuple[NDArray[np.float32], NDArray[np.uint32]]:
+    """Cast the camera's rays (inside ``roi``) into ``scene``.
+
+    Returns z-depth (H, W) float32 metres (0 where nothing is hit) and geometry ids (H, W)
+    uint32 (``RaycastingScene.INVALID_ID`` where nothing is hit).
+    """
+    k = grid.intrinsics
+    depth = np.zeros((k.height, k.width), dtype=np.float32)
+    ids = np.full((k.height, k.width), o3d.t.geometry.RaycastingScene.INVALID_ID, dtype=np.uint32)
+    r0, r1, c0, c1 = roi if roi is not None else (0, k.height, 0, k.width)
+    if r0 >= r1 or c0 >= c1:
+        return depth, ids
+    sub = grid.dirs[r0:r1, c0:c1].reshape(-1, 3)
+    rays = np.empty((sub.shape[0], 6), dtype=np.float32)
+    rays[:, :3] = pose[:3, 3]
+    np.matmul(sub, pose[:3, :3].T.astype(np.float32), out=rays[:, 3:])
+    ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=nthreads)
+    t = ans["t_hit"].numpy().reshape(r1 - r0, c1 - c0)
+    g = ans["geometry_ids"].numpy().reshape(r1 - r0, c1 - c0)
+    hit = np.isfinite(t)
+    depth[r0:r1, c0:c1] = np.where(hit, t, 0.0)
+    ids[r0:r1, c0:c1] = g
+    return depth, ids
+
+
+class MeshRaycaster:
+    """An Open3D ``RaycastingScene`` of one mesh, reused across views.  Not picklable:
+    build one per process (a worker builds its own from the pickled trimesh)."""
+
+    def __init__(self, mesh: trimesh.Trimesh) -> None:
+        if len(mesh.faces) == 0:
+            raise MeshError(f"mesh {mesh.metadata.get('thor_source', '<mesh>')} has no triangles")
+        self.mesh = mesh
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(
+            o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, dtype=np.float32)),
+            o3d.core.Tensor(np.ascontiguousarray(mesh.faces, dtype=np.uint32)),
+        )
+        lo, hi = mesh.bounds
+        self.centre: NDArray[np.float64] = (lo + hi) / 2
+        self.corners: NDArray[np.float64] = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
+        self._grids: dict[CameraIntrinsics, _RayGrid] = {}
+
+    def grid(self, intrinsics: CameraIntrinsics) -> _RayGrid:
+        g = self._grids.get(intrinsics)
+        if g is None:
+            g = self._grids[intrinsics] = _RayGrid(intrinsics)
+        return g
+
+    def depth(
+        self, camera_to_object: NDArray[np.float64], intrinsics: CameraIntrinsics, *, nthreads: int = 0
+    ) -> NDArray[np.float32]:
+        """Z-depth image (H, W) float32 metres, 0 where the mesh is not hit."""
+        roi = _roi(self.corners, camera_to_object, intrinsics)
+        if roi is None:
+            return np.zeros(intrinsics.shape, dtype=np.float32)
+        return cast_depth(self.scene, camera_to_object, self.grid(intrinsics), roi, nthreads=nthreads)[0]
+
+
+@dataclass(frozen=True, eq=False)
+class RenderedView:
+    """One training view.
+
+    ``points`` (n, 3) float64 metres are **in the camera frame** (OpenCV; camera at the
+    origin looking along +z), back-projected from the quantized depth of the hit pixels
+    (``pixels``: flat row-major indices, increasing).  ``camera_to_object`` (4×4) maps camera
+    coordinates to the object (mesh) frame.  Angles in radians.
+    """
+
+    index: int
+    polar: float
+    azimuth: float
+    groups: frozenset[str]
+    points: NDArray[np.float64] = field(repr=False)
+    pixels: NDArray[np.intp] = field(repr=False)
+    camera_to_object: NDArray[np.float64] = field(repr=False)
+
+    @property
+    def points_object(self) -> NDArray[np.float64]:
+        """The cloud (n, 3) in the object frame, metres."""
+        return self.points @ self.camera_to_object[:3, :3].T + self.camera_to_object[:3, 3]
+
+    @property
+    def camera_position_object(self) -> NDArray[np.float64]:
+        """Camera centre (3,) in the object frame, metres."""
+        return self.camera_to_object[:3, 3].copy()
+
+    @property
+    def camera_direction_object(self) -> NDArray[np.float64]:
+        """Unit viewing direction (3,) in the object frame."""
+        return self.camera_to_object[:3, 2].copy()
+
+
+def render_view(
+    raycaster: MeshRaycaster,
+    index: int,
+    sphere: ViewSphere = ViewSphere(),
+    intrinsics: CameraIntrinsics = DEFAULT_INTRINSICS,
+    *,
+    depth_unit: float | None = 0.001,
+    nthreads: int = 0,
+    _angles: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    _axes: dict[str, int] | None = None,
+) -> RenderedView:
+    """Render view ``index`` (see :func:`sphere_angles`) of the raycaster's mesh.
+
+    ``depth_unit=None`` keeps the float32 depth instead of quantizing it.
+    """
+    polar_all, az_all = _angles if _angles is not None else sphere_angles(sphere)
+    if not 0 <= index < polar_all.shape[0]:
+        raise InvalidParameterError(
+            f"view index {index} is outside the sphere's {polar_all.shape[0]} views"
+        )
+    polar, az = float(polar_all[index]), float(az_all[index])
+    axes = _axes if _axes is not None else main_view_axes(raycaster.mesh)
+    dist = sphere.distance_for(raycaster.mesh, intrinsics)
+    pose = camera_pose_on_sphere(polar, az, dist, raycaster.centre)
+    depth = raycaster.depth(pose, intrinsics, nthreads=nthreads)
+    flat = depth.reshape(-1)
+    if depth_unit is not None:
+        q = quantize_depth(depth, depth_unit).reshape(-1)
+        pixels = np.flatnonzero(q)
+        z = q[pixels].astype(np.float64) * depth_unit
+    else:
+        pixels = np.flatnonzero(flat > 0)
+        z = flat[pixels].astype(np.float64)
+    points = pixels_to_points(pixels, z, intrinsics)
+    groups = view_groups(pose[None, :3, 2], axes, sphere.overlap)[0]
+    return RenderedView(index, polar, az, groups, points, pixels, pose)
+
+
+def iter_views(
+    mesh: trimesh.Trimesh,
+    sphere: ViewSphere = ViewSphere(),
+    intrinsics: CameraIntrinsics = DEFAULT_INTRINSICS,
+    indices: Sequence[int] | None = None,
+    *,
+    depth_unit: float | None = 0.001,
+    nthreads: int = 0,
+) -> Iterator[RenderedView]:
+    """Lazily render the views ``indices`` (default: all) of ``mesh``, in that order.
+
+    Deterministic: a view depends only on (mesh, sphere, intrinsics, index), so any split
+    of the indices over workers gives identical views.
+    """
+    rc = MeshRaycaster(mesh)
+    angles = sphere_angles(sphere)
+    axes = main_view_axes(mesh)
+    idx = range(angles[0].shape[0]) if indices is None else indices
+    for i in idx:
+        yield render_view(
+            rc, int(i), sphere, intrinsics, depth_unit=depth_unit, nthreads=nthreads,
+            _angles=angles, _axes=axes,
+        )
+
+
+def _render_chunk(
+    mesh: trimesh.Trimesh,
+    sphere: ViewSphere,
+    intrinsics: CameraIntrinsics,
+    indices: list[int],
+    depth_unit: float | None,
+    nthreads: int,
+) -> list[RenderedView]:
+    return list(iter_views(mesh, sphere, intrinsics, indices, depth_unit=depth_unit, nthreads=nthreads))
+
+
+def render_views(
+    mesh: trimesh.Trimesh,
+    sphere: ViewSphere = ViewSphere(),
+    intrinsics: CameraIntrinsics = DEFAULT_INTRINSICS,
+    indices: Sequence[int] | None = None,
+    *,
+    depth_unit: float | None = 0.001,
+    n_jobs: int = 1,
+    backend: Literal["threads", "processes"] = "threads",
+) -> list[RenderedView]:
+    """Render views of ``mesh`` (default: all of the sphere), ordered as ``indices``.
+
+    ``n_jobs > 1`` splits the views into contiguous chunks: ``"threads"`` share one
+    raycaster (Open3D releases the GIL in ``cast_rays``; each call then uses one thread);
+    ``"processes"`` (joblib/loky) build one raycaster per chunk.  Output is identical for
+    every ``n_jobs`` and backend.
+    """
+    n_views = sphere_angles(sphere)[0].shape[0]
+    idx = list(range(n_views)) if indices is None else [int(i) for i in indices]
+    if n_jobs < 1:
+        raise InvalidParameterError(f"n_jobs={n_jobs} must be >= 1")
+    if n_jobs == 1 or len(idx) <= 1:
+        return list(iter_views(mesh, sphere, intrinsics, idx, depth_unit=depth_unit))
+    n_chunks = min(len(idx), n_jobs * 4)
+    chunks = [list(c) for c in np.array_split(np.asarray(idx), n_chunks) if len(c)]
+    if backend == "threads":
+        from concurrent.futures import ThreadPoolExecutor
+
+        rc = MeshRaycaster(mesh)
+        angles = sphere_angles(sphere)
+        axes = main_view_axes(mesh)
+
+        def work(chunk: list[int]) -> list[RenderedView]:
+            return [
+                render_view(
+                    rc, i, sphere, intrinsics, depth_unit=depth_unit, nthreads=1,
+                    _angles=angles, _axes=axes,
+                )
+                for i in chunk
+            ]
+
+        with ThreadPoolExecutor(max_workers=n_jobs) as ex:
+            parts = list(ex.map(work, chunks))
+    elif backend == "processes":
+        from joblib import Parallel, delayed
+
+        parts = Parallel(n_jobs=n_jobs, backend="loky")(
+            delayed(_render_chunk)(mesh, sphere, intrinsics, c, depth_unit, 1) for c in chunks
+        )
+    else:
+        raise InvalidParameterError(f"backend={backend!r} must be 'threads' or 'processes'")
+    return [v for part in parts for v in part]
