@@ -14,6 +14,7 @@ __all__ = [
     "InvalidCloudError",
     "DegenerateCloudError",
     "InvalidParameterError",
+    "InvalidFiltrationError",
     "GridRangeError",
     "SliceCountError",
     "IntrinsicsError",
@@ -71,3 +72,7 @@ class SceneError(ThorValueError):
 class MeshScaleWarning(UserWarning):
     """A mesh whose size suggests it is not in metres (e.g. millimetres); the message names
     the file, the extent found and the scale factor that would fix it."""
+
+
+class InvalidFiltrationError(ThorValueError):
+    """A vertex/edge filtration that is not one (edge before its vertices, NaN, bad index)."""

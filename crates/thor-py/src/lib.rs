@@ -1,0 +1,189 @@
+//! `thor._tops`: the thin pyo3 layer over `tops-core`.  NumPy in (read-only views, no
+//! copy for C-contiguous float64), NumPy out (`into_pyarray`), the GIL released while the
+//! core runs, and every core error mapped onto a `thor.errors` class.
+
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::prelude::*;
+use tops_core::{Diagrams, Method, TopsError, TopsParams};
+
+pyo3::import_exception!(thor.errors, InvalidCloudError);
+pyo3::import_exception!(thor.errors, InvalidParameterError);
+pyo3::import_exception!(thor.errors, InvalidFiltrationError);
+
+fn to_pyerr(e: TopsError) -> PyErr {
+    let msg = e.to_string();
+    match e {
+        TopsError::EmptyCloud { .. } | TopsError::NonFinite { .. } | TopsError::ExtentTooLarge { .. } => {
+            InvalidCloudError::new_err(msg)
+        }
+        TopsError::InvalidParameter { .. } => InvalidParameterError::new_err(msg),
+        TopsError::InvalidFiltration { .. } => InvalidFiltrationError::new_err(msg),
+    }
+}
+
+fn parse_method(method: &str) -> PyResult<Method> {
+    match method {
+        "closed_form" => Ok(Method::ClosedForm),
+        "union_find" => Ok(Method::UnionFind),
+        other => Err(InvalidParameterError::new_err(format!(
+            "method = {other:?}: must be 'closed_form' or 'union_find'"
+        ))),
+    }
+}
+
+/// Describe a Python object for an error message: its type, and dtype/shape if an array.
+fn describe(obj: &Bound<'_, PyAny>) -> String {
+    let ty = obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "?".into());
+    match (obj.getattr("dtype"), obj.getattr("shape")) {
+        (Ok(d), Ok(s)) => format!("{ty} with dtype={d} and shape={s}"),
+        _ => ty,
+    }
+}
+
+/// Borrow an (n, 3) float64 array as points; copy only if it is not C-contiguous.
+fn points_of(obj: &Bound<'_, PyAny>, input: &str) -> PyResult<Vec<[f64; 3]>> {
+    let arr: PyReadonlyArray2<'_, f64> = obj.extract().map_err(|_| {
+        InvalidCloudError::new_err(format!(
+            "{input} must be a float64 array of shape (n, 3), got {}; convert with \
+             np.asarray({input}, dtype=np.float64)",
+            describe(obj)
+        ))
+    })?;
+    let shape = arr.shape();
+    if shape[1] != 3 {
+        return Err(InvalidCloudError::new_err(format!(
+            "{input} has shape ({}, {}): expected (n, 3) with columns x, y, z",
+            shape[0], shape[1]
+        )));
+    }
+    Ok(match arr.as_slice() {
+        Ok(flat) => flat.as_chunks::<3>().0.to_vec(),
+        Err(_) => arr.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect(),
+    })
+}
+
+fn diagrams_to_py<'py>(py: Python<'py>, d: Diagrams) -> (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<i64>>) {
+    let m = d.pairs.len();
+    let flat: Vec<f64> = d.pairs.into_iter().flatten().collect();
+    let pairs = Array2::from_shape_vec((m, 2), flat).expect("m x 2 pairs").into_pyarray(py);
+    let offsets: Vec<i64> = d.offsets.into_iter().map(|o| o as i64).collect();
+    (pairs, offsets.into_pyarray(py))
+}
+
+#[pymodule]
+mod _tops {
+    use super::*;
+
+    #[pymodule_export]
+    const __version__: &str = env!("CARGO_PKG_VERSION");
+
+    /// TOPS diagrams of one cloud.
+    ///
+    /// points: (n, 3) float64, scaled units (metres x sigma_s), any pose (the -alpha
+    /// rotation and first-octant translation happen here).  Returns ``(pairs, offsets)``:
+    /// pairs (m, 2) float64 (birth, death), slice i's pairs are
+    /// ``pairs[offsets[i]:offsets[i + 1]]``; offsets (n_slices + 1,) int64.
+    #[pyfunction]
+    #[pyo3(signature = (points, sigma1 = 0.1, sigma2 = 0.025, alpha = std::f64::consts::FRAC_PI_4, method = "closed_form"))]
+    fn diagrams<'py>(
+        py: Python<'py>,
+        points: &Bound<'py, PyAny>,
+        sigma1: f64,
+        sigma2: f64,
+        alpha: f64,
+        method: &str,
+    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<i64>>)> {
+        let method = parse_method(method)?;
+        let pts = points_of(points, "points")?;
+        let params = TopsParams { sigma1, sigma2, alpha };
+        let d = py
+            .detach(|| tops_core::diagrams_with(&pts, &params, method, "points"))
+            .map_err(to_pyerr)?;
+        Ok(diagrams_to_py(py, d))
+    }
+
+    /// TOPS diagrams of many clouds, in parallel (rayon, deterministic).
+    ///
+    /// clouds: a sequence of (n_k, 3) float64 arrays.  Returns a list of ``(pairs,
+    /// offsets)`` as :func:`diagrams`.  The first bad cloud raises, named ``clouds[k]``.
+    #[pyfunction]
+    #[pyo3(signature = (clouds, sigma1 = 0.1, sigma2 = 0.025, alpha = std::f64::consts::FRAC_PI_4, method = "closed_form"))]
+    fn diagrams_batch<'py>(
+        py: Python<'py>,
+        clouds: Vec<Bound<'py, PyAny>>,
+        sigma1: f64,
+        sigma2: f64,
+        alpha: f64,
+        method: &str,
+    ) -> PyResult<Vec<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<i64>>)>> {
+        let method = parse_method(method)?;
+        let owned: Vec<Vec<[f64; 3]>> = clouds
+            .iter()
+            .enumerate()
+            .map(|(k, c)| points_of(c, &format!("clouds[{k}]")))
+            .collect::<PyResult<_>>()?;
+        let params = TopsParams { sigma1, sigma2, alpha };
+        let results = py.detach(|| {
+            let views: Vec<&[[f64; 3]]> = owned.iter().map(Vec::as_slice).collect();
+            tops_core::diagrams_batch(&views, &params, method)
+        });
+        results
+            .into_iter()
+            .map(|r| r.map(|d| diagrams_to_py(py, d)).map_err(to_pyerr))
+            .collect()
+    }
+
+    /// Rotate by -alpha about y and translate to the first octant: (n, 3) -> (n, 3).
+    #[pyfunction]
+    #[pyo3(signature = (points, alpha = std::f64::consts::FRAC_PI_4))]
+    fn align<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, alpha: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let pts = points_of(points, "points")?;
+        let params = TopsParams { alpha, ..TopsParams::default() };
+        params.validate().map_err(to_pyerr)?;
+        tops_core::check_cloud("points", &pts).map_err(to_pyerr)?;
+        let out = py.detach(|| tops_core::align(&pts, alpha));
+        let n = out.len();
+        let flat: Vec<f64> = out.into_iter().flatten().collect();
+        Ok(Array2::from_shape_vec((n, 3), flat).expect("n x 3").into_pyarray(py))
+    }
+
+    /// 0-dimensional persistence (union-find, elder rule) of a vertex/edge filtration.
+    ///
+    /// vertex_values (v,) float64; edges (e, 2) int64 vertex indices; edge_values (e,)
+    /// float64 (+inf = never).  Returns ``(pairs (k, 2) float64, essential (c,) float64)``.
+    #[pyfunction]
+    fn persistence0<'py>(
+        py: Python<'py>,
+        vertex_values: PyReadonlyArray1<'py, f64>,
+        edges: PyReadonlyArray2<'py, i64>,
+        edge_values: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
+        let e = edges.as_array();
+        if e.ncols() != 2 || e.nrows() != edge_values.len() {
+            return Err(InvalidFiltrationError::new_err(format!(
+                "edges has shape ({}, {}) and edge_values has {} values: expected (e, 2) and (e,)",
+                e.nrows(),
+                e.ncols(),
+                edge_values.len()
+            )));
+        }
+        let n = vertex_values.len();
+        let mut list = Vec::with_capacity(e.nrows());
+        for (k, (row, &value)) in e.rows().into_iter().zip(edge_values.as_array().iter()).enumerate() {
+            let (a, b) = (row[0], row[1]);
+            if a < 0 || b < 0 || a as usize >= n || b as usize >= n {
+                return Err(InvalidFiltrationError::new_err(format!(
+                    "edge {k} ({a}, {b}) refers to a vertex outside 0..{n}"
+                )));
+            }
+            list.push(tops_core::Edge { a: a as u32, b: b as u32, value });
+        }
+        let f = tops_core::Filtration { vertex_values: vertex_values.as_array().to_vec(), edges: list };
+        let p = py.detach(|| tops_core::persistence0(&f)).map_err(to_pyerr)?;
+        let m = p.pairs.len();
+        let flat: Vec<f64> = p.pairs.into_iter().flatten().collect();
+        let pairs = Array2::from_shape_vec((m, 2), flat).expect("m x 2").into_pyarray(py);
+        Ok((pairs, p.essential.into_pyarray(py)))
+    }
+}
