@@ -1,0 +1,358 @@
+"""RGB-D frame -> per-instance object clouds with occlusion-boundary flags (SPEC §1, §5.2).
+
+:func:`extract_instances` back-projects every instance of a label map in one vectorized
+pass (no per-pixel loops) and flags occlusion-boundary points; :func:`process_frame`
+runs the whole per-instance chain (extraction, :mod:`thor.preprocess`,
+:func:`thor.normalize.normalize_view`).  Both return one :class:`InstanceResult` per
+instance id: an instance that fails (no valid depth, too few points, coplanar, ...) gets
+its typed error and the stage it failed at, and never stops the others.  Frame-level
+problems (images of different shapes, bad parameters) raise :class:`FrameError` /
+:class:`InvalidParameterError` at once, because no instance could be processed.
+
+**Occlusion boundary** (SPEC §5.2): a pixel of instance k is on the occlusion boundary if
+a 4-neighbour belongs to another instance whose depth is valid and smaller by more than
+``occlusion_margin`` metres (default 0, as in the SPEC), or if the pixel lies on the
+image border.  Background labels (``background_ids``) never occlude, and a neighbour
+without a valid depth reading says nothing about occlusion.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from thor.camera import CameraIntrinsics, pixels_to_points
+from thor.errors import FrameError, InvalidCloudError, InvalidParameterError, ThorValueError
+from thor.normalize import NormalizedView, normalize_view
+from thor.preprocess import REAL_SENSOR, PreprocessedCloud, PreprocessParams, preprocess_cloud
+
+__all__ = [
+    "FrameParams",
+    "ObjectCloud",
+    "InstanceResult",
+    "extract_instances",
+    "occlusion_boundary",
+    "process_frame",
+]
+
+Float64Array = NDArray[np.float64]
+Stage = Literal["extract", "preprocess", "normalize"]
+
+
+@dataclass(frozen=True)
+class FrameParams:
+    """How to read a frame.
+
+    - ``depth_unit``: metres per raw depth unit (1e-3 for mm PNGs, ``1/depth_scale``).
+    - ``depth_range``: valid depths ``(min, max)`` in metres, inclusive; ``None`` keeps
+      every positive depth.
+    - ``background_ids``: label values that are not object instances.
+    - ``occlusion_margin``: metres by which a neighbour must be nearer to occlude.
+    """
+
+    depth_unit: float = 0.001
+    depth_range: tuple[float, float] | None = (0.26, 2.5)
+    background_ids: tuple[int, ...] = (0,)
+    occlusion_margin: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.depth_unit) and self.depth_unit > 0):
+            raise InvalidParameterError(
+                f"depth_unit={self.depth_unit!r} must be metres per raw unit > 0 (1e-3 for "
+                "millimetres, 1/depth_scale in general)"
+            )
+        if self.depth_range is not None:
+            lo, hi = self.depth_range
+            if not (math.isfinite(lo) and lo >= 0 and hi > lo):
+                raise InvalidParameterError(
+                    f"depth_range={self.depth_range!r} must satisfy 0 <= min < max metres"
+                )
+        if not (math.isfinite(self.occlusion_margin) and self.occlusion_margin >= 0):
+            raise InvalidParameterError(
+                f"occlusion_margin={self.occlusion_margin!r} must be >= 0 metres"
+            )
+        object.__setattr__(self, "background_ids", tuple(int(b) for b in self.background_ids))
+
+    @property
+    def range_m(self) -> tuple[float, float]:
+        """``depth_range`` with ``None`` as ``(0, inf)``."""
+        return (0.0, math.inf) if self.depth_range is None else self.depth_range
+
+
+@dataclass(frozen=True)
+class ObjectCloud:
+    """One instance's cloud in the camera frame.
+
+    ``points`` (n, 3) metres (OpenCV camera frame), ``boundary`` (n,) bool, ``pixels``
+    (n,) flat row-major pixel indices (increasing), ``colors`` (n, 3) in [0, 1] or
+    ``None``; ``n_pixels`` counts the instance's labelled pixels, valid depth or not.
+    """
+
+    instance_id: int
+    points: Float64Array
+    boundary: NDArray[np.bool_]
+    pixels: NDArray[np.intp]
+    colors: Float64Array | None
+    n_pixels: int
+
+
+@dataclass(frozen=True)
+class InstanceResult:
+    """The outcome for one instance: what was computed, or the typed error and its stage.
+
+    ``ok`` is True when the last requested stage succeeded.  ``reason`` is the error
+    message (naming the instance id and the cause) or ``None``.
+    """
+
+    instance_id: int
+    cloud: ObjectCloud | None = None
+    processed: PreprocessedCloud | None = None
+    view: NormalizedView | None = None
+    error: ThorValueError | None = field(default=None, compare=False)
+    stage: Stage | None = None
+
+    @property
+    def ok(self) -> bool:
+        """True if no stage failed."""
+        return self.error is None
+
+    @property
+    def reason(self) -> str | None:
+        """The failure message, or ``None``."""
+        return None if self.error is None else str(self.error)
+
+
+def _check_frame(
+    depth: NDArray[Any], labels: NDArray[Any], intrinsics: CameraIntrinsics, color: NDArray[Any] | None
+) -> None:
+    if depth.ndim != 2:
+        raise FrameError(f"depth image must be 2-D (H, W), got shape {depth.shape}")
+    if labels.shape != depth.shape:
+        raise FrameError(
+            f"label map shape {labels.shape} differs from depth image shape {depth.shape}; "
+            "both must come from the same (registered) frame"
+        )
+    if depth.shape != intrinsics.shape:
+        raise FrameError(
+            f"depth image shape {depth.shape} differs from the intrinsics' (height, width) "
+            f"{intrinsics.shape}; pass the intrinsics of this image (CameraIntrinsics.scaled)"
+        )
+    if not (np.issubdtype(depth.dtype, np.integer) or np.issubdtype(depth.dtype, np.floating)):
+        raise FrameError(f"depth image dtype {depth.dtype} is neither integer nor float")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise FrameError(f"label map dtype {labels.dtype} must be an integer type")
+    if color is not None:
+        if color.shape != (*depth.shape, 3):
+            raise FrameError(
+                f"colour image shape {color.shape} must be {(*depth.shape, 3)} (H, W, RGB) "
+                "to match the depth image"
+            )
+        if not (color.dtype == np.uint8 or np.issubdtype(color.dtype, np.floating)):
+            raise FrameError(f"colour image dtype {color.dtype} must be uint8 or float in [0, 1]")
+
+
+def _to_metres(raw: NDArray[Any], params: FrameParams) -> Float64Array:
+    """Raw depth values (any shape) -> metres, NaN where invalid (see FrameParams)."""
+    lo, hi = params.range_m
+    z = raw.astype(np.float64) * params.depth_unit
+    with np.errstate(invalid="ignore"):
+        valid = (z > 0.0) & (z >= lo) & (z <= hi)
+    z[~valid] = np.nan
+    return z
+
+
+def _is_instance(values: NDArray[Any], background: tuple[int, ...]) -> NDArray[np.bool_]:
+    out = np.ones(values.shape, dtype=bool)
+    for b in background:  # a handful of background ids, each a vectorized compare
+        out &= values != b
+    return out
+
+
+def _boundary_flat(
+    labels: NDArray[Any], depth: NDArray[Any], params: FrameParams
+) -> NDArray[np.bool_]:
+    """Flat (H*W,) occlusion-boundary mask; depth converted only where labels change."""
+    h, w = labels.shape
+    flat_l = labels.reshape(-1)
+    flat_d = depth.reshape(-1)
+    out = np.zeros(h * w, dtype=bool)
+    pairs = []
+    r, c = np.nonzero(labels[:, :-1] != labels[:, 1:])
+    a = r * w + c
+    pairs.append((a, a + 1))
+    r, c = np.nonzero(labels[:-1, :] != labels[1:, :])
+    a = r * w + c
+    pairs.append((a, a + w))
+    margin = params.occlusion_margin
+    for a, b in pairs:  # two neighbour directions, each fully vectorized
+        la, lb = flat_l[a], flat_l[b]
+        both = _is_instance(la, params.background_ids) & _is_instance(lb, params.background_ids)
+        a, b = a[both], b[both]
+        za, zb = _to_metres(flat_d[a], params), _to_metres(flat_d[b], params)
+        with np.errstate(invalid="ignore"):  # NaN (invalid) never occludes
+            out[a[zb < za - margin]] = True
+            out[b[za < zb - margin]] = True
+    border = np.zeros((h, w), dtype=bool)
+    border[0, :] = border[-1, :] = True
+    border[:, 0] = border[:, -1] = True
+    border_idx = np.flatnonzero(border)
+    out[border_idx[_is_instance(flat_l[border_idx], params.background_ids)]] = True
+    return out
+
+
+def occlusion_boundary(
+    labels: NDArray[Any], depth: NDArray[Any], params: FrameParams = FrameParams()
+) -> NDArray[np.bool_]:
+    """(H, W) bool: instance pixels on an occlusion boundary (SPEC §5.2; module docstring).
+
+    ``depth`` is raw (converted with ``params``), same shape as ``labels``.
+    """
+    labels = np.asarray(labels)
+    depth = np.asarray(depth)
+    if labels.shape != depth.shape or labels.ndim != 2:
+        raise FrameError(
+            f"label map shape {labels.shape} and depth image shape {depth.shape} must be "
+            "equal and 2-D"
+        )
+    return _boundary_flat(labels, depth, params).reshape(labels.shape)
+
+
+def extract_instances(
+    depth: NDArray[Any],
+    labels: NDArray[Any],
+    intrinsics: CameraIntrinsics,
+    color: NDArray[Any] | None = None,
+    *,
+    params: FrameParams = FrameParams(),
+    instance_ids: Iterable[int] | None = None,
+) -> dict[int, InstanceResult]:
+    """Back-project every instance of a frame (SPEC §1) with boundary flags (SPEC §5.2).
+
+    ``depth`` (H, W) raw (uint16 or float; metres = raw x ``params.depth_unit``),
+    ``labels`` (H, W) integer instance ids, ``color`` (H, W, 3) uint8 or float in [0, 1].
+    ``instance_ids``: the ids to return (default: every non-background id present, in
+    increasing order); a requested id without pixels or without valid depth gets an
+    :class:`InvalidCloudError` result.  Returns ``{id: InstanceResult}`` in id order.
+    """
+    depth = np.asarray(depth)
+    labels = np.asarray(labels)
+    color = None if color is None else np.asarray(color)
+    _check_frame(depth, labels, intrinsics, color)
+
+    flat_l = labels.reshape(-1)
+    fg = np.flatnonzero(_is_instance(flat_l, params.background_ids))
+    lab = flat_l[fg]
+    if labels.dtype.itemsize > 2 and lab.size and 0 <= lab.min() and lab.max() < 65536:
+        lab = lab.astype(np.uint16)  # stable argsort of <= 16-bit ints is a radix sort
+    order = np.argsort(lab, kind="stable")
+    fg, lab = fg[order], lab[order]
+    ids, starts, n_pixels = np.unique(lab, return_index=True, return_counts=True)
+    z = _to_metres(depth.reshape(-1)[fg], params)
+    boundary = _boundary_flat(labels, depth, params)
+
+    if instance_ids is None:
+        wanted = [int(i) for i in ids]
+    else:
+        wanted = sorted({int(i) for i in instance_ids})
+        bad = [i for i in wanted if i in params.background_ids]
+        if bad:
+            raise InvalidParameterError(
+                f"instance ids {bad} are background ids {params.background_ids}; drop them "
+                "from instance_ids or change FrameParams.background_ids"
+            )
+    where = {int(i): k for k, i in enumerate(ids)}
+    flat_color = None
+    if color is not None:
+        flat_color = color.reshape(-1, 3)
+
+    results: dict[int, InstanceResult] = {}
+    lo, hi = params.range_m
+    for inst in wanted:  # per instance, not per pixel
+        k = where.get(inst)
+        if k is None:
+            err = InvalidCloudError(
+                f"instance {inst}: no pixel of the label map has this id (empty instance)"
+            )
+            results[inst] = InstanceResult(inst, error=err, stage="extract")
+            continue
+        sl = slice(int(starts[k]), int(starts[k] + n_pixels[k]))
+        zk = z[sl]
+        valid = np.isfinite(zk)
+        n_valid = int(np.count_nonzero(valid))
+        if n_valid == 0:
+            err = InvalidCloudError(
+                f"instance {inst}: none of its {int(n_pixels[k])} pixels has a valid depth in "
+                f"[{lo}, {hi}] m (depth_unit {params.depth_unit} m); check depth_unit and "
+                "depth_range"
+            )
+            results[inst] = InstanceResult(inst, error=err, stage="extract")
+            continue
+        pix = fg[sl][valid]
+        cols = None
+        if flat_color is not None:
+            cols = flat_color[pix].astype(np.float64)
+            if color is not None and color.dtype == np.uint8:
+                cols /= 255.0
+        cloud = ObjectCloud(
+            instance_id=inst,
+            points=pixels_to_points(pix, zk[valid], intrinsics),
+            boundary=boundary[pix],
+            pixels=pix,
+            colors=cols,
+            n_pixels=int(n_pixels[k]),
+        )
+        results[inst] = InstanceResult(inst, cloud=cloud)
+    return results
+
+
+def process_frame(
+    depth: NDArray[Any],
+    labels: NDArray[Any],
+    intrinsics: CameraIntrinsics,
+    color: NDArray[Any] | None = None,
+    *,
+    params: FrameParams = FrameParams(),
+    preprocess: PreprocessParams = REAL_SENSOR,
+    instance_ids: Iterable[int] | None = None,
+    orient_x: bool = True,
+) -> dict[int, InstanceResult]:
+    """Frame -> view-normalized object clouds, one :class:`InstanceResult` per instance.
+
+    Per instance: :func:`extract_instances`, :func:`thor.preprocess.preprocess_cloud`
+    (points end in metres x σs), :func:`thor.normalize.normalize_view` with the camera at
+    the origin looking along +z.  A :class:`ThorValueError` of one instance is recorded
+    in its result (``error``, ``stage``) and the others go on; other exceptions are bugs
+    and propagate.
+    """
+    results = extract_instances(
+        depth, labels, intrinsics, color, params=params, instance_ids=instance_ids
+    )
+    out: dict[int, InstanceResult] = {}
+    for inst, res in results.items():
+        if res.cloud is None:
+            out[inst] = res
+            continue
+        name = f"instance {inst}"
+        try:
+            processed = preprocess_cloud(
+                res.cloud.points, preprocess, res.cloud.boundary, res.cloud.colors, name=name
+            )
+        except ThorValueError as exc:  # recorded per instance, not swallowed
+            out[inst] = InstanceResult(inst, cloud=res.cloud, error=exc, stage="preprocess")
+            continue
+        try:
+            view = normalize_view(
+                processed.points, boundary=processed.boundary, orient_x=orient_x, name=name
+            )
+        except ThorValueError as exc:
+            out[inst] = InstanceResult(
+                inst, cloud=res.cloud, processed=processed, error=exc, stage="normalize"
+            )
+            continue
+        out[inst] = InstanceResult(inst, cloud=res.cloud, processed=processed, view=view)
+    return out

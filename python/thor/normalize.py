@@ -1,0 +1,294 @@
+"""View normalization (object constancy, SPEC §2) and mirroring augmentation.
+
+:func:`normalize_view` maps an object cloud to a canonical pose by one rigid transform
+``p' = R p + t`` (``R`` a proper rotation, det +1), built in this order:
+
+1. **PCA box**: principal axes of the convex-hull vertices (Open3D's
+   ``OrientedBoundingBox.create_from_points`` does the same), sorted by variance so that
+   x is the largest and z the smallest axis.
+2. **Fine-tuning**: rotate about z so the exact minimum-area rectangle of the x-y
+   projection is axis-aligned with its longer side along x; then rotate about x so the
+   minimum-area rectangle of the y-z projection is axis-aligned with its longer side
+   along y.  The rectangle is exact: a minimum-area enclosing rectangle has a side on an
+   edge of the 2-D convex hull (Freeman & Shapira 1975), so every hull edge direction is
+   tried -- no rasterization, no OpenCV angle convention.
+3. **Camera below**: if the camera lies above the box centre along z, rotate pi about x,
+   so the camera is on the -z side of the box centre (z <= centre z; for views, whose
+   thinnest axis is the depth direction, the camera is below the whole cloud).
+4. **x orientation** (``orient_x``, on by default; the paper leaves the sign open): if
+   the centroid lies on the -x side of the box centre, rotate pi about z, so that the
+   same cloud in any pose gets the same normalized cloud.  Mirroring augmentation
+   (:func:`mirror`) covers the sign choices for training.
+5. **First octant**: translate so min x = min y = min z = 0.
+
+Units are those of the input (metres or scaled units); the transform is rigid so the
+extents are in the same units.  The camera position and viewing direction are carried
+through every step, and per-point boundary flags keep their order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import ConvexHull, QhullError
+
+from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParameterError
+
+__all__ = [
+    "NormalizedView",
+    "normalize_view",
+    "mirror",
+    "min_area_rectangle",
+    "MIN_POINTS",
+]
+
+#: A 3-D box needs at least four non-coplanar points.
+MIN_POINTS = 4
+
+Float64Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class NormalizedView:
+    """A view-normalized object cloud and the transform that produced it.
+
+    - ``points`` (n, 3): normalized points, in the first octant (min corner at 0).
+    - ``transform`` (4, 4): homogeneous map from the input frame, ``p' = T @ [p, 1]``
+      (a proper rigid motion from :func:`normalize_view`; improper after :func:`mirror`).
+    - ``camera_position`` (3,): the camera centre in the normalized frame.
+    - ``camera_direction`` (3,): the unit viewing direction in the normalized frame.
+    - ``extents`` (3,): box side lengths along x, y, z (input units).
+    - ``boundary`` (n,) bool: occlusion-boundary flags, aligned with ``points``.
+    """
+
+    points: Float64Array
+    transform: Float64Array
+    camera_position: Float64Array
+    camera_direction: Float64Array
+    extents: Float64Array
+    boundary: NDArray[np.bool_]
+
+    def __post_init__(self) -> None:
+        for name in ("points", "transform", "camera_position", "camera_direction", "extents", "boundary"):
+            getattr(self, name).setflags(write=False)
+
+    @property
+    def rotation(self) -> Float64Array:
+        """The 3x3 linear part of ``transform``."""
+        return self.transform[:3, :3]
+
+    @property
+    def n_points(self) -> int:
+        """Number of points."""
+        return int(self.points.shape[0])
+
+
+def _as_cloud(points: ArrayLike, name: str) -> Float64Array:
+    arr = np.asarray(points)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InvalidCloudError(f"{name}: points must have shape (n, 3), got {arr.shape}")
+    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise InvalidCloudError(f"{name}: points dtype {arr.dtype} is not numeric")
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    if arr.shape[0] == 0:
+        raise InvalidCloudError(f"{name}: the cloud is empty (0 points); a box needs >= {MIN_POINTS}")
+    finite = np.isfinite(arr).all(axis=1)
+    if not finite.all():
+        raise InvalidCloudError(
+            f"{name}: {int((~finite).sum())} of {arr.shape[0]} points hold NaN/inf; drop "
+            "invalid depth before normalizing"
+        )
+    if arr.shape[0] < MIN_POINTS:
+        raise DegenerateCloudError(
+            f"{name}: {arr.shape[0]} points, but a 3-D box needs at least {MIN_POINTS} "
+            "non-coplanar points; the object is too small or too occluded at this voxel size"
+        )
+    return arr
+
+
+def _as_vector(value: ArrayLike, what: str, name: str) -> Float64Array:
+    vec = np.asarray(value, dtype=np.float64)
+    if vec.shape != (3,) or not np.isfinite(vec).all():
+        raise InvalidParameterError(f"{name}: {what} must be 3 finite numbers, got {value!r}")
+    return vec
+
+
+def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array]:
+    """Exact minimum-area enclosing rectangle of 2-D points.
+
+    Returns ``(axis, sides)``: ``axis`` (2,) is the unit direction of the rectangle's
+    longer side (with ``axis[0] >= 0``; ``(0, 1)`` if vertical), ``sides`` (2,) the side
+    lengths (longer, shorter).  Every convex-hull edge direction is tried (vectorized).
+    Raises :class:`DegenerateCloudError` for collinear input.
+    """
+    pts = np.asarray(points_2d, dtype=np.float64)
+    try:
+        hull = ConvexHull(pts)
+    except QhullError as exc:
+        raise DegenerateCloudError(
+            f"2-D projection of {pts.shape[0]} points is degenerate (collinear): {exc}"
+        ) from exc
+    v = pts[hull.vertices]  # counter-clockwise
+    edges = np.roll(v, -1, axis=0) - v
+    lengths = np.hypot(edges[:, 0], edges[:, 1])
+    keep = lengths > 0
+    u = edges[keep] / lengths[keep, None]  # (m, 2) unit edge directions
+    n = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    # Projections of every hull vertex on every edge frame: O(m * h) with h ~ 10..300.
+    pu = u @ v.T
+    pn = n @ v.T
+    width = pu.max(axis=1) - pu.min(axis=1)
+    height = pn.max(axis=1) - pn.min(axis=1)
+    best = int(np.argmin(width * height))
+    w, h = float(width[best]), float(height[best])
+    axis = u[best] if w >= h else n[best]
+    if axis[0] < 0 or (axis[0] == 0 and axis[1] < 0):
+        axis = -axis
+    return axis, np.array([max(w, h), min(w, h)])
+
+
+def _rot_z(c: float, s: float) -> Float64Array:
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rot_x(c: float, s: float) -> Float64Array:
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def normalize_view(
+    points: ArrayLike,
+    camera_position: ArrayLike = (0.0, 0.0, 0.0),
+    camera_direction: ArrayLike = (0.0, 0.0, 1.0),
+    boundary: ArrayLike | None = None,
+    *,
+    orient_x: bool = True,
+    flatness_tol: float = 1e-6,
+    name: str = "cloud",
+) -> NormalizedView:
+    """View-normalize an object cloud (SPEC §2); see the module docstring for the steps.
+
+    ``points`` (n, 3) in any frame and unit; the defaults for ``camera_position`` and
+    ``camera_direction`` are the camera frame's (origin, +z).  ``boundary`` (n,) bool
+    flags are carried along (all False if ``None``).  ``flatness_tol``: a cloud whose
+    second (third) principal standard deviation is at most this fraction of the first is
+    rejected as collinear (coplanar).  ``name`` labels the input in error messages
+    (e.g. ``"instance 3"``).
+    """
+    if not (np.isfinite(flatness_tol) and 0.0 < flatness_tol < 1.0):
+        raise InvalidParameterError(f"{name}: flatness_tol={flatness_tol!r} must lie in (0, 1)")
+    pts = _as_cloud(points, name)
+    cam_p = _as_vector(camera_position, "camera_position", name)
+    cam_d = _as_vector(camera_direction, "camera_direction", name)
+    norm_d = float(np.linalg.norm(cam_d))
+    if norm_d == 0.0:
+        raise InvalidParameterError(f"{name}: camera_direction is the zero vector")
+    cam_d = cam_d / norm_d
+    if boundary is None:
+        flags = np.zeros(pts.shape[0], dtype=bool)
+    else:
+        flags = np.asarray(boundary)
+        if flags.shape != (pts.shape[0],) or flags.dtype != np.bool_:
+            raise InvalidCloudError(
+                f"{name}: boundary must be a bool array of shape ({pts.shape[0]},), got "
+                f"{flags.dtype} {flags.shape}"
+            )
+        flags = flags.copy()
+
+    # Degeneracy on all points (cheap): collinear / coplanar / a single point.
+    centred = pts - pts.mean(axis=0)
+    spread = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred / pts.shape[0]), 0.0))
+    if spread[2] == 0.0:
+        raise DegenerateCloudError(f"{name}: all {pts.shape[0]} points coincide; a box needs volume")
+    if spread[1] <= flatness_tol * spread[2]:
+        raise DegenerateCloudError(
+            f"{name}: the {pts.shape[0]} points are collinear (principal spreads "
+            f"{spread[::-1].tolist()}); a box needs points off one line"
+        )
+    if spread[0] <= flatness_tol * spread[2]:
+        raise DegenerateCloudError(
+            f"{name}: the {pts.shape[0]} points are coplanar (principal spreads "
+            f"{spread[::-1].tolist()}, thickness/size <= flatness_tol={flatness_tol}); a box "
+            "needs points off one plane"
+        )
+
+    # 1. PCA of the convex-hull vertices, axes sorted by decreasing variance.
+    try:
+        hull_idx = ConvexHull(pts).vertices
+    except QhullError as exc:
+        raise DegenerateCloudError(
+            f"{name}: the 3-D convex hull of {pts.shape[0]} points failed (nearly flat "
+            f"cloud): {exc}"
+        ) from exc
+    hv = pts[hull_idx]
+    hc = hv - hv.mean(axis=0)
+    evals, evecs = np.linalg.eigh(hc.T @ hc)
+    rot = evecs[:, ::-1].T  # rows: principal axes, largest variance first
+    if np.linalg.det(rot) < 0:
+        rot[2] = -rot[2]
+    hv = hv @ rot.T
+
+    # 2a. About z: align the x-y minimum-area rectangle, longer side on x.
+    axis, _ = min_area_rectangle(hv[:, :2])
+    rz = _rot_z(float(axis[0]), float(-axis[1]))
+    # 2b. About x: align the y-z minimum-area rectangle, longer side on y.
+    hv = hv @ rz.T
+    axis, _ = min_area_rectangle(hv[:, 1:])
+    rx = _rot_x(float(axis[0]), float(-axis[1]))
+    rot = rx @ rz @ rot
+    hv = hv @ rx.T
+
+    # 3. Camera below the box centre along z: else rotate pi about x.
+    lo, hi = hv.min(axis=0), hv.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    if float(rot[2] @ cam_p) > centre[2]:
+        rot = np.diag([1.0, -1.0, -1.0]) @ rot
+    # 4. Centroid on the +x side of the box centre: else rotate pi about z.
+    out = pts @ rot.T
+    if orient_x:
+        lo_x, hi_x = out[:, 0].min(), out[:, 0].max()
+        if out[:, 0].mean() < 0.5 * (lo_x + hi_x):
+            flip = np.diag([-1.0, -1.0, 1.0])
+            rot = flip @ rot
+            out = out @ flip  # diagonal: flip.T == flip
+
+    # 5. First octant.
+    lo = out.min(axis=0)
+    out -= lo
+    transform = np.eye(4)
+    transform[:3, :3] = rot
+    transform[:3, 3] = -lo
+    return NormalizedView(
+        points=out,
+        transform=transform,
+        camera_position=rot @ cam_p - lo,
+        camera_direction=rot @ cam_d,
+        extents=out.max(axis=0),
+        boundary=flags,
+    )
+
+
+def mirror(view: NormalizedView, axis: Literal["x", "y", "xy"]) -> NormalizedView:
+    """Mirror a normalized view across x, y or both, staying in the first octant.
+
+    Mirroring across x maps ``x -> extent_x - x`` (same for y).  The camera and the
+    transform are mirrored too, so the transform is improper (det -1) for ``"x"`` and
+    ``"y"``; ``"xy"`` equals a rotation by pi about z.  Boundary flags are unchanged.
+    """
+    if axis not in ("x", "y", "xy"):
+        raise InvalidParameterError(f"mirror axis {axis!r} must be 'x', 'y' or 'xy'")
+    sign = np.array([-1.0 if "x" in axis else 1.0, -1.0 if "y" in axis else 1.0, 1.0])
+    offset = np.where(sign < 0, view.extents, 0.0)
+    m = np.eye(4)
+    m[:3, :3] = np.diag(sign)
+    m[:3, 3] = offset
+    return NormalizedView(
+        points=view.points * sign + offset,
+        transform=m @ view.transform,
+        camera_position=view.camera_position * sign + offset,
+        camera_direction=view.camera_direction * sign,
+        extents=view.extents.copy(),
+        boundary=view.boundary.copy(),
+    )

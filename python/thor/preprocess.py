@@ -1,0 +1,292 @@
+"""Cloud preprocessing that keeps per-point occlusion-boundary flags (SPEC §1, §5.2, §8).
+
+Steps, in SPEC order: voxel downsampling, radius outlier removal, scaling by σs.
+
+Boundary flags (:data:`~numpy.bool_` per point) survive every step:
+
+- **Voxel downsampling** (:func:`voxel_downsample`): each occupied voxel yields one point,
+  the centroid of its points (colours averaged), and that point is a boundary point if
+  *any* point in the voxel was.  The grid is Open3D's: anchored at the cloud's minimum
+  corner minus half a voxel, so the output equals ``voxel_down_sample`` point for point.
+- **Radius outlier removal** (:func:`remove_radius_outliers`): a point is kept if at least
+  ``min_neighbours`` other points lie within ``radius`` (Open3D's ``nb_points``; the
+  kept set equals ``remove_radius_outlier``'s).
+  Boundary points are filtered like any other (flying pixels gather at occlusion edges),
+  but a removed boundary point hands its flag to the nearest kept point within
+  ``radius``, so the boundary is never lost where the object survives.
+
+Scale-awareness (SPEC §8): the reference's 220 neighbours within 5 cm assumes dense clouds;
+after a voxel grid of size v a surface holds about ``pi (r / v)^2`` points within r, so
+:func:`scale_aware_outlier_params` derives ``(radius, min_neighbours)`` from v (5 v and
+~38 % of that density: 1.5 cm and 30 for v = 3 mm, the values that kept objects intact).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from thor.errors import InvalidCloudError, InvalidParameterError
+
+__all__ = [
+    "PreprocessParams",
+    "PreprocessedCloud",
+    "REAL_SENSOR",
+    "REFERENCE_REAL_SENSOR",
+    "SYNTHETIC",
+    "preprocess_cloud",
+    "remove_radius_outliers",
+    "scale_aware_outlier_params",
+    "voxel_downsample",
+]
+
+Float64Array = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: Outlier radius in voxel sizes, and the fraction of a voxelized surface's neighbour
+#: count within it that a point needs (SPEC §8: 1.5 cm, 30 neighbours at 3 mm).
+_RADIUS_VOXELS = 5.0
+_DENSITY_FRACTION = 30.0 / (math.pi * _RADIUS_VOXELS**2)
+
+
+def scale_aware_outlier_params(voxel_size: float) -> tuple[float, int]:
+    """``(radius, min_neighbours)`` for radius outlier removal after a voxel grid (metres).
+
+    ``radius = 5 voxel_size`` and ``min_neighbours = round(0.382 * pi * 5^2) = 30``: the
+    neighbour count a surface sampled at voxel spacing reaches is independent of the voxel
+    size once the radius scales with it.
+    """
+    if not (math.isfinite(voxel_size) and voxel_size > 0):
+        raise InvalidParameterError(f"voxel_size={voxel_size!r} must be a finite number > 0 (metres)")
+    return (_RADIUS_VOXELS * voxel_size, round(_DENSITY_FRACTION * math.pi * _RADIUS_VOXELS**2))
+
+
+@dataclass(frozen=True)
+class PreprocessParams:
+    """Preprocessing of one object cloud in metres; ``None`` skips a step.
+
+    - ``voxel_size``: voxel edge (m) for downsampling, or ``None``.
+    - ``outlier_radius`` (m) and ``outlier_min_neighbours`` (count of other points
+      within the radius): radius outlier removal, or ``outlier_radius=None``.
+    - ``sigma_s``: scale applied last (SPEC σs, 2.5); 1.0 keeps metres.
+    """
+
+    voxel_size: float | None
+    outlier_radius: float | None
+    outlier_min_neighbours: int
+    sigma_s: float = 2.5
+
+    def __post_init__(self) -> None:
+        if self.voxel_size is not None and not (
+            math.isfinite(self.voxel_size) and self.voxel_size > 0
+        ):
+            raise InvalidParameterError(
+                f"voxel_size={self.voxel_size!r} must be a finite number > 0 metres, or None "
+                "to skip downsampling"
+            )
+        if self.outlier_radius is not None:
+            if not (math.isfinite(self.outlier_radius) and self.outlier_radius > 0):
+                raise InvalidParameterError(
+                    f"outlier_radius={self.outlier_radius!r} must be a finite number > 0 "
+                    "metres, or None to skip outlier removal"
+                )
+            if isinstance(self.outlier_min_neighbours, bool) or not isinstance(
+                self.outlier_min_neighbours, int
+            ) or self.outlier_min_neighbours < 1:
+                raise InvalidParameterError(
+                    f"outlier_min_neighbours={self.outlier_min_neighbours!r} must be an "
+                    "integer >= 1 (other points within outlier_radius)"
+                )
+            if self.voxel_size is not None and self.outlier_radius < self.voxel_size:
+                raise InvalidParameterError(
+                    f"outlier_radius={self.outlier_radius} m is smaller than voxel_size="
+                    f"{self.voxel_size} m, so every point would be isolated; use "
+                    "scale_aware_outlier_params(voxel_size)"
+                )
+        if not (math.isfinite(self.sigma_s) and self.sigma_s > 0):
+            raise InvalidParameterError(f"sigma_s={self.sigma_s!r} must be a finite number > 0")
+
+
+#: Real sensors (SPEC §1, §8): 3 mm voxels, scale-aware outlier removal (30 within 1.5 cm).
+REAL_SENSOR = PreprocessParams(
+    voxel_size=0.003,
+    outlier_radius=scale_aware_outlier_params(0.003)[0],
+    outlier_min_neighbours=scale_aware_outlier_params(0.003)[1],
+    sigma_s=2.5,
+)
+#: The authors' reference for UW-IS (3 mm voxels, 220 neighbours within 5 cm).
+REFERENCE_REAL_SENSOR = PreprocessParams(
+    voxel_size=0.003, outlier_radius=0.05, outlier_min_neighbours=220, sigma_s=2.5
+)
+#: Synthetic training clouds (SPEC §1): 4 mm voxels, no outlier removal.
+SYNTHETIC = PreprocessParams(
+    voxel_size=0.004, outlier_radius=None, outlier_min_neighbours=1, sigma_s=2.5
+)
+
+
+@dataclass(frozen=True)
+class PreprocessedCloud:
+    """A preprocessed cloud: ``points`` (n, 3) in metres x ``sigma_s``, ``boundary`` (n,)
+    bool, ``colors`` (n, 3) or ``None``, and the point counts after each step
+    (``n_input``, ``n_voxel``, ``n_inliers``)."""
+
+    points: Float64Array
+    boundary: BoolArray
+    colors: Float64Array | None
+    sigma_s: float
+    n_input: int
+    n_voxel: int
+    n_inliers: int
+
+
+def _check(
+    points: ArrayLike, boundary: ArrayLike | None, colors: ArrayLike | None, name: str
+) -> tuple[Float64Array, BoolArray, Float64Array | None]:
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InvalidCloudError(f"{name}: points must have shape (n, 3), got {pts.shape}")
+    pts = np.ascontiguousarray(pts, dtype=np.float64)
+    if not np.isfinite(pts).all():
+        raise InvalidCloudError(f"{name}: points hold NaN/inf; drop invalid depth first")
+    n = pts.shape[0]
+    if boundary is None:
+        flags = np.zeros(n, dtype=bool)
+    else:
+        flags = np.asarray(boundary)
+        if flags.shape != (n,) or flags.dtype != np.bool_:
+            raise InvalidCloudError(
+                f"{name}: boundary must be bool of shape ({n},), got {flags.dtype} {flags.shape}"
+            )
+    cols = None
+    if colors is not None:
+        cols = np.asarray(colors, dtype=np.float64)
+        if cols.shape != (n, 3):
+            raise InvalidCloudError(f"{name}: colors must have shape ({n}, 3), got {cols.shape}")
+    return pts, flags, cols
+
+
+def voxel_downsample(
+    points: ArrayLike,
+    voxel_size: float,
+    boundary: ArrayLike | None = None,
+    colors: ArrayLike | None = None,
+    *,
+    name: str = "cloud",
+) -> tuple[Float64Array, BoolArray, Float64Array | None]:
+    """Voxel-grid downsampling keeping boundary flags (any-in-voxel rule).
+
+    ``points`` (n, 3) and ``voxel_size`` in the same unit.  Returns ``(points (m, 3)
+    centroids, boundary (m,), colors (m, 3) | None)``, voxels in lexicographic order.
+    """
+    if not (math.isfinite(voxel_size) and voxel_size > 0):
+        raise InvalidParameterError(f"{name}: voxel_size={voxel_size!r} must be > 0")
+    pts, flags, cols = _check(points, boundary, colors, name)
+    if pts.shape[0] == 0:
+        return pts, flags, cols
+    origin = pts.min(axis=0) - 0.5 * voxel_size
+    cell = np.floor((pts - origin) / voxel_size).astype(np.int64)
+    dims = cell.max(axis=0) + 1
+    if float(np.prod(dims.astype(np.float64))) >= 2.0**62:
+        raise InvalidParameterError(
+            f"{name}: voxel_size={voxel_size} is too small for a cloud spanning "
+            f"{(pts.max(axis=0) - pts.min(axis=0)).tolist()} (grid overflows int64)"
+        )
+    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    m = counts.shape[0]
+    out = np.empty((m, 3))
+    for axis in range(3):  # three bincounts, not a loop over points
+        out[:, axis] = np.bincount(inverse, weights=pts[:, axis], minlength=m)
+    out /= counts[:, None]
+    out_flags = np.bincount(inverse, weights=flags, minlength=m) > 0
+    out_cols = None
+    if cols is not None:
+        out_cols = np.empty((m, 3))
+        for axis in range(3):
+            out_cols[:, axis] = np.bincount(inverse, weights=cols[:, axis], minlength=m)
+        out_cols /= counts[:, None]
+    return out, out_flags, out_cols
+
+
+def remove_radius_outliers(
+    points: ArrayLike,
+    radius: float,
+    min_neighbours: int,
+    boundary: ArrayLike | None = None,
+    *,
+    transfer_boundary: bool = True,
+    name: str = "cloud",
+) -> tuple[NDArray[np.intp], BoolArray]:
+    """Radius outlier removal keeping the boundary.
+
+    Keeps points with at least ``min_neighbours`` other points within ``radius`` (same
+    unit as ``points``).  Returns ``(kept, boundary)``: the kept indices
+    (increasing) and the boundary flags of the kept points; with ``transfer_boundary`` a
+    removed boundary point flags its nearest kept point within ``radius``.
+    """
+    if not (math.isfinite(radius) and radius > 0):
+        raise InvalidParameterError(f"{name}: outlier radius={radius!r} must be > 0")
+    if isinstance(min_neighbours, bool) or not isinstance(min_neighbours, int) or min_neighbours < 1:
+        raise InvalidParameterError(f"{name}: min_neighbours={min_neighbours!r} must be an int >= 1")
+    pts, flags, _ = _check(points, boundary, None, name)
+    if pts.shape[0] == 0:
+        return np.zeros(0, dtype=np.intp), flags
+    tree = cKDTree(pts)
+    counts = tree.query_ball_point(pts, radius, return_length=True, workers=1)
+    keep = counts > min_neighbours  # counts include the point itself
+    kept = np.flatnonzero(keep)
+    out_flags = flags[kept].copy()
+    lost = np.flatnonzero(flags & ~keep)
+    if transfer_boundary and lost.size and kept.size:
+        kept_tree = cKDTree(pts[kept])
+        dist, nearest = kept_tree.query(pts[lost], k=1, distance_upper_bound=radius, workers=1)
+        out_flags[nearest[np.isfinite(dist)]] = True
+    return kept, out_flags
+
+
+def preprocess_cloud(
+    points: ArrayLike,
+    params: PreprocessParams,
+    boundary: ArrayLike | None = None,
+    colors: ArrayLike | None = None,
+    *,
+    name: str = "cloud",
+) -> PreprocessedCloud:
+    """Voxel downsampling, radius outlier removal, then scaling by σs (SPEC §1).
+
+    ``points`` (n, 3) metres.  The scale is about the frame's origin, so a cloud in the
+    camera frame keeps the camera at the origin.  Raises :class:`InvalidCloudError` for
+    an empty input or when outlier removal removes every point.
+    """
+    pts, flags, cols = _check(points, boundary, colors, name)
+    n_input = pts.shape[0]
+    if n_input == 0:
+        raise InvalidCloudError(f"{name}: the cloud is empty (0 points); nothing to preprocess")
+    if params.voxel_size is not None:
+        pts, flags, cols = voxel_downsample(pts, params.voxel_size, flags, cols, name=name)
+    n_voxel = pts.shape[0]
+    if params.outlier_radius is not None:
+        kept, flags = remove_radius_outliers(
+            pts, params.outlier_radius, params.outlier_min_neighbours, flags, name=name
+        )
+        if kept.size == 0:
+            raise InvalidCloudError(
+                f"{name}: radius outlier removal (>= {params.outlier_min_neighbours} neighbours "
+                f"within {params.outlier_radius} m) removed all {n_voxel} points; the object "
+                "is too small or sparse for these parameters (see scale_aware_outlier_params)"
+            )
+        pts = pts[kept]
+        cols = None if cols is None else cols[kept]
+    return PreprocessedCloud(
+        points=pts * params.sigma_s,
+        boundary=flags,
+        colors=cols,
+        sigma_s=params.sigma_s,
+        n_input=n_input,
+        n_voxel=n_voxel,
+        n_inliers=pts.shape[0],
+    )
