@@ -1,0 +1,39 @@
+"""Type stub of the Rust extension ``thor._tops`` (crates/thor-py)."""
+
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+__version__: str
+
+_Method = Literal["closed_form", "union_find"]
+
+def diagrams(
+    points: NDArray[np.float64],
+    sigma1: float = 0.1,
+    sigma2: float = 0.025,
+    alpha: float = ...,
+    method: _Method = "closed_form",
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """(pairs (m, 2) birth/death, offsets (n_slices + 1,)) of an (n, 3) float64 cloud."""
+
+def diagrams_batch(
+    clouds: Sequence[NDArray[np.float64]],
+    sigma1: float = 0.1,
+    sigma2: float = 0.025,
+    alpha: float = ...,
+    method: _Method = "closed_form",
+) -> list[tuple[NDArray[np.float64], NDArray[np.int64]]]:
+    """:func:`diagrams` of many clouds, in parallel, in input order."""
+
+def align(points: NDArray[np.float64], alpha: float = ...) -> NDArray[np.float64]:
+    """Rotate by -alpha about y and translate to the first octant: (n, 3) -> (n, 3)."""
+
+def persistence0(
+    vertex_values: NDArray[np.float64],
+    edges: NDArray[np.int64],
+    edge_values: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """0-dim persistence (union-find, elder rule): (pairs (k, 2), essential births (c,))."""

@@ -1,0 +1,188 @@
+"""TOPS descriptors of view-normalized clouds (SPEC §3).
+
+Diagrams come from the Rust core (:mod:`thor._tops`); persistence images are computed
+here, vectorized, with exactly persim's definition (Gaussian kernel integrated over each
+pixel, weight persistence ** power) on the grid of :class:`~thor.params.TopsParams`.
+
+Shapes: a cloud is (n, 3) in scaled units (metres x sigma_s), already view-normalized;
+a diagram is (k, 2) (birth, death); an image is (nb, np) indexed [birth, persistence];
+a descriptor is 1-D, n_slices x nb x np values, slice after slice, each image
+flattened in C order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.special import ndtr
+
+from thor import _tops
+from thor.errors import GridRangeError, InvalidCloudError, InvalidParameterError, SliceCountError
+from thor.params import TopsParams
+
+__all__ = [
+    "align",
+    "as_points",
+    "diagrams",
+    "diagrams_batch",
+    "persistence_images",
+    "tops_descriptor",
+    "tops_descriptors",
+]
+
+Method = Literal["closed_form", "union_find"]
+_DEFAULT = TopsParams()
+
+
+def as_points(points: ArrayLike, name: str = "points") -> NDArray[np.float64]:
+    """Check and convert a cloud to a C-contiguous (n, 3) float64 array (no copy if it is one).
+
+    Raises :class:`InvalidCloudError` naming ``name`` for a non-numeric dtype or a wrong
+    shape; emptiness and NaN/inf are checked by the core.
+    """
+    arr = np.asarray(points)
+    if arr.dtype.kind not in "fiu":
+        raise InvalidCloudError(
+            f"{name} has dtype {arr.dtype}: expected real numbers (float or int), e.g. "
+            f"np.asarray({name}, dtype=np.float64)"
+        )
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InvalidCloudError(f"{name} has shape {arr.shape}: expected (n, 3) with columns x, y, z")
+    return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+def _split(pairs: NDArray[np.float64], offsets: NDArray[np.int64]) -> list[NDArray[np.float64]]:
+    return [pairs[offsets[i] : offsets[i + 1]] for i in range(len(offsets) - 1)]
+
+
+def _core_kwargs(params: TopsParams) -> dict[str, float]:
+    return {"sigma1": params.sigma1, "sigma2": params.sigma2, "alpha": params.alpha}
+
+
+def align(points: ArrayLike, params: TopsParams | None = None) -> NDArray[np.float64]:
+    """Rotate by -alpha about y and translate to the first octant: (n, 3) -> (n, 3)."""
+    p = params or _DEFAULT
+    return _tops.align(as_points(points), p.alpha)
+
+
+def diagrams(
+    points: ArrayLike, params: TopsParams | None = None, method: Method = "closed_form"
+) -> list[NDArray[np.float64]]:
+    """TOPS diagrams of one cloud: one (k_i, 2) (birth, death) array per slice, slices
+    0 .. floor(h / sigma1) (empty slices give (0, 2) arrays), pairs ascending in birth.
+    ``method="union_find"`` runs the definition instead of the closed form (same result)."""
+    p = params or _DEFAULT
+    return _split(*_tops.diagrams(as_points(points), method=method, **_core_kwargs(p)))
+
+
+def diagrams_batch(
+    clouds: Sequence[ArrayLike], params: TopsParams | None = None, method: Method = "closed_form"
+) -> list[list[NDArray[np.float64]]]:
+    """:func:`diagrams` of many clouds, computed in parallel in Rust (deterministic)."""
+    p = params or _DEFAULT
+    arrays = [as_points(c, f"clouds[{k}]") for k, c in enumerate(clouds)]
+    return [_split(*r) for r in _tops.diagrams_batch(arrays, method=method, **_core_kwargs(p))]
+
+
+def _check_grid(births: NDArray[np.float64], pers: NDArray[np.float64], params: TopsParams) -> None:
+    for what, values, (lo, hi), field in (
+        ("birth", births, params.pi_birth_range, "pi_birth_range"),
+        ("persistence", pers, params.pi_pers_range, "pi_pers_range"),
+    ):
+        if values.size and (values.max() > hi or values.min() < lo):
+            worst = values.max() if values.max() > hi else values.min()
+            raise GridRangeError(
+                f"a persistence pair has {what} {worst:.6g}, outside the image grid {field} = "
+                f"({lo:g}, {hi:g}): the object is too wide for the grid (in scaled units). "
+                f"Widen {field} (by whole pixels of {params.pi_pixel_size:g}) or check the "
+                f"cloud's scale (metres x sigma_s = {params.sigma_s:g})"
+            )
+
+
+def persistence_images(
+    dgms: Sequence[NDArray[np.float64]], params: TopsParams | None = None
+) -> NDArray[np.float64]:
+    """Persistence images of diagrams, one per diagram: (len(dgms), nb, np).
+
+    Equal to ``persim.PersistenceImager`` (Gaussian kernel with variance ``pi_variance``,
+    weight persistence ** ``pi_weight_power``) on the params' grid, to ~1e-12.  A pair
+    outside the grid raises :class:`GridRangeError` instead of being dropped.
+    """
+    p = params or _DEFAULT
+    nb, npers = p.pi_shape
+    out = np.zeros((len(dgms), nb, npers))
+    if not len(dgms):
+        return out
+    counts = np.array([len(d) for d in dgms])
+    if counts.sum() == 0:
+        return out
+    allp = np.concatenate([np.asarray(d, dtype=np.float64).reshape(-1, 2) for d in dgms])
+    births, pers = allp[:, 0], allp[:, 1] - allp[:, 0]
+    _check_grid(births, pers, p)
+    b_edges, p_edges = p.pixel_edges()
+    std = np.sqrt(p.pi_variance)
+    # Pixel integral of a product kernel = product of the 1-D CDF differences.
+    db = np.diff(ndtr((b_edges[None, :] - births[:, None]) / std), axis=1)  # (m, nb)
+    dp = np.diff(ndtr((p_edges[None, :] - pers[:, None]) / std), axis=1)  # (m, np)
+    dp *= (pers**p.pi_weight_power)[:, None]
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    for i in np.flatnonzero(counts):
+        s = slice(starts[i], starts[i + 1])
+        out[i] = db[s].T @ dp[s]
+    return out
+
+
+def _stack(
+    dgms: list[NDArray[np.float64]], params: TopsParams, n_slices: int | None, name: str
+) -> NDArray[np.float64]:
+    n = len(dgms)
+    if n_slices is None:
+        n_slices = n
+    if n > n_slices:
+        raise SliceCountError(
+            f"{name} has {n} slices but the descriptor holds n_slices = {n_slices}: the object is "
+            f"taller (after the alpha rotation) than any the descriptor was sized for; raise "
+            f"n_slices or check the cloud's scale"
+        )
+    out = np.full((n_slices, params.pi_size), params.pad_value, dtype=np.float64)
+    out[:n] = persistence_images(dgms, params).reshape(n, -1)
+    return out.reshape(-1)
+
+
+def _check_n_slices(n_slices: int | None) -> None:
+    if n_slices is not None and (not isinstance(n_slices, (int, np.integer)) or n_slices < 1):
+        raise InvalidParameterError(f"n_slices = {n_slices!r}: must be a positive integer or None")
+
+
+def tops_descriptor(
+    points: ArrayLike, params: TopsParams | None = None, n_slices: int | None = None
+) -> NDArray[np.float64]:
+    """The TOPS descriptor of a view-normalized cloud (n, 3), scaled units.
+
+    Returns a 1-D float64 array of ``n_slices * params.pi_size`` values: the flattened
+    persistence image of each slice, slices the cloud does not have set to
+    ``params.pad_value``.  ``n_slices=None`` uses the cloud's own slice count.
+    Raises :class:`SliceCountError` if the cloud has more slices than ``n_slices``.
+    """
+    p = params or _DEFAULT
+    _check_n_slices(n_slices)
+    return _stack(diagrams(points, p), p, n_slices, "points")
+
+
+def tops_descriptors(
+    clouds: Sequence[ArrayLike], params: TopsParams | None = None, n_slices: int | None = None
+) -> NDArray[np.float64]:
+    """Descriptors of many clouds (diagrams in parallel in Rust): (len(clouds), n_slices * pi_size).
+    ``n_slices=None`` uses the largest slice count among the clouds."""
+    p = params or _DEFAULT
+    _check_n_slices(n_slices)
+    all_dgms = diagrams_batch(clouds, p)
+    if n_slices is None:
+        n_slices = max((len(d) for d in all_dgms), default=1)
+    out = np.empty((len(all_dgms), n_slices * p.pi_size))
+    for k, d in enumerate(all_dgms):
+        out[k] = _stack(d, p, n_slices, f"clouds[{k}]")
+    return out
