@@ -1,0 +1,696 @@
+"""Synthetic cluttered scenes with exact ground truth, and their on-disk format.
+
+A *scene* is a set of meshes resting in stable poses (trimesh) on a table top, with
+non-intersecting convex footprints, some touching; it is seen by one or more robot-like
+cameras (:class:`CameraRig`: height above the table, downward pitch, random yaw), and each
+camera gives one *frame*: depth, instance labels, per-instance visible fraction and
+occlusion level, intrinsics and pose.
+
+World frame: metres, z up, the table top is the plane z = 0 and the scene is centred near
+the origin.  Camera frame: OpenCV (:mod:`thor.camera`).
+
+On-disk format (one frame, ``<id>`` = ``<scene index:04d>_<camera name>``)
+---------------------------------------------------------------------------
+- ``<id>_depth.png``: uint16 depth in units of ``depth_unit_m`` (1 mm), 0 = invalid;
+  with sensor noise when the scene was generated with it.
+- ``<id>_labels.png``: instance ids, uint8 (uint16 when an id exceeds 255); 0 =
+  background and table; ids are 1…K.  Labels come from the noiseless render, so a pixel
+  can carry an id where the noisy depth is 0.
+- ``<id>.json``: ``{"format": "thor-scene", "version": 1, "scene_id", "scene_index",
+  "camera", "depth_file", "labels_file", "depth_unit_m", "intrinsics" {fx, fy, cx, cy,
+  width, height}, "camera_to_world" (4×4 row-major), "background_label": 0,
+  "table" {"size_m": [x, y], "thickness_m"}, "noise" (parameters or null), "seed",
+  "occlusion_thresholds" {"none_min_visible", "low_min_visible"}, "instances": [{"id",
+  "class", "source", "object_to_world" (4×4), "visible_pixels", "unoccluded_pixels",
+  "visible_fraction", "occlusion" ("none" | "low" | "high"), "truncated" (touches the
+  image border when rendered alone), "touching" (ids whose convex footprints are within
+  ``contact_tol_m``)}]}``.
+
+Each file is written to a temporary name and moved into place (``os.replace``); the JSON
+is written last, so a frame whose JSON exists is complete.
+
+Visible fraction = pixels of the instance in the frame / pixels it covers when rendered
+alone with the same camera (0 … 1; 0 when it is not in view).  Occlusion level: *none* if
+the fraction is ≥ ``none_min_visible`` (0.95), *low* if ≥ ``low_min_visible`` (0.5), else
+*high*.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import open3d as o3d
+import trimesh
+from numpy.typing import NDArray
+from PIL import Image
+
+from thor.camera import CameraIntrinsics
+from thor.errors import InvalidParameterError, SceneError
+from thor.meshes import load_mesh_set
+from thor.render import DEFAULT_INTRINSICS, _RayGrid, _roi, cast_depth, look_at_pose, quantize_depth
+from thor.sensor import SensorNoise, apply_sensor_noise
+
+__all__ = [
+    "CameraRig",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "InstanceInfo",
+    "LOWER_CAMERA",
+    "Placement",
+    "SceneFrame",
+    "SceneParams",
+    "UPPER_CAMERA",
+    "arrange_objects",
+    "generate_scenes",
+    "list_frames",
+    "occlusion_level",
+    "read_frame",
+    "rig_pose",
+    "render_frame",
+    "write_frame",
+]
+
+FORMAT_NAME = "thor-scene"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class CameraRig:
+    """A robot-mounted camera: ``height_m`` above the table, optical axis pitched down by
+    ``pitch`` radians from horizontal, aimed at the scene centre from a random yaw."""
+
+    name: str
+    height_m: float
+    pitch: float
+    target_jitter_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not self.name or not self.name.replace("_", "").isalnum():
+            raise InvalidParameterError(
+                f"CameraRig.name={self.name!r} must be a non-empty alphanumeric name (file names)"
+            )
+        if not (math.isfinite(self.height_m) and self.height_m > 0):
+            raise InvalidParameterError(f"CameraRig.height_m={self.height_m!r} must be > 0 m")
+        if not (0 < self.pitch <= math.pi / 2):
+            raise InvalidParameterError(f"CameraRig.pitch={self.pitch!r} must be in (0, π/2]")
+
+
+#: Like OCID's lower and upper cameras: about 0.9 m and 1.1 m from the table centre.
+LOWER_CAMERA = CameraRig("lower", height_m=0.45, pitch=math.radians(30.0))
+UPPER_CAMERA = CameraRig("upper", height_m=0.80, pitch=math.radians(48.0))
+
+
+@dataclass(frozen=True)
+class SceneParams:
+    """How scenes are generated (metres, radians, pixels)."""
+
+    n_objects: tuple[int, int] = (3, 6)
+    region_m: tuple[float, float] = (0.60, 0.45)
+    table_m: tuple[float, float] = (1.6, 1.2)
+    table_thickness_m: float = 0.03
+    touch_probability: float = 0.6
+    gap_m: float = 0.0005
+    contact_tol_m: float = 0.002
+    max_tries: int = 200
+    cameras: tuple[CameraRig, ...] = (LOWER_CAMERA, UPPER_CAMERA)
+    intrinsics: CameraIntrinsics = DEFAULT_INTRINSICS
+    depth_unit_m: float = 0.001
+    noise: SensorNoise | None = field(default_factory=SensorNoise)
+    none_min_visible: float = 0.95
+    low_min_visible: float = 0.5
+
+    def __post_init__(self) -> None:
+        lo, hi = self.n_objects
+        if not (1 <= lo <= hi):
+            raise InvalidParameterError(
+                f"SceneParams.n_objects={self.n_objects!r} must be (min, max) with 1 <= min <= max"
+            )
+        if min(self.region_m) <= 0 or min(self.table_m) <= 0:
+            raise InvalidParameterError("SceneParams.region_m and table_m must be positive (m)")
+        if not (0 <= self.touch_probability <= 1):
+            raise InvalidParameterError("SceneParams.touch_probability must be in [0, 1]")
+        if not (0 <= self.low_min_visible <= self.none_min_visible <= 1):
+            raise InvalidParameterError(
+                f"occlusion thresholds low_min_visible={self.low_min_visible} and "
+                f"none_min_visible={self.none_min_visible} must satisfy 0 <= low <= none <= 1"
+            )
+        if not self.cameras:
+            raise InvalidParameterError("SceneParams.cameras must hold at least one CameraRig")
+        names = [c.name for c in self.cameras]
+        if len(set(names)) != len(names):
+            raise InvalidParameterError(f"SceneParams.cameras have repeated names {names}")
+        if not (math.isfinite(self.depth_unit_m) and self.depth_unit_m > 0):
+            raise InvalidParameterError(f"SceneParams.depth_unit_m={self.depth_unit_m!r} must be > 0")
+
+
+@dataclass(frozen=True, eq=False)
+class Placement:
+    """A mesh placed in the world: ``object_to_world`` (4×4) applied to ``mesh``."""
+
+    class_name: str
+    mesh: trimesh.Trimesh = field(repr=False)
+    object_to_world: NDArray[np.float64] = field(repr=False)
+    source: str = ""
+
+    def world_vertices(self) -> NDArray[np.float64]:
+        v = np.asarray(self.mesh.vertices, dtype=np.float64)
+        return v @ self.object_to_world[:3, :3].T + self.object_to_world[:3, 3]
+
+
+@dataclass(frozen=True)
+class InstanceInfo:
+    """Ground truth of one instance in one frame."""
+
+    id: int
+    class_name: str
+    visible_pixels: int
+    unoccluded_pixels: int
+    visible_fraction: float
+    occlusion: str
+    truncated: bool
+    object_to_world: tuple[tuple[float, ...], ...]
+    touching: tuple[int, ...] = ()
+    source: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "class": self.class_name,
+            "source": self.source,
+            "object_to_world": [list(r) for r in self.object_to_world],
+            "visible_pixels": self.visible_pixels,
+            "unoccluded_pixels": self.unoccluded_pixels,
+            "visible_fraction": self.visible_fraction,
+            "occlusion": self.occlusion,
+            "truncated": self.truncated,
+            "touching": list(self.touching),
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class SceneFrame:
+    """One camera's view of a scene: raw depth (H, W) uint16 in ``depth_unit`` metres,
+    labels (H, W) uint8/uint16, intrinsics, camera-to-world pose (4×4), instances by id."""
+
+    scene_id: str
+    depth: NDArray[np.uint16] = field(repr=False)
+    labels: NDArray[np.unsignedinteger] = field(repr=False)
+    intrinsics: CameraIntrinsics
+    camera_to_world: NDArray[np.float64] = field(repr=False)
+    instances: dict[int, InstanceInfo]
+    depth_unit: float = 0.001
+    camera: str = ""
+    scene_index: int = 0
+    meta: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def depth_m(self) -> NDArray[np.float64]:
+        """Depth (H, W) in metres, NaN where invalid."""
+        d = self.depth.astype(np.float64) * self.depth_unit
+        d[self.depth == 0] = np.nan
+        return d
+
+
+def occlusion_level(visible_fraction: float, none_min: float = 0.95, low_min: float = 0.5) -> str:
+    """``"none"`` if fraction ≥ ``none_min``, ``"low"`` if ≥ ``low_min``, else ``"high"``."""
+    if visible_fraction >= none_min:
+        return "none"
+    if visible_fraction >= low_min:
+        return "low"
+    return "high"
+
+
+# --------------------------------------------------------------------------- placement
+def _hull2d(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Convex hull (m, 2) of 2-D points (n, 2), counter-clockwise."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(points)
+    return np.asarray(points[hull.vertices], dtype=np.float64)
+
+
+def _axes(poly: NDArray[np.float64]) -> NDArray[np.float64]:
+    e = np.roll(poly, -1, axis=0) - poly
+    n = np.stack([-e[:, 1], e[:, 0]], axis=1)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return n[norm[:, 0] > 0] / norm[norm[:, 0] > 0]
+
+
+def _separation(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+    """Largest separating gap (m) between convex polygons over their edge normals; < 0
+    means they overlap (by at least that much along every axis)."""
+    ax = np.vstack([_axes(a), _axes(b)])
+    pa = a @ ax.T
+    pb = b @ ax.T
+    gap = np.maximum(pb.min(0) - pa.max(0), pa.min(0) - pb.max(0))
+    return float(gap.max())
+
+
+def _stable_poses(
+    mesh: trimesh.Trimesh, cache: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    key = id(mesh)
+    if key not in cache:
+        transforms, probs = mesh.compute_stable_poses()
+        if len(transforms) == 0:
+            transforms, probs = np.eye(4)[None], np.ones(1)
+        probs = np.asarray(probs, dtype=np.float64)
+        cache[key] = (np.asarray(transforms), probs / probs.sum())
+    return cache[key]
+
+
+def arrange_objects(
+    meshes: Sequence[tuple[str, trimesh.Trimesh]],
+    rng: np.random.Generator,
+    params: SceneParams = SceneParams(),
+    *,
+    _pose_cache: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] | None = None,
+) -> list[Placement]:
+    """Place the meshes on the table in random stable poses, footprints disjoint.
+
+    The first mesh goes at a random point of the placement region; each next one, with
+    probability ``touch_probability``, is pushed against a random placed object (its
+    convex footprint ends ``gap_m`` from the nearest one), otherwise dropped at random.
+    Raises :class:`SceneError` if a mesh cannot fit after ``max_tries`` attempts.
+    """
+    cache = {} if _pose_cache is None else _pose_cache
+    rx, ry = params.region_m[0] / 2, params.region_m[1] / 2
+    placed: list[Placement] = []
+    prints: list[NDArray[np.float64]] = []
+    centres: list[NDArray[np.float64]] = []
+    for name, mesh in meshes:
+        transforms, probs = _stable_poses(mesh, cache)
+        hull_v = np.asarray(mesh.convex_hull.vertices, dtype=np.float64)
+        ok = False
+        for _ in range(params.max_tries):
+            t = transforms[rng.choice(len(transforms), p=probs)]
+            yaw = rng.uniform(0, 2 * np.pi)
+            rz = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+            pose = rz @ t
+            hv = hull_v @ pose[:3, :3].T + pose[:3, 3]
+            lo, hi = hv.min(0), hv.max(0)
+            pose[:3, 3] -= [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]]
+            foot = _hull2d(hv[:, :2] - [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2])
+            half = (hi[:2] - lo[:2]) / 2
+            if half[0] > rx or half[1] > ry:
+                continue
+            if placed and rng.random() < params.touch_probability:
+                anchor = centres[int(rng.integers(len(centres)))]
+                ang = rng.uniform(0, 2 * np.pi)
+                u = np.array([math.cos(ang), math.sin(ang)])
+
+                def gap(s: float) -> float:
+                    c = anchor + s * u
+                    return min(_separation(foot + c, p) for p in prints)
+
+                s_hi = 0.01
+                while gap(s_hi) < params.gap_m and s_hi < 2.0:
+                    s_hi *= 1.5
+                s_lo = 0.0
+                for _ in range(30):
+                    mid = (s_lo + s_hi) / 2
+                    if gap(mid) < params.gap_m:
+                        s_lo = mid
+                    else:
+                        s_hi = mid
+                centre = anchor + s_hi * u
+            else:
+                centre = rng.uniform([-rx + half[0], -ry + half[1]], [rx - half[0], ry - half[1]])
+            if np.any(np.abs(centre) + half > np.array([rx, ry]) + 1e-9):
+                continue
+            fp = foot + centre
+            if prints and min(_separation(fp, p) for p in prints) < params.gap_m * 0.5:
+                continue
+            pose[:2, 3] += centre
+            placed.append(Placement(name, mesh, pose, str(mesh.metadata.get("thor_source", ""))))
+            prints.append(fp)
+            centres.append(centre)
+            ok = True
+            break
+        if not ok:
+            raise SceneError(
+                f"mesh {name!r} ({mesh.metadata.get('thor_source', 'in memory')}, extents "
+                f"{np.round(mesh.extents, 3).tolist()} m) could not be placed without overlap in "
+                f"the {params.region_m[0]} x {params.region_m[1]} m region after "
+                f"{params.max_tries} tries with {len(placed)} objects already placed; enlarge "
+                "SceneParams.region_m or use fewer / smaller objects"
+            )
+    return placed
+
+
+def _touching(prints: list[NDArray[np.float64]], tol: float) -> list[tuple[int, ...]]:
+    out: list[list[int]] = [[] for _ in prints]
+    for i in range(len(prints)):
+        for j in range(i + 1, len(prints)):
+            if _separation(prints[i], prints[j]) <= tol:
+                out[i].append(j + 1)
+                out[j].append(i + 1)
+    return [tuple(o) for o in out]
+
+
+# --------------------------------------------------------------------------- rendering
+def rig_pose(
+    rig: CameraRig, target: NDArray[np.float64], rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """Camera-to-world pose (4×4) of ``rig`` aimed at ``target`` from a random yaw."""
+    jitter = rng.uniform(-rig.target_jitter_m, rig.target_jitter_m, size=2)
+    aim = np.array([target[0] + jitter[0], target[1] + jitter[1], 0.0])
+    yaw = rng.uniform(0, 2 * np.pi)
+    horiz = rig.height_m / math.tan(rig.pitch)
+    pos = aim + np.array([horiz * math.cos(yaw), horiz * math.sin(yaw), rig.height_m])
+    down = np.array([0.0, 0.0, -1.0])
+    if rig.pitch >= math.pi / 2 - 1e-9:
+        down = -np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    return look_at_pose(pos, aim, down)
+
+
+def _scene_of(
+    vertices_faces: Sequence[tuple[NDArray[np.float64], NDArray[np.int64]]],
+) -> tuple[o3d.t.geometry.RaycastingScene, list[int]]:
+    scene = o3d.t.geometry.RaycastingScene()
+    ids = [
+        int(
+            scene.add_triangles(
+                o3d.core.Tensor(np.ascontiguousarray(v, dtype=np.float32)),
+                o3d.core.Tensor(np.ascontiguousarray(f, dtype=np.uint32)),
+            )
+        )
+        for v, f in vertices_faces
+    ]
+    return scene, ids
+
+
+def render_frame(
+    placements: Sequence[Placement],
+    camera_to_world: NDArray[np.float64],
+    intrinsics: CameraIntrinsics = DEFAULT_INTRINSICS,
+    *,
+    table_m: tuple[float, float] | None = (1.6, 1.2),
+    table_thickness_m: float = 0.03,
+    depth_unit: float = 0.001,
+    noise: SensorNoise | None = None,
+    rng: np.random.Generator | None = None,
+    none_min_visible: float = 0.95,
+    low_min_visible: float = 0.5,
+    contact_tol_m: float = 0.002,
+    scene_id: str = "frame",
+    camera: str = "",
+    scene_index: int = 0,
+) -> SceneFrame:
+    """Render placed objects (instance ids 1…K in order) and the table from one camera.
+
+    ``table_m=None`` renders no table.  Visible fractions are exact pixel counts of the
+    noiseless render (see module docstring); ``noise`` (with ``rng``) perturbs the depth only.
+    """
+    if noise is not None and rng is None:
+        raise InvalidParameterError("render_frame: pass rng when noise is given")
+    grid = _RayGrid(intrinsics)
+    geoms: list[tuple[NDArray[np.float64], NDArray[np.int64]]] = [
+        (p.world_vertices(), np.asarray(p.mesh.faces)) for p in placements
+    ]
+    extra = []
+    if table_m is not None:
+        table = trimesh.creation.box(extents=[table_m[0], table_m[1], table_thickness_m])
+        table.apply_translation([0, 0, -table_thickness_m / 2])
+        extra.append((np.asarray(table.vertices), np.asarray(table.faces)))
+    scene, ids = _scene_of(geoms + extra)
+    depth, gid = cast_depth(scene, camera_to_world, grid)
+    # geometry id -> instance id (1..K); the table, misses (INVALID_ID) and anything else -> 0
+    labels_dtype = np.uint8 if len(placements) <= 255 else np.uint16
+    lut = np.zeros(len(ids) + 1, dtype=labels_dtype)
+    for k, g in enumerate(ids[: len(placements)]):
+        lut[g] = k + 1
+    labels = lut[np.where(gid < len(ids), gid, len(ids))]
+    prints = [
+        _hull2d(Placement(p.class_name, p.mesh.convex_hull, p.object_to_world).world_vertices()[:, :2])
+        for p in placements
+    ]
+    touching = _touching(prints, contact_tol_m) if prints else []
+    instances: dict[int, InstanceInfo] = {}
+    counts = np.bincount(labels.reshape(-1).astype(np.int64), minlength=len(placements) + 1)
+    for k, p in enumerate(placements):
+        v, f = geoms[k]
+        alone_scene, _ = _scene_of([(v, f)])
+        lo, hi = v.min(0), v.max(0)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        roi = _roi(corners, camera_to_world, intrinsics)
+        if roi is None:
+            alone = np.zeros(intrinsics.shape, dtype=np.float32)
+        else:
+            alone = cast_depth(alone_scene, camera_to_world, grid, roi)[0]
+        hit = alone > 0
+        n_alone = int(hit.sum())
+        n_vis = int(counts[k + 1])
+        frac = n_vis / n_alone if n_alone else 0.0
+        truncated = bool(hit[0].any() or hit[-1].any() or hit[:, 0].any() or hit[:, -1].any())
+        instances[k + 1] = InstanceInfo(
+            id=k + 1,
+            class_name=p.class_name,
+            visible_pixels=n_vis,
+            unoccluded_pixels=n_alone,
+            visible_fraction=frac,
+            occlusion=occlusion_level(frac, none_min_visible, low_min_visible),
+            truncated=truncated,
+            object_to_world=tuple(tuple(float(x) for x in r) for r in p.object_to_world),
+            touching=touching[k],
+            source=p.source,
+        )
+    if noise is not None:
+        assert rng is not None
+        depth_out = apply_sensor_noise(depth, rng, noise)
+    else:
+        depth_out = depth
+    raw = quantize_depth(depth_out, depth_unit)
+    meta = {
+        "table": None if table_m is None else {"size_m": list(table_m), "thickness_m": table_thickness_m},
+        "noise": None if noise is None else noise.to_dict(),
+        "occlusion_thresholds": {"none_min_visible": none_min_visible, "low_min_visible": low_min_visible},
+        "contact_tol_m": contact_tol_m,
+    }
+    return SceneFrame(
+        scene_id=scene_id,
+        depth=raw,
+        labels=labels,
+        intrinsics=intrinsics,
+        camera_to_world=np.asarray(camera_to_world, dtype=np.float64),
+        instances=instances,
+        depth_unit=depth_unit,
+        camera=camera,
+        scene_index=scene_index,
+        meta=meta,
+    )
+
+
+# --------------------------------------------------------------------------- disk
+def _atomic_write(path: Path, write: Any) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _save_png(arr: NDArray[Any], path: Path) -> None:
+    def w(tmp: str) -> None:
+        Image.fromarray(arr).save(tmp, format="PNG")
+
+    _atomic_write(path, w)
+
+
+def write_frame(frame: SceneFrame, out_dir: str | Path) -> Path:
+    """Write ``frame`` as ``<id>_depth.png``, ``<id>_labels.png`` and ``<id>.json`` (last).
+
+    Returns the JSON path.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    sid = frame.scene_id
+    depth_name, labels_name = f"{sid}_depth.png", f"{sid}_labels.png"
+    _save_png(np.ascontiguousarray(frame.depth, dtype=np.uint16), out / depth_name)
+    _save_png(np.ascontiguousarray(frame.labels), out / labels_name)
+    doc = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "scene_id": sid,
+        "scene_index": frame.scene_index,
+        "camera": frame.camera,
+        "depth_file": depth_name,
+        "labels_file": labels_name,
+        "depth_unit_m": frame.depth_unit,
+        "intrinsics": frame.intrinsics.to_json(),
+        "camera_to_world": np.asarray(frame.camera_to_world).tolist(),
+        "background_label": 0,
+        **frame.meta,
+        "instances": [frame.instances[k].to_json() for k in sorted(frame.instances)],
+    }
+    path = out / f"{sid}.json"
+    text = json.dumps(doc, indent=1) + "\n"
+
+    def w(tmp: str) -> None:
+        Path(tmp).write_text(text)
+
+    _atomic_write(path, w)
+    return path
+
+
+def read_frame(path: str | Path) -> SceneFrame:
+    """Read a frame back from its JSON path (or the PNG paths' common ``<id>``).
+
+    Raises :class:`SceneError` naming the file for missing files, bad metadata, or images
+    that disagree with the metadata.
+    """
+    p = Path(path)
+    if p.suffix != ".json":
+        p = p.with_name(p.name.replace("_depth.png", "").replace("_labels.png", "") + ".json")
+    if not p.is_file():
+        raise SceneError(f"scene metadata {p} does not exist")
+    try:
+        doc = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise SceneError(f"scene metadata {p} is not valid JSON: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
+        raise SceneError(f"{p} is not a {FORMAT_NAME} file (missing or wrong 'format' key)")
+    if doc.get("version") != FORMAT_VERSION:
+        raise SceneError(
+            f"{p} has format version {doc.get('version')!r}; this reader handles {FORMAT_VERSION}"
+        )
+    try:
+        intr = CameraIntrinsics.from_json(doc["intrinsics"])
+        pose = np.asarray(doc["camera_to_world"], dtype=np.float64)
+        unit = float(doc["depth_unit_m"])
+        depth_path = p.parent / doc["depth_file"]
+        labels_path = p.parent / doc["labels_file"]
+        inst_docs = doc["instances"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SceneError(f"scene metadata {p} is malformed: {type(exc).__name__}: {exc}") from exc
+    if pose.shape != (4, 4):
+        raise SceneError(f"{p}: camera_to_world has shape {pose.shape}, expected (4, 4)")
+    images = []
+    for ip in (depth_path, labels_path):
+        if not ip.is_file():
+            raise SceneError(f"scene image {ip} (named in {p}) does not exist")
+        try:
+            with Image.open(ip) as im:
+                images.append(np.asarray(im))
+        except OSError as exc:
+            raise SceneError(f"scene image {ip} could not be read: {exc}") from exc
+    depth, labels = images
+    for ip, im in ((depth_path, depth), (labels_path, labels)):
+        if im.shape != intr.shape:
+            raise SceneError(f"{ip}: image shape {im.shape} differs from the intrinsics {intr.shape}")
+    if depth.dtype != np.uint16:
+        raise SceneError(f"{depth_path}: depth dtype {depth.dtype}, expected uint16")
+    instances: dict[int, InstanceInfo] = {}
+    for d in inst_docs:
+        try:
+            info = InstanceInfo(
+                id=int(d["id"]),
+                class_name=str(d["class"]),
+                visible_pixels=int(d["visible_pixels"]),
+                unoccluded_pixels=int(d["unoccluded_pixels"]),
+                visible_fraction=float(d["visible_fraction"]),
+                occlusion=str(d["occlusion"]),
+                truncated=bool(d["truncated"]),
+                object_to_world=tuple(tuple(float(x) for x in r) for r in d["object_to_world"]),
+                touching=tuple(int(x) for x in d.get("touching", ())),
+                source=str(d.get("source", "")),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise SceneError(f"{p}: malformed instance entry {d!r}: {exc}") from exc
+        instances[info.id] = info
+    present = set(np.unique(labels).tolist()) - {int(doc.get("background_label", 0))}
+    unknown = present - set(instances)
+    if unknown:
+        raise SceneError(f"{labels_path}: label ids {sorted(unknown)} are not instances in {p}")
+    meta = {k: doc[k] for k in ("table", "noise", "occlusion_thresholds", "contact_tol_m", "seed") if k in doc}
+    return SceneFrame(
+        scene_id=str(doc["scene_id"]),
+        depth=depth,
+        labels=labels,
+        intrinsics=intr,
+        camera_to_world=pose,
+        instances=instances,
+        depth_unit=unit,
+        camera=str(doc.get("camera", "")),
+        scene_index=int(doc.get("scene_index", 0)),
+        meta=meta,
+    )
+
+
+def list_frames(out_dir: str | Path) -> list[Path]:
+    """JSON paths of the complete frames in ``out_dir``, sorted by name."""
+    d = Path(out_dir)
+    if not d.is_dir():
+        raise SceneError(f"scene folder {d} does not exist")
+    return sorted(q for q in d.glob("*.json") if not q.name.startswith("."))
+
+
+# --------------------------------------------------------------------------- driver
+def generate_scenes(
+    meshes: Mapping[str, trimesh.Trimesh] | str | Path | Sequence[str | Path] | None,
+    out_dir: str | Path,
+    n: int,
+    seed: int,
+    params: SceneParams = SceneParams(),
+) -> list[Path]:
+    """Generate ``n`` scenes, each seen by every camera of ``params``, into ``out_dir``.
+
+    ``meshes``: class -> mesh mapping, a mesh folder / file list (:func:`thor.meshes.
+    load_mesh_set`), or ``None`` for the embedded objects (:mod:`thor.procedural`).  Each
+    scene draws its classes without replacement (so at most one instance per class).
+    Scene ``i`` depends only on ``(seed, i)``.  Returns the JSON paths, scene-major.
+    """
+    if n < 0:
+        raise InvalidParameterError(f"n={n} scenes must be >= 0")
+    if meshes is None:
+        from thor.procedural import default_objects
+
+        mesh_set = default_objects()
+    else:
+        mesh_set = load_mesh_set(meshes)
+    names = sorted(mesh_set)
+    if not names:
+        raise SceneError("generate_scenes: the mesh set is empty")
+    cache: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+    paths: list[Path] = []
+    for i in range(n):
+        rng = np.random.default_rng([seed, i])
+        lo, hi = params.n_objects
+        k = int(rng.integers(lo, hi + 1))
+        k = min(k, len(names))
+        chosen = [names[j] for j in rng.choice(len(names), size=k, replace=False)]
+        placements = arrange_objects([(c, mesh_set[c]) for c in chosen], rng, params, _pose_cache=cache)
+        centre = np.mean([p.object_to_world[:2, 3] for p in placements], axis=0)
+        for rig in params.cameras:
+            pose = rig_pose(rig, centre, rng)
+            frame = render_frame(
+                placements,
+                pose,
+                params.intrinsics,
+                table_m=params.table_m,
+                table_thickness_m=params.table_thickness_m,
+                depth_unit=params.depth_unit_m,
+                noise=params.noise,
+                rng=rng,
+                none_min_visible=params.none_min_visible,
+                low_min_visible=params.low_min_visible,
+                contact_tol_m=params.contact_tol_m,
+                scene_id=f"{i:04d}_{rig.name}",
+                camera=rig.name,
+                scene_index=i,
+            )
+            frame.meta["seed"] = seed
+            paths.append(write_frame(frame, out_dir))
+    return paths
