@@ -181,13 +181,12 @@ def _boundary_flat(
     flat_l = labels.reshape(-1)
     flat_d = depth.reshape(-1)
     out = np.zeros(h * w, dtype=bool)
-    pairs = []
-    r, c = np.nonzero(labels[:, :-1] != labels[:, 1:])
-    a = r * w + c
-    pairs.append((a, a + 1))
-    r, c = np.nonzero(labels[:-1, :] != labels[1:, :])
-    a = r * w + c
-    pairs.append((a, a + w))
+    # Flat index a and its right (a + 1) / lower (a + w) neighbour where the labels differ;
+    # 1-D flatnonzero is several times faster than 2-D nonzero.
+    right = np.flatnonzero(flat_l[:-1] != flat_l[1:])
+    right = right[(right + 1) % w != 0]  # a pair across a row end is not a neighbour
+    down = np.flatnonzero(flat_l[:-w] != flat_l[w:])
+    pairs = [(right, right + 1), (down, down + w)]
     margin = params.occlusion_margin
     for a, b in pairs:  # two neighbour directions, each fully vectorized
         la, lb = flat_l[a], flat_l[b]

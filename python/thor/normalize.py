@@ -95,8 +95,8 @@ def _as_cloud(points: ArrayLike, name: str) -> Float64Array:
     arr = np.ascontiguousarray(arr, dtype=np.float64)
     if arr.shape[0] == 0:
         raise InvalidCloudError(f"{name}: the cloud is empty (0 points); a box needs >= {MIN_POINTS}")
-    finite = np.isfinite(arr).all(axis=1)
-    if not finite.all():
+    if not np.isfinite(arr).all():
+        finite = np.isfinite(arr).all(axis=1)
         raise InvalidCloudError(
             f"{name}: {int((~finite).sum())} of {arr.shape[0]} points hold NaN/inf; drop "
             "invalid depth before normalizing"
@@ -150,6 +150,15 @@ def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array
     return axis, np.array([max(w, h), min(w, h)])
 
 
+def _col_min(a: Float64Array) -> Float64Array:
+    # Column by column: NumPy's axis-0 reduction over an (n, 3) array is ~10x slower.
+    return np.array([a[:, j].min() for j in range(a.shape[1])])
+
+
+def _col_max(a: Float64Array) -> Float64Array:
+    return np.array([a[:, j].max() for j in range(a.shape[1])])
+
+
 def _rot_z(c: float, s: float) -> Float64Array:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -198,7 +207,7 @@ def normalize_view(
         flags = flags.copy()
 
     # Degeneracy on all points (cheap): collinear / coplanar / a single point.
-    centred = pts - pts.mean(axis=0)
+    centred = pts - np.ones(pts.shape[0]) @ pts / pts.shape[0]
     spread = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred / pts.shape[0]), 0.0))
     if spread[2] == 0.0:
         raise DegenerateCloudError(f"{name}: all {pts.shape[0]} points coincide; a box needs volume")
@@ -223,7 +232,7 @@ def normalize_view(
             f"cloud): {exc}"
         ) from exc
     hv = pts[hull_idx]
-    hc = hv - hv.mean(axis=0)
+    hc = hv - np.ones(hv.shape[0]) @ hv / hv.shape[0]
     evals, evecs = np.linalg.eigh(hc.T @ hc)
     rot = evecs[:, ::-1].T  # rows: principal axes, largest variance first
     if np.linalg.det(rot) < 0:
@@ -241,7 +250,7 @@ def normalize_view(
     hv = hv @ rx.T
 
     # 3. Camera below the box centre along z: else rotate pi about x.
-    lo, hi = hv.min(axis=0), hv.max(axis=0)
+    lo, hi = _col_min(hv), _col_max(hv)
     centre = 0.5 * (lo + hi)
     if float(rot[2] @ cam_p) > centre[2]:
         rot = np.diag([1.0, -1.0, -1.0]) @ rot
@@ -255,7 +264,7 @@ def normalize_view(
             out = out @ flip  # diagonal: flip.T == flip
 
     # 5. First octant.
-    lo = out.min(axis=0)
+    lo = _col_min(out)
     out -= lo
     transform = np.eye(4)
     transform[:3, :3] = rot
@@ -265,7 +274,7 @@ def normalize_view(
         transform=transform,
         camera_position=rot @ cam_p - lo,
         camera_direction=rot @ cam_d,
-        extents=out.max(axis=0),
+        extents=_col_max(out),
         boundary=flags,
     )
 

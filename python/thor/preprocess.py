@@ -53,6 +53,15 @@ _RADIUS_VOXELS = 5.0
 _DENSITY_FRACTION = 30.0 / (math.pi * _RADIUS_VOXELS**2)
 
 
+def _col_min(a: NDArray[np.generic]) -> NDArray[np.generic]:
+    # Column by column: NumPy's axis-0 reduction over an (n, 3) array is ~10x slower.
+    return np.array([a[:, j].min() for j in range(a.shape[1])])
+
+
+def _col_max(a: NDArray[np.generic]) -> NDArray[np.generic]:
+    return np.array([a[:, j].max() for j in range(a.shape[1])])
+
+
 def scale_aware_outlier_params(voxel_size: float) -> tuple[float, int]:
     """``(radius, min_neighbours)`` for radius outlier removal after a voxel grid (metres).
 
@@ -187,13 +196,14 @@ def voxel_downsample(
     pts, flags, cols = _check(points, boundary, colors, name)
     if pts.shape[0] == 0:
         return pts, flags, cols
-    origin = pts.min(axis=0) - 0.5 * voxel_size
-    cell = np.floor((pts - origin) / voxel_size).astype(np.int64)
-    dims = cell.max(axis=0) + 1
+    origin = _col_min(pts) - 0.5 * voxel_size
+    # (pts - origin) / voxel_size >= 0.5, so truncation is floor.
+    cell = ((pts - origin) / voxel_size).astype(np.int64)
+    dims = _col_max(cell) + 1
     if float(np.prod(dims.astype(np.float64))) >= 2.0**62:
         raise InvalidParameterError(
             f"{name}: voxel_size={voxel_size} is too small for a cloud spanning "
-            f"{(pts.max(axis=0) - pts.min(axis=0)).tolist()} (grid overflows int64)"
+            f"{(_col_max(pts) - _col_min(pts)).tolist()} (grid overflows int64)"
         )
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)

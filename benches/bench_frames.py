@@ -1,0 +1,151 @@
+"""Benchmark: a 1280x720 RGB-D frame with 6 YCB objects -> 6 view-normalized clouds.
+
+The frame is ray-cast once with Open3D (UW-IS intrinsics, objects at 0.6-0.9 m in
+front of a background wall, overlapping so that some are occluded); then every stage is
+timed side by side in one run, repeated ``--repeat`` times, and the table gives the
+median and p95 per stage.  Run on one core:
+
+    OMP_NUM_THREADS=1 taskset -c 0 python benches/bench_frames.py
+
+Targets (issue 3): frame <= 30 ms excluding radius outlier removal (reported separately),
+<= 3 ms normalization per 3k-point object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import open3d as o3d
+from numpy.typing import NDArray
+
+from thor.camera import CameraIntrinsics
+from thor.frames import FrameParams, extract_instances
+from thor.normalize import normalize_view
+from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud, remove_radius_outliers
+
+UWIS = CameraIntrinsics(fx=920.458618, fy=921.8078, cx=626.486084, cy=358.848206, width=1280, height=720)
+OBJECTS = ("mustard_bottle", "cracker_box", "mug", "power_drill", "bleach_cleanser", "banana")
+DEFAULT_YCB = Path(__file__).resolve().parents[2] / "shared" / "data" / "ycb"
+
+
+def render_frame(ycb: Path, seed: int = 0) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
+    """Ray-cast depth (uint16 mm) and labels (1..6, 0 = wall) for 6 YCB objects."""
+    rng = np.random.default_rng(seed)
+    scene = o3d.t.geometry.RaycastingScene()
+    ids = []
+    xs = [-0.16, 0.0, 0.16]
+    for k, name in enumerate(OBJECTS):
+        mesh = o3d.io.read_triangle_mesh(str(ycb / f"{name}.ply"))
+        mesh.translate(-mesh.get_center())
+        rot = o3d.geometry.get_rotation_matrix_from_xyz(rng.uniform(-np.pi, np.pi, 3))
+        mesh.rotate(rot, center=(0.0, 0.0, 0.0))
+        row, col = divmod(k, 3)
+        mesh.translate((xs[col] + rng.uniform(-0.02, 0.02), -0.08 + 0.16 * row, 0.65 + 0.1 * row))
+        ids.append(scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh)))
+    wall = o3d.geometry.TriangleMesh.create_box(3.0, 3.0, 0.01).translate((-1.5, -1.5, 1.2))
+    wall_id = scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(wall))
+    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+        o3d.core.Tensor(UWIS.matrix), o3d.core.Tensor(np.eye(4)), UWIS.width, UWIS.height
+    )
+    hit = scene.cast_rays(rays)
+    t = hit["t_hit"].numpy()
+    direction_z = rays.numpy()[..., 5]
+    depth = np.where(np.isfinite(t), t * direction_z, 0.0)
+    geom = hit["geometry_ids"].numpy().astype(np.int64)
+    lut = {gid: k + 1 for k, gid in enumerate(ids)}
+    lut[wall_id] = 0
+    labels = np.zeros(geom.shape, dtype=np.uint16)
+    for gid, lab in lut.items():  # one vectorized compare per object
+        labels[geom == gid] = lab
+    return np.round(depth * 1000.0).astype(np.uint16), labels
+
+
+def timed(fn: Callable[[], Any]) -> tuple[float, Any]:
+    t0 = time.perf_counter()
+    out = fn()
+    return (time.perf_counter() - t0) * 1e3, out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ycb", type=Path, default=Path(os.environ.get("THOR_YCB", DEFAULT_YCB)))
+    parser.add_argument("--repeat", type=int, default=50)
+    args = parser.parse_args()
+
+    depth, labels = render_frame(args.ycb)
+    params = FrameParams(depth_unit=0.001, depth_range=(0.26, 2.5))
+    no_outliers = PreprocessParams(
+        voxel_size=REAL_SENSOR.voxel_size, outlier_radius=None, outlier_min_neighbours=1,
+        sigma_s=REAL_SENSOR.sigma_s,
+    )
+    assert REAL_SENSOR.outlier_radius is not None
+    rows: dict[str, list[float]] = {
+        k: []
+        for k in (
+            "extract (back-projection + boundary)",
+            "voxel 3 mm + scale",
+            "normalize (6 objects)",
+            "frame total, no outlier removal",
+            "radius outlier removal (6 objects)",
+            "normalize per 3k-point object",
+        )
+    }
+    rng = np.random.default_rng(1)
+    counts: list[tuple[int, int, int, int]] = []
+    for rep in range(args.repeat + 3):
+        t_ext, res = timed(lambda: extract_instances(depth, labels, UWIS, params=params))
+        clouds = [r.cloud for r in res.values() if r.cloud is not None]
+        t_vox, pre = timed(
+            lambda: [preprocess_cloud(c.points, no_outliers, c.boundary) for c in clouds]
+        )
+        t_norm, views = timed(lambda: [normalize_view(p.points, boundary=p.boundary) for p in pre])
+        t_ror, _ = timed(
+            lambda: [
+                remove_radius_outliers(
+                    p.points / p.sigma_s, REAL_SENSOR.outlier_radius,
+                    REAL_SENSOR.outlier_min_neighbours, p.boundary,
+                )
+                for p in pre
+            ]
+        )
+        # 3k-point objects: a random 3000-point subset of each voxelized object (or all).
+        subsets = [
+            p.points[rng.choice(p.points.shape[0], min(3000, p.points.shape[0]), replace=False)]
+            for p in pre
+        ]
+        t_3k, _ = timed(lambda: [normalize_view(s) for s in subsets])
+        if rep < 3:  # warm-up
+            continue
+        if not counts:
+            counts = [
+                (c.instance_id, c.points.shape[0], int(c.boundary.sum()), p.points.shape[0])
+                for c, p in zip(clouds, pre)
+            ]
+            assert len(views) == 6, "expected 6 normalized clouds"
+        rows["extract (back-projection + boundary)"].append(t_ext)
+        rows["voxel 3 mm + scale"].append(t_vox)
+        rows["normalize (6 objects)"].append(t_norm)
+        rows["frame total, no outlier removal"].append(t_ext + t_vox + t_norm)
+        rows["radius outlier removal (6 objects)"].append(t_ror)
+        rows["normalize per 3k-point object"].append(t_3k / len(subsets))
+
+    print(f"frame {UWIS.width}x{UWIS.height}, {len(counts)} objects, {args.repeat} runs, "
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, "
+          f"cpus={sorted(os.sched_getaffinity(0))}")
+    print("objects (id, pixels with depth, boundary pixels, points after 3 mm voxels):")
+    for c in counts:
+        print(f"  {c}")
+    print(f"{'stage':40s} {'median ms':>10s} {'p95 ms':>10s}")
+    for name, values in rows.items():
+        arr = np.asarray(values)
+        print(f"{name:40s} {np.median(arr):10.2f} {np.percentile(arr, 95):10.2f}")
+
+
+if __name__ == "__main__":
+    main()
