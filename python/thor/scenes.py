@@ -254,12 +254,29 @@ def _separation(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
     return float(gap.max())
 
 
+_MAX_HULL_FACES = 300  # stable poses are computed on a hull decimated to about this size
+
+
 def _stable_poses(
     mesh: trimesh.Trimesh, cache: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Stable resting poses (k, 4, 4) and their probabilities (k,) of ``mesh`` (trimesh).
+
+    Computed on the convex hull (all that matters for resting on a plane) with the mesh's
+    centre of mass; a hull of more than ``_MAX_HULL_FACES`` faces is first decimated, since
+    trimesh's cost grows with the number of hull faces (a 5k-face ball takes seconds).
+    """
     key = id(mesh)
     if key not in cache:
-        transforms, probs = mesh.compute_stable_poses()
+        hull = mesh.convex_hull
+        if len(hull.faces) > _MAX_HULL_FACES:
+            o3 = o3d.geometry.TriangleMesh(
+                o3d.utility.Vector3dVector(np.asarray(hull.vertices, dtype=np.float64)),
+                o3d.utility.Vector3iVector(np.asarray(hull.faces, dtype=np.int32)),
+            ).simplify_quadric_decimation(_MAX_HULL_FACES)
+            hull = trimesh.Trimesh(np.asarray(o3.vertices), np.asarray(o3.triangles)).convex_hull
+        com = mesh.center_mass if mesh.is_volume else mesh.centroid
+        transforms, probs = hull.compute_stable_poses(center_mass=com)
         if len(transforms) == 0:
             transforms, probs = np.eye(4)[None], np.ones(1)
         probs = np.asarray(probs, dtype=np.float64)
