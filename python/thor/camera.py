@@ -298,7 +298,10 @@ def pixels_to_points(
     pixels: NDArray[np.integer[Any]], z: NDArray[np.float64], intrinsics: CameraIntrinsics
 ) -> NDArray[np.float64]:
     """Points (n, 3) metres for flat pixel indices (n,) with depths ``z`` (n,) in metres."""
-    rows, cols = np.divmod(pixels, intrinsics.width)
+    # Float division is exact here (a multiple of width divides exactly; otherwise the
+    # fraction is >= 1/width, far from rounding up) and twice as fast as divmod.
+    rows = (pixels / float(intrinsics.width)).astype(np.intp)
+    cols = pixels - rows * intrinsics.width
     points = np.empty((pixels.shape[0], 3), dtype=np.float64)
     np.multiply(cols - intrinsics.cx, z, out=points[:, 0])
     points[:, 0] /= intrinsics.fx

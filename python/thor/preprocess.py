@@ -196,16 +196,20 @@ def voxel_downsample(
     pts, flags, cols = _check(points, boundary, colors, name)
     if pts.shape[0] == 0:
         return pts, flags, cols
-    origin = _col_min(pts) - 0.5 * voxel_size
-    # (pts - origin) / voxel_size >= 0.5, so truncation is floor.
-    cell = ((pts - origin) / voxel_size).astype(np.int64)
-    dims = _col_max(cell) + 1
-    if float(np.prod(dims.astype(np.float64))) >= 2.0**62:
+    # Column by column (3x faster than on the (n, 3) array).  (p - origin) / voxel_size
+    # is >= 0.5, so truncation is floor; dividing (not multiplying by 1/voxel) matches
+    # Open3D's cell assignment exactly.
+    cells = []
+    for axis in range(3):
+        column = pts[:, axis]
+        cells.append(((column - (column.min() - 0.5 * voxel_size)) / voxel_size).astype(np.int64))
+    dims = [int(c.max()) + 1 for c in cells]
+    if float(dims[0]) * dims[1] * dims[2] >= 2.0**62:
         raise InvalidParameterError(
             f"{name}: voxel_size={voxel_size} is too small for a cloud spanning "
             f"{(_col_max(pts) - _col_min(pts)).tolist()} (grid overflows int64)"
         )
-    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    key = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     m = counts.shape[0]
     out = np.empty((m, 3))
