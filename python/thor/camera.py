@@ -31,8 +31,11 @@ if TYPE_CHECKING:  # Open3D is imported lazily: ``import thor.camera`` stays che
 __all__ = [
     "CameraIntrinsics",
     "backproject",
+    "check_depth_range",
+    "check_depth_unit",
     "depth_to_metres",
     "pixels_to_points",
+    "raw_to_metres",
     "CAMERA_POSITION",
     "CAMERA_DIRECTION",
 ]
@@ -208,7 +211,8 @@ class CameraIntrinsics:
         )
 
 
-def _check_depth_range(depth_range: tuple[float, float] | None) -> tuple[float, float]:
+def check_depth_range(depth_range: tuple[float, float] | None) -> tuple[float, float]:
+    """Validate a depth range in metres; ``None`` becomes ``(0, inf)``."""
     if depth_range is None:
         return (0.0, math.inf)
     if len(depth_range) != 2:
@@ -223,7 +227,8 @@ def _check_depth_range(depth_range: tuple[float, float] | None) -> tuple[float, 
     return (lo, hi)
 
 
-def _check_depth_unit(depth_unit: float) -> float:
+def check_depth_unit(depth_unit: float) -> float:
+    """Validate metres per raw depth unit (finite, > 0)."""
     unit = float(depth_unit)
     if not (math.isfinite(unit) and unit > 0.0):
         raise InvalidParameterError(
@@ -249,9 +254,17 @@ def depth_to_metres(
         raise FrameError(f"depth image must be 2-D (H, W), got shape {arr.shape}")
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
         raise FrameError(f"depth image dtype {arr.dtype} is neither integer nor float")
-    unit = _check_depth_unit(depth_unit)
-    lo, hi = _check_depth_range(depth_range)
-    metres = arr.astype(np.float64) * unit
+    return raw_to_metres(arr, check_depth_unit(depth_unit), check_depth_range(depth_range))
+
+
+def raw_to_metres(
+    raw: NDArray[Any], depth_unit: float, depth_range: tuple[float, float]
+) -> NDArray[np.float64]:
+    """Raw depth values of any shape -> metres, ``NaN`` where invalid (unchecked inputs:
+    ``depth_unit`` > 0, ``depth_range`` a valid ``(min, max)``, as validated by
+    :func:`depth_to_metres` or :class:`thor.frames.FrameParams`)."""
+    lo, hi = depth_range
+    metres = raw.astype(np.float64) * depth_unit
     with np.errstate(invalid="ignore"):
         valid = (metres > 0.0) & (metres >= lo) & (metres <= hi)  # NaN compares False
     metres[~valid] = np.nan

@@ -26,7 +26,13 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from thor.camera import CameraIntrinsics, pixels_to_points
+from thor.camera import (
+    CameraIntrinsics,
+    check_depth_range,
+    check_depth_unit,
+    pixels_to_points,
+    raw_to_metres,
+)
 from thor.errors import FrameError, InvalidCloudError, InvalidParameterError, ThorValueError
 from thor.normalize import NormalizedView, normalize_view
 from thor.preprocess import REAL_SENSOR, PreprocessedCloud, PreprocessParams, preprocess_cloud
@@ -61,17 +67,9 @@ class FrameParams:
     occlusion_margin: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.depth_unit) and self.depth_unit > 0):
-            raise InvalidParameterError(
-                f"depth_unit={self.depth_unit!r} must be metres per raw unit > 0 (1e-3 for "
-                "millimetres, 1/depth_scale in general)"
-            )
+        object.__setattr__(self, "depth_unit", check_depth_unit(self.depth_unit))
         if self.depth_range is not None:
-            lo, hi = self.depth_range
-            if not (math.isfinite(lo) and lo >= 0 and hi > lo):
-                raise InvalidParameterError(
-                    f"depth_range={self.depth_range!r} must satisfy 0 <= min < max metres"
-                )
+            object.__setattr__(self, "depth_range", check_depth_range(self.depth_range))
         if not (math.isfinite(self.occlusion_margin) and self.occlusion_margin >= 0):
             raise InvalidParameterError(
                 f"occlusion_margin={self.occlusion_margin!r} must be >= 0 metres"
@@ -81,7 +79,7 @@ class FrameParams:
     @property
     def range_m(self) -> tuple[float, float]:
         """``depth_range`` with ``None`` as ``(0, inf)``."""
-        return (0.0, math.inf) if self.depth_range is None else self.depth_range
+        return check_depth_range(self.depth_range)
 
 
 @dataclass(frozen=True)
@@ -158,12 +156,7 @@ def _check_frame(
 
 def _to_metres(raw: NDArray[Any], params: FrameParams) -> Float64Array:
     """Raw depth values (any shape) -> metres, NaN where invalid (see FrameParams)."""
-    lo, hi = params.range_m
-    z = raw.astype(np.float64) * params.depth_unit
-    with np.errstate(invalid="ignore"):
-        valid = (z > 0.0) & (z >= lo) & (z <= hi)
-    z[~valid] = np.nan
-    return z
+    return raw_to_metres(raw, params.depth_unit, params.range_m)
 
 
 def _is_instance(values: NDArray[Any], background: tuple[int, ...]) -> NDArray[np.bool_]:
