@@ -41,9 +41,24 @@ fn describe(obj: &Bound<'_, PyAny>) -> String {
     }
 }
 
-/// Borrow an (n, 3) float64 array as points; copy only if it is not C-contiguous.
-fn points_of(obj: &Bound<'_, PyAny>, input: &str) -> PyResult<Vec<[f64; 3]>> {
-    let arr: PyReadonlyArray2<'_, f64> = obj.extract().map_err(|_| {
+/// An (n, 3) float64 cloud from Python: borrowed when C-contiguous, copied otherwise.
+enum Points<'py> {
+    Borrowed(PyReadonlyArray2<'py, f64>),
+    Owned(Vec<[f64; 3]>),
+}
+
+impl Points<'_> {
+    fn as_slice(&self) -> &[[f64; 3]] {
+        match self {
+            Points::Borrowed(a) => a.as_slice().expect("checked contiguous").as_chunks::<3>().0,
+            Points::Owned(v) => v,
+        }
+    }
+}
+
+/// Check that `obj` is an (n, 3) float64 array; `input` names it in errors.
+fn points_of<'py>(obj: &Bound<'py, PyAny>, input: &str) -> PyResult<Points<'py>> {
+    let arr: PyReadonlyArray2<'py, f64> = obj.extract().map_err(|_| {
         InvalidCloudError::new_err(format!(
             "{input} must be a float64 array of shape (n, 3), got {}; convert with \
              np.asarray({input}, dtype=np.float64)",
@@ -57,10 +72,10 @@ fn points_of(obj: &Bound<'_, PyAny>, input: &str) -> PyResult<Vec<[f64; 3]>> {
             shape[0], shape[1]
         )));
     }
-    Ok(match arr.as_slice() {
-        Ok(flat) => flat.as_chunks::<3>().0.to_vec(),
-        Err(_) => arr.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect(),
-    })
+    if arr.is_c_contiguous() {
+        return Ok(Points::Borrowed(arr));
+    }
+    Ok(Points::Owned(arr.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect()))
 }
 
 fn diagrams_to_py<'py>(py: Python<'py>, d: Diagrams) -> (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<i64>>) {
@@ -96,9 +111,10 @@ mod _tops {
     ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<i64>>)> {
         let method = parse_method(method)?;
         let pts = points_of(points, "points")?;
+        let view = pts.as_slice();
         let params = TopsParams { sigma1, sigma2, alpha };
         let d = py
-            .detach(|| tops_core::diagrams_with(&pts, &params, method, "points"))
+            .detach(|| tops_core::diagrams_with(view, &params, method, "points"))
             .map_err(to_pyerr)?;
         Ok(diagrams_to_py(py, d))
     }
@@ -118,16 +134,14 @@ mod _tops {
         method: &str,
     ) -> PyResult<Vec<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<i64>>)>> {
         let method = parse_method(method)?;
-        let owned: Vec<Vec<[f64; 3]>> = clouds
+        let owned: Vec<Points<'py>> = clouds
             .iter()
             .enumerate()
             .map(|(k, c)| points_of(c, &format!("clouds[{k}]")))
             .collect::<PyResult<_>>()?;
         let params = TopsParams { sigma1, sigma2, alpha };
-        let results = py.detach(|| {
-            let views: Vec<&[[f64; 3]]> = owned.iter().map(Vec::as_slice).collect();
-            tops_core::diagrams_batch(&views, &params, method)
-        });
+        let views: Vec<&[[f64; 3]]> = owned.iter().map(Points::as_slice).collect();
+        let results = py.detach(|| tops_core::diagrams_batch(&views, &params, method));
         results
             .into_iter()
             .map(|r| r.map(|d| diagrams_to_py(py, d)).map_err(to_pyerr))
@@ -139,10 +153,11 @@ mod _tops {
     #[pyo3(signature = (points, alpha = std::f64::consts::FRAC_PI_4))]
     fn align<'py>(py: Python<'py>, points: &Bound<'py, PyAny>, alpha: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let pts = points_of(points, "points")?;
+        let view = pts.as_slice();
         let params = TopsParams { alpha, ..TopsParams::default() };
         params.validate().map_err(to_pyerr)?;
-        tops_core::check_cloud("points", &pts).map_err(to_pyerr)?;
-        let out = py.detach(|| tops_core::align(&pts, alpha));
+        tops_core::check_cloud("points", view).map_err(to_pyerr)?;
+        let out = py.detach(|| tops_core::align(view, alpha));
         let n = out.len();
         let flat: Vec<f64> = out.into_iter().flatten().collect();
         Ok(Array2::from_shape_vec((n, 3), flat).expect("n x 3").into_pyarray(py))

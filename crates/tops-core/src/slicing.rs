@@ -67,6 +67,14 @@ pub fn rotation(alpha: f64) -> Matrix3<f64> {
     Rotation3::from_axis_angle(&Vector3::y_axis(), -alpha).into_inner()
 }
 
+/// Apply a rotation matrix to one point.  Every path (align, the fused closed form)
+/// rotates through this one function, so their coordinates agree to the bit.
+#[inline]
+pub fn rotate(r: &Matrix3<f64>, p: &[f64; 3]) -> [f64; 3] {
+    let q = r * Vector3::new(p[0], p[1], p[2]);
+    [q.x, q.y, q.z]
+}
+
 /// Rotate by `-alpha` about y, then translate so that min x = min y = min z = 0.
 /// Shape: n x 3 in, n x 3 out, same units.  The caller checks finiteness.
 pub fn align(points: &[[f64; 3]], alpha: f64) -> Vec<[f64; 3]> {
@@ -75,8 +83,7 @@ pub fn align(points: &[[f64; 3]], alpha: f64) -> Vec<[f64; 3]> {
     let mut out: Vec<[f64; 3]> = points
         .iter()
         .map(|p| {
-            let q = r * Vector3::new(p[0], p[1], p[2]);
-            let q = [q.x, q.y, q.z];
+            let q = rotate(&r, p);
             for k in 0..3 {
                 min[k] = min[k].min(q[k]);
             }
@@ -95,13 +102,16 @@ pub fn align(points: &[[f64; 3]], alpha: f64) -> Vec<[f64; 3]> {
 /// slice i holds i*sigma1 <= z < (i+1)*sigma1).
 #[inline]
 pub fn slice_index(z: f64, sigma1: f64) -> u32 {
-    (z / sigma1).floor() as u32
+    // z >= 0 (first octant), so truncation is floor; `as` saturates, and the caller
+    // rejects extents whose index would not fit (see `check_extent`).  A cast, unlike
+    // `f64::floor`, needs no libm call on baseline x86-64.
+    (z / sigma1) as u32
 }
 
 /// Strip index of an x coordinate: strip j holds j*sigma2 <= x < (j+1)*sigma2.
 #[inline]
 pub fn strip_index(x: f64, sigma2: f64) -> u32 {
-    (x / sigma2).floor() as u32
+    (x / sigma2) as u32
 }
 
 /// Quantized x of strip j: x' = (j+1)*sigma2.

@@ -5,7 +5,10 @@ use rayon::prelude::*;
 
 use crate::error::Result;
 use crate::persistence::{persistence0, Edge, Filtration, Persistence0};
-use crate::slicing::{align, check_cloud, check_extent, strip_points, strip_table, StripPoints, TopsParams};
+use crate::slicing::{
+    align, check_cloud, check_extent, rotate, rotation, slice_index, strip_index, strip_points, strip_table, strip_x,
+    StripPoints, TopsParams,
+};
 
 /// How to compute the diagrams.  Both give the same result (a tested property).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -138,13 +141,75 @@ pub fn diagrams(points: &[[f64; 3]], params: &TopsParams) -> Result<Diagrams> {
 /// [`diagrams`] with a choice of method; `input` names the cloud in error messages.
 pub fn diagrams_with(points: &[[f64; 3]], params: &TopsParams, method: Method, input: &str) -> Result<Diagrams> {
     params.validate()?;
-    check_cloud(input, points)?;
-    let aligned = align(points, params.alpha);
-    check_extent(input, &aligned, params)?;
-    Ok(match method {
-        Method::ClosedForm => closed_form(&aligned, params),
-        Method::UnionFind => union_find(&aligned, params)?,
-    })
+    match method {
+        Method::ClosedForm => closed_form_fused(points, params, input),
+        Method::UnionFind => {
+            check_cloud(input, points)?;
+            let aligned = align(points, params.alpha);
+            check_extent(input, &aligned, params)?;
+            union_find(&aligned, params)
+        }
+    }
+}
+
+/// The closed form in two passes over the points, with no intermediate cloud: pass 1
+/// rotates and finds the bounding box (and whether any coordinate is non-finite), pass 2
+/// fills a dense (slice, strip) grid of y ranges.  Same arithmetic as [`align`] followed by
+/// [`closed_form`], so the same bits; falls back to that path when the grid would be large.
+fn closed_form_fused(points: &[[f64; 3]], params: &TopsParams, input: &str) -> Result<Diagrams> {
+    let r = rotation(params.alpha);
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    let mut finite = true;
+    for p in points {
+        finite &= p[0].is_finite() & p[1].is_finite() & p[2].is_finite();
+        let q = rotate(&r, p);
+        for k in 0..3 {
+            if q[k] < lo[k] {
+                lo[k] = q[k];
+            }
+            if q[k] > hi[k] {
+                hi[k] = q[k];
+            }
+        }
+    }
+    if points.is_empty() || !finite {
+        check_cloud(input, points)?;
+    }
+    let extent_x = hi[0] - lo[0];
+    let extent_z = hi[2] - lo[2];
+    check_extent(input, &[[extent_x, 0.0, extent_z]], params)?;
+    let n_slices = slice_index(extent_z, params.sigma1) as usize + 1;
+    let n_strips = strip_index(extent_x, params.sigma2) as usize + 1;
+    if n_slices * n_strips > (4 * points.len()).max(4096) {
+        return Ok(closed_form(&align(points, params.alpha), params));
+    }
+    let mut grid = vec![(f64::INFINITY, f64::NEG_INFINITY); n_slices * n_strips];
+    for p in points {
+        let q = rotate(&r, p);
+        let (x, y, z) = (q[0] - lo[0], q[1] - lo[1], q[2] - lo[2]);
+        let cell = &mut grid[slice_index(z, params.sigma1) as usize * n_strips + strip_index(x, params.sigma2) as usize];
+        // Branches, not f64::min/max: most points change neither bound, so nothing is
+        // stored and consecutive points of one strip do not chain through memory.
+        if y < cell.0 {
+            cell.0 = y;
+        }
+        if y > cell.1 {
+            cell.1 = y;
+        }
+    }
+    let mut pairs = Vec::new();
+    let mut offsets = Vec::with_capacity(n_slices + 1);
+    offsets.push(0);
+    for row in grid.chunks_exact(n_strips) {
+        for (j, &(y_min, y_max)) in row.iter().enumerate() {
+            if y_min <= y_max {
+                let x = strip_x(j as u32, params.sigma2);
+                pairs.push([x, x + (y_max - y_min)]);
+            }
+        }
+        offsets.push(pairs.len());
+    }
+    Ok(Diagrams { pairs, offsets })
 }
 
 /// Closed form on an aligned cloud: (x', x' + (max y - min y)) for every strip.
