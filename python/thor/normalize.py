@@ -159,6 +159,22 @@ def _col_max(a: Float64Array) -> Float64Array:
     return np.array([a[:, j].max() for j in range(a.shape[1])])
 
 
+def _raise_if_flat(spread: Float64Array, n: int, flatness_tol: float, name: str) -> None:
+    """Raise DegenerateCloudError if principal spreads (descending) show no volume."""
+    if spread[0] == 0.0:
+        raise DegenerateCloudError(f"{name}: all {n} points coincide; a box needs volume")
+    if spread[1] <= flatness_tol * spread[0]:
+        raise DegenerateCloudError(
+            f"{name}: the {n} points are collinear (principal spreads {spread.tolist()}); "
+            "a box needs points off one line"
+        )
+    if spread[2] <= flatness_tol * spread[0]:
+        raise DegenerateCloudError(
+            f"{name}: the {n} points are coplanar (principal spreads {spread.tolist()}, "
+            f"thickness/size <= flatness_tol={flatness_tol}); a box needs points off one plane"
+        )
+
+
 def _rot_z(c: float, s: float) -> Float64Array:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -182,9 +198,10 @@ def normalize_view(
     ``points`` (n, 3) in any frame and unit; the defaults for ``camera_position`` and
     ``camera_direction`` are the camera frame's (origin, +z).  ``boundary`` (n,) bool
     flags are carried along (all False if ``None``).  ``flatness_tol``: a cloud whose
-    second (third) principal standard deviation is at most this fraction of the first is
-    rejected as collinear (coplanar).  ``name`` labels the input in error messages
-    (e.g. ``"instance 3"``).
+    second (third) principal standard deviation (of its convex-hull vertices, or of all
+    points if the hull is flat) is at most this fraction of the first is rejected as
+    collinear (coplanar).  ``name`` labels the input in error messages (e.g.
+    ``"instance 3"``).
     """
     if not (np.isfinite(flatness_tol) and 0.0 < flatness_tol < 1.0):
         raise InvalidParameterError(f"{name}: flatness_tol={flatness_tol!r} must lie in (0, 1)")
@@ -206,34 +223,23 @@ def normalize_view(
             )
         flags = flags.copy()
 
-    # Degeneracy on all points (cheap): collinear / coplanar / a single point.
-    centred = pts - np.ones(pts.shape[0]) @ pts / pts.shape[0]
-    spread = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred / pts.shape[0]), 0.0))
-    if spread[2] == 0.0:
-        raise DegenerateCloudError(f"{name}: all {pts.shape[0]} points coincide; a box needs volume")
-    if spread[1] <= flatness_tol * spread[2]:
-        raise DegenerateCloudError(
-            f"{name}: the {pts.shape[0]} points are collinear (principal spreads "
-            f"{spread[::-1].tolist()}); a box needs points off one line"
-        )
-    if spread[0] <= flatness_tol * spread[2]:
-        raise DegenerateCloudError(
-            f"{name}: the {pts.shape[0]} points are coplanar (principal spreads "
-            f"{spread[::-1].tolist()}, thickness/size <= flatness_tol={flatness_tol}); a box "
-            "needs points off one plane"
-        )
-
-    # 1. PCA of the convex-hull vertices, axes sorted by decreasing variance.
+    # 1. PCA of the convex-hull vertices, axes sorted by decreasing variance.  Exactly
+    # flat input makes Qhull fail; the principal spreads of all points say why.
     try:
         hull_idx = ConvexHull(pts).vertices
     except QhullError as exc:
+        centred = pts - np.ones(pts.shape[0]) @ pts / pts.shape[0]
+        evals = np.linalg.eigvalsh(centred.T @ centred / pts.shape[0])
+        _raise_if_flat(np.sqrt(np.maximum(evals[::-1], 0.0)), pts.shape[0], flatness_tol, name)
         raise DegenerateCloudError(
             f"{name}: the 3-D convex hull of {pts.shape[0]} points failed (nearly flat "
             f"cloud): {exc}"
         ) from exc
     hv = pts[hull_idx]
     hc = hv - np.ones(hv.shape[0]) @ hv / hv.shape[0]
-    evals, evecs = np.linalg.eigh(hc.T @ hc)
+    evals, evecs = np.linalg.eigh(hc.T @ hc / hv.shape[0])
+    # Nearly flat clouds that Qhull still accepts: the hull's own spreads.
+    _raise_if_flat(np.sqrt(np.maximum(evals[::-1], 0.0)), pts.shape[0], flatness_tol, name)
     rot = evecs[:, ::-1].T  # rows: principal axes, largest variance first
     if np.linalg.det(rot) < 0:
         rot[2] = -rot[2]
