@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# The project's test command: install with test extras, then the Rust core's tests
+# (unit + proptest properties) and the Python suite.  "No tests collected" is a failure.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+bash scripts/install.sh test
+cargo test --quiet
+status=0
+python3 -m pytest "$@" || status=$?
+if [ "$status" -eq 5 ]; then
+    echo "test.sh: pytest collected no tests -- treating that as a failure" >&2
+    exit 1
+fi
+exit "$status"
