@@ -25,7 +25,7 @@ import open3d as o3d
 from numpy.typing import NDArray
 
 from thor.camera import CameraIntrinsics
-from thor.frames import FrameParams, extract_instances
+from thor.frames import FrameParams, extract_instances, process_frame
 from thor.normalize import normalize_view
 from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud, remove_radius_outliers
 
@@ -94,6 +94,8 @@ def main() -> None:
             "frame total, no outlier removal",
             "radius outlier removal (6 objects)",
             "normalize per 3k-point object",
+            "process_frame() API, no outlier removal",
+            "process_frame() API, REAL_SENSOR",
         )
     }
     rng = np.random.default_rng(1)
@@ -114,12 +116,19 @@ def main() -> None:
                 for p in pre
             ]
         )
-        # 3k-point objects: a random 3000-point subset of each voxelized object (or all).
+        # 3k-point objects: 3000 random points of each object's cloud, scaled by σs.
         subsets = [
-            p.points[rng.choice(p.points.shape[0], min(3000, p.points.shape[0]), replace=False)]
-            for p in pre
+            c.points[rng.choice(c.points.shape[0], 3000, replace=False)] * REAL_SENSOR.sigma_s
+            for c in clouds
         ]
         t_3k, _ = timed(lambda: [normalize_view(s) for s in subsets])
+        t_api, api = timed(
+            lambda: process_frame(depth, labels, UWIS, params=params, preprocess=no_outliers)
+        )
+        t_api_real, api_real = timed(
+            lambda: process_frame(depth, labels, UWIS, params=params, preprocess=REAL_SENSOR)
+        )
+        assert all(r.ok for r in api.values()) and all(r.ok for r in api_real.values())
         if rep < 3:  # warm-up
             continue
         if not counts:
@@ -134,6 +143,8 @@ def main() -> None:
         rows["frame total, no outlier removal"].append(t_ext + t_vox + t_norm)
         rows["radius outlier removal (6 objects)"].append(t_ror)
         rows["normalize per 3k-point object"].append(t_3k / len(subsets))
+        rows["process_frame() API, no outlier removal"].append(t_api)
+        rows["process_frame() API, REAL_SENSOR"].append(t_api_real)
 
     print(f"frame {UWIS.width}x{UWIS.height}, {len(counts)} objects, {args.repeat} runs, "
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, "

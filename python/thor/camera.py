@@ -315,10 +315,7 @@ def pixels_to_points(
     # fraction is >= 1/width, far from rounding up) and twice as fast as divmod.
     rows = (pixels / float(intrinsics.width)).astype(np.intp)
     cols = pixels - rows * intrinsics.width
-    points = np.empty((pixels.shape[0], 3), dtype=np.float64)
-    np.multiply(cols - intrinsics.cx, z, out=points[:, 0])
-    points[:, 0] /= intrinsics.fx
-    np.multiply(rows - intrinsics.cy, z, out=points[:, 1])
-    points[:, 1] /= intrinsics.fy
-    points[:, 2] = z
-    return points
+    # Per-column / per-row ray slopes: one gather and one product per coordinate.
+    x_slope = (np.arange(intrinsics.width) - intrinsics.cx) / intrinsics.fx
+    y_slope = (np.arange(intrinsics.height) - intrinsics.cy) / intrinsics.fy
+    return np.stack([x_slope[cols] * z, y_slope[rows] * z, np.asarray(z, dtype=np.float64)], axis=1)

@@ -243,7 +243,10 @@ def extract_instances(
         lab = lab.astype(np.uint16)  # stable argsort of <= 16-bit ints is a radix sort
     order = np.argsort(lab, kind="stable")
     fg, lab = fg[order], lab[order]
-    ids, starts, n_pixels = np.unique(lab, return_index=True, return_counts=True)
+    # lab is sorted: instance runs start where it changes (np.unique would sort again).
+    starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]]) if lab.size else np.zeros(0, np.intp)
+    ids = lab[starts]
+    n_pixels = np.diff(np.r_[starts, lab.size])
     z = _to_metres(depth.reshape(-1)[fg], params)
     boundary = _boundary_flat(labels, depth, params)
 
