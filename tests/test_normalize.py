@@ -250,6 +250,16 @@ def test_min_area_rectangle_beats_dense_angle_search(seed: int) -> None:
     assert best >= areas.min() * (1 - 1e-3)  # the dense search gets close to the optimum
 
 
+def test_min_area_rectangle_large_hull() -> None:
+    """A 3000-vertex hull (points on an ellipse) goes through the edge blocks."""
+    t = np.linspace(0, 2 * np.pi, 3000, endpoint=False)
+    c, s = np.cos(0.3), np.sin(0.3)
+    pts = np.c_[2.0 * np.cos(t), np.sin(t)] @ np.array([[c, -s], [s, c]]).T
+    axis, sides = min_area_rectangle(pts)
+    np.testing.assert_allclose(sides, [4.0, 2.0], rtol=1e-5)
+    assert abs(axis @ [c, s]) == pytest.approx(1.0, abs=1e-5)
+
+
 def test_min_area_rectangle_collinear_is_typed() -> None:
     with pytest.raises(DegenerateCloudError, match="collinear"):
         min_area_rectangle(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))

@@ -137,11 +137,17 @@ def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array
     keep = lengths > 0
     u = edges[keep] / lengths[keep, None]  # (m, 2) unit edge directions
     n = np.stack([-u[:, 1], u[:, 0]], axis=1)
-    # Projections of every hull vertex on every edge frame: O(m * h) with h ~ 10..300.
-    pu = u @ v.T
-    pn = n @ v.T
-    width = pu.max(axis=1) - pu.min(axis=1)
-    height = pn.max(axis=1) - pn.min(axis=1)
+    # Projections of every hull vertex on every edge frame: O(m * h), h ~ 10..300 for
+    # object views; edges go in blocks so that a huge hull stays within ~16 MB.
+    width = np.empty(u.shape[0])
+    height = np.empty(u.shape[0])
+    block = max(1, (1 << 20) // v.shape[0])
+    for start in range(0, u.shape[0], block):  # one block of edges at a time
+        stop = start + block
+        pu = u[start:stop] @ v.T
+        pn = n[start:stop] @ v.T
+        width[start:stop] = pu.max(axis=1) - pu.min(axis=1)
+        height[start:stop] = pn.max(axis=1) - pn.min(axis=1)
     best = int(np.argmin(width * height))
     w, h = float(width[best]), float(height[best])
     axis = u[best] if w >= h else n[best]
