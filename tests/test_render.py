@@ -220,5 +220,6 @@ def test_full_default_sphere_agrees_with_ycb_mesh(ycb_dir: Path, name: str) -> N
     views = render_views(mesh, ViewSphere(), n_jobs=2)
     assert len(views) == 2376
     ext = _union_extent(views)
-    # polar 0/5/175/180 are excluded, so the z extent is seen from >= 10 deg off the pole
-    np.testing.assert_allclose(ext, mesh.extents, rtol=0.02)
+    # polar 0/5/175/180 are excluded, so the z extent is seen from >= 10 deg off the pole;
+    # 1 mm absolute slack: the 1 mm depth quantization dominates for thin axes (scissors 16 mm)
+    np.testing.assert_allclose(ext, mesh.extents, rtol=0.02, atol=0.001)

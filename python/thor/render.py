@@ -456,6 +456,12 @@ def render_views(
     raycaster (Open3D releases the GIL in ``cast_rays``; each call then uses one thread);
     ``"processes"`` (joblib/loky) build one raycaster per chunk.  Output is identical for
     every ``n_jobs`` and backend.
+
+    Measured on 2 cores (``benches/bench_render.py``): ``n_jobs=1`` is the fastest or
+    close to it (140-270 views/s for YCB meshes), because ``cast_rays`` already spreads
+    each view over all cores and only the bounding-box pixels are cast; threads lose to
+    GIL contention in the NumPy steps, processes pay worker start-up.  Parallelize over
+    meshes (processes, ``nthreads=1`` in :func:`iter_views`) when rendering a library.
     """
     n_views = sphere_angles(sphere)[0].shape[0]
     idx = list(range(n_views)) if indices is None else [int(i) for i in indices]
