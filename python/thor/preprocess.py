@@ -196,25 +196,37 @@ def voxel_downsample(
     pts, flags, cols = _check(points, boundary, colors, name)
     if pts.shape[0] == 0:
         return pts, flags, cols
-    # Column by column (3x faster than on the (n, 3) array).  (p - origin) / voxel_size
-    # is >= 0.5, so truncation is floor; dividing (not multiplying by 1/voxel) matches
-    # Open3D's cell assignment exactly.
+    # Column by column on a transposed copy (contiguous columns: several times faster
+    # than on the (n, 3) array).  (p - origin) / voxel_size is >= 0.5, so truncation is
+    # floor; dividing (not multiplying by 1/voxel) matches Open3D's cells exactly.
+    columns = pts.T.copy()
     cells = []
-    for axis in range(3):
-        column = pts[:, axis]
+    for column in columns:
         cells.append(((column - (column.min() - 0.5 * voxel_size)) / voxel_size).astype(np.int64))
     dims = [int(c.max()) + 1 for c in cells]
-    if float(dims[0]) * dims[1] * dims[2] >= 2.0**62:
+    n_cells = float(dims[0]) * dims[1] * dims[2]
+    if n_cells >= 2.0**62:
         raise InvalidParameterError(
             f"{name}: voxel_size={voxel_size} is too small for a cloud spanning "
             f"{(_col_max(pts) - _col_min(pts)).tolist()} (grid overflows int64)"
         )
     key = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    m = counts.shape[0]
+    if n_cells < 2.0**31:
+        key = key.astype(np.int32)  # sorts faster; same order
+    # Group equal keys: sort once, number the runs, scatter the run ids back.
+    order = np.argsort(key)
+    sorted_key = key[order]
+    new_run = np.empty(sorted_key.size, dtype=bool)
+    new_run[0] = True
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=new_run[1:])
+    run = np.cumsum(new_run) - 1
+    inverse = np.empty(run.size, dtype=np.intp)
+    inverse[order] = run
+    m = int(run[-1]) + 1
+    counts = np.bincount(inverse, minlength=m)
     out = np.empty((m, 3))
     for axis in range(3):  # three bincounts, not a loop over points
-        out[:, axis] = np.bincount(inverse, weights=pts[:, axis], minlength=m)
+        out[:, axis] = np.bincount(inverse, weights=columns[axis], minlength=m)
     out /= counts[:, None]
     out_flags = np.bincount(inverse, weights=flags, minlength=m) > 0
     out_cols = None
