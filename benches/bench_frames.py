@@ -92,8 +92,11 @@ def main() -> None:
             "voxel 3 mm + scale",
             "normalize (6 objects)",
             "frame total, no outlier removal",
+            "normalize (6 objects), pca='points'",
+            "frame total, no outlier removal, pca='points'",
             "radius outlier removal (6 objects)",
             "normalize per 3k-point object",
+            "normalize per 3k-point object, pca='points'",
             "process_frame() API, no outlier removal",
             "process_frame() API, REAL_SENSOR",
         )
@@ -107,6 +110,9 @@ def main() -> None:
             lambda: [preprocess_cloud(c.points, no_outliers, c.boundary) for c in clouds]
         )
         t_norm, views = timed(lambda: [normalize_view(p.points, boundary=p.boundary) for p in pre])
+        t_norm_pts, _ = timed(
+            lambda: [normalize_view(p.points, boundary=p.boundary, pca="points") for p in pre]
+        )
         t_ror, _ = timed(
             lambda: [
                 remove_radius_outliers(
@@ -122,6 +128,7 @@ def main() -> None:
             for c in clouds
         ]
         t_3k, _ = timed(lambda: [normalize_view(s) for s in subsets])
+        t_3k_pts, _ = timed(lambda: [normalize_view(s, pca="points") for s in subsets])
         t_api, api = timed(
             lambda: process_frame(depth, labels, UWIS, params=params, preprocess=no_outliers)
         )
@@ -141,8 +148,11 @@ def main() -> None:
         rows["voxel 3 mm + scale"].append(t_vox)
         rows["normalize (6 objects)"].append(t_norm)
         rows["frame total, no outlier removal"].append(t_ext + t_vox + t_norm)
+        rows["normalize (6 objects), pca='points'"].append(t_norm_pts)
+        rows["frame total, no outlier removal, pca='points'"].append(t_ext + t_vox + t_norm_pts)
         rows["radius outlier removal (6 objects)"].append(t_ror)
         rows["normalize per 3k-point object"].append(t_3k / len(subsets))
+        rows["normalize per 3k-point object, pca='points'"].append(t_3k_pts / len(subsets))
         rows["process_frame() API, no outlier removal"].append(t_api)
         rows["process_frame() API, REAL_SENSOR"].append(t_api_real)
 
@@ -152,10 +162,10 @@ def main() -> None:
     print("objects (id, pixels with depth, boundary pixels, points after 3 mm voxels):")
     for c in counts:
         print(f"  {c}")
-    print(f"{'stage':40s} {'median ms':>10s} {'p95 ms':>10s}")
+    print(f"{'stage':48s} {'median ms':>10s} {'p95 ms':>10s}")
     for name, values in rows.items():
         arr = np.asarray(values)
-        print(f"{name:40s} {np.median(arr):10.2f} {np.percentile(arr, 95):10.2f}")
+        print(f"{name:48s} {np.median(arr):10.2f} {np.percentile(arr, 95):10.2f}")
 
 
 if __name__ == "__main__":

@@ -10,10 +10,18 @@ from _views import render_view
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
+from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParameterError
-from thor.normalize import MIN_POINTS, NormalizedView, min_area_rectangle, mirror, normalize_view
+from thor.normalize import (
+    MIN_POINTS,
+    NormalizedView,
+    _hull_candidates_2d,
+    min_area_rectangle,
+    mirror,
+    normalize_view,
+)
 from thor.preprocess import voxel_downsample
 
 SIGMA_S = 2.5
@@ -57,13 +65,18 @@ def check_view_consistent(view: NormalizedView, points: NDArray[np.float64]) -> 
         lambda q: np.linalg.norm(q) > 0.1
     ),
     shift=st.lists(st.floats(-5, 5), min_size=3, max_size=3),
+    pca=st.sampled_from(["hull", "points"]),
 )
-def test_rigid_motion_invariance_synthetic(seed: int, quat: list[float], shift: list[float]) -> None:
+def test_rigid_motion_invariance_synthetic(
+    seed: int, quat: list[float], shift: list[float], pca: str
+) -> None:
     points = anisotropic_cloud(seed % 50)
     rot = Rotation.from_quat(quat).as_matrix()
     t = np.asarray(shift)
-    base = normalize_view(points)
-    moved = normalize_view(rigid(rot, t, points), camera_position=t, camera_direction=rot[:, 2])
+    base = normalize_view(points, pca=pca)  # type: ignore[arg-type]
+    moved = normalize_view(
+        rigid(rot, t, points), camera_position=t, camera_direction=rot[:, 2], pca=pca  # type: ignore[arg-type]
+    )
     check_view_consistent(moved, rigid(rot, t, points))
     np.testing.assert_allclose(moved.extents, base.extents, rtol=1e-9)
     np.testing.assert_allclose(moved.points, base.points, atol=1e-9)
@@ -84,16 +97,19 @@ def ycb_views(ycb_dir: Path) -> dict[tuple[str, int], NDArray[np.float64]]:
 
 
 @pytest.mark.shared_data
-def test_ycb_views_rigid_motion_invariance(ycb_views: dict[tuple[str, int], NDArray[np.float64]]) -> None:
+@pytest.mark.parametrize("pca", ["hull", "points"])
+def test_ycb_views_rigid_motion_invariance(
+    ycb_views: dict[tuple[str, int], NDArray[np.float64]], pca: str
+) -> None:
     """18 YCB views x 5 random rigid motions: extents within 1 % (measured ~1e-15)."""
     rng = np.random.default_rng(7)
     worst_extent = worst_points = 0.0
     for points in ycb_views.values():
-        base = normalize_view(points)
+        base = normalize_view(points, pca=pca)  # type: ignore[arg-type]
         for _ in range(5):
             rot = Rotation.random(random_state=rng).as_matrix()
             t = rng.uniform(-2, 2, 3)
-            moved = normalize_view(rigid(rot, t, points), t, rot[:, 2])
+            moved = normalize_view(rigid(rot, t, points), t, rot[:, 2], pca=pca)  # type: ignore[arg-type]
             check_view_consistent(moved, rigid(rot, t, points))
             rel = np.abs(moved.extents - base.extents) / base.extents
             worst_extent = max(worst_extent, float(rel.max()))
@@ -144,15 +160,19 @@ def test_ycb_views_descriptor_invariance(ycb_views: dict[tuple[str, int], NDArra
 
 @pytest.mark.shared_data
 @pytest.mark.parametrize("name", ["mustard_bottle", "power_drill", "banana"])
-def test_camera_tracked_to_normalized_frame(ycb_dir: Path, name: str) -> None:
+@pytest.mark.parametrize("pca", ["hull", "points"])
+def test_camera_tracked_to_normalized_frame(ycb_dir: Path, name: str, pca: str) -> None:
     """The camera carried through normalization is the true camera: normalizing in the
     world (mesh) frame with the true pose gives the camera-frame result, and every point's
     depth is its distance along the tracked viewing direction."""
     for polar, azimuth in VIEW_ANGLES:
         view = render_view(ycb_dir / f"{name}.ply", polar, azimuth)
-        cam = normalize_view(view.points * SIGMA_S)
+        cam = normalize_view(view.points * SIGMA_S, pca=pca)  # type: ignore[arg-type]
         world = normalize_view(
-            view.points_world * SIGMA_S, view.camera_position * SIGMA_S, view.camera_direction
+            view.points_world * SIGMA_S,
+            view.camera_position * SIGMA_S,
+            view.camera_direction,
+            pca=pca,  # type: ignore[arg-type]
         )
         np.testing.assert_allclose(world.points, cam.points, atol=1e-9)
         np.testing.assert_allclose(world.camera_position, cam.camera_position, atol=1e-9)
@@ -250,6 +270,27 @@ def test_min_area_rectangle_beats_dense_angle_search(seed: int) -> None:
     assert best >= areas.min() * (1 - 1e-3)  # the dense search gets close to the optimum
 
 
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(65, 2000), shape=st.sampled_from(["disc", "ring", "blob"]))
+def test_octagon_filter_keeps_the_hull(seed: int, n: int, shape: str) -> None:
+    rng = np.random.default_rng(seed)
+    if shape == "disc":
+        pts = rng.uniform(-1, 1, size=(n, 2))
+    elif shape == "ring":
+        t = rng.uniform(0, 2 * np.pi, n)
+        pts = np.c_[np.cos(t), 0.3 * np.sin(t)]
+    else:
+        pts = rng.normal(size=(n, 2)) * [5.0, 0.1]
+    kept = _hull_candidates_2d(pts)
+    full = pts[ConvexHull(pts).vertices]
+    reduced = kept[ConvexHull(kept).vertices]
+    np.testing.assert_array_equal(lexsorted(full), lexsorted(reduced))
+
+
+def lexsorted(p: NDArray[np.float64]) -> NDArray[np.float64]:
+    return p[np.lexsort(p.T[::-1])]
+
+
 def test_min_area_rectangle_large_hull() -> None:
     """A 3000-vertex hull (points on an ellipse) goes through the edge blocks."""
     t = np.linspace(0, 2 * np.pi, 3000, endpoint=False)
@@ -325,12 +366,16 @@ def test_coplanar_points() -> None:
     patch = np.c_[rng.uniform(-0.1, 0.1, size=(300, 2)), np.full(300, 0.8)]
     with pytest.raises(DegenerateCloudError, match="coplanar"):
         normalize_view(patch)
+    with pytest.raises(DegenerateCloudError, match="coplanar"):
+        normalize_view(patch, pca="points")
 
 
 def test_collinear_and_coincident_points() -> None:
     line = np.outer(np.linspace(0, 1, 50), [1.0, 2.0, 3.0])
     with pytest.raises(DegenerateCloudError, match=f"{NAME}.*collinear"):
         normalize_view(line, name=NAME)
+    with pytest.raises(DegenerateCloudError, match=f"{NAME}.*collinear"):
+        normalize_view(line, pca="points", name=NAME)
     with pytest.raises(DegenerateCloudError, match=f"{NAME}.*coincide"):
         normalize_view(np.ones((10, 3)), name=NAME)
 
@@ -360,3 +405,5 @@ def test_malformed_input() -> None:
         normalize_view(good, camera_position=(0, np.inf, 0))
     with pytest.raises(InvalidParameterError, match="flatness_tol"):
         normalize_view(good, flatness_tol=0.0)
+    with pytest.raises(InvalidParameterError, match="pca"):
+        normalize_view(good, pca="obb")  # type: ignore[arg-type]

@@ -315,12 +315,13 @@ def process_frame(
     preprocess: PreprocessParams = REAL_SENSOR,
     instance_ids: Iterable[int] | None = None,
     orient_x: bool = True,
+    pca: Literal["hull", "points"] = "hull",
 ) -> dict[int, InstanceResult]:
     """Frame -> view-normalized object clouds, one :class:`InstanceResult` per instance.
 
     Per instance: :func:`extract_instances`, :func:`thor.preprocess.preprocess_cloud`
-    (points end in metres x σs), :func:`thor.normalize.normalize_view` with the camera at
-    the origin looking along +z.  A :class:`ThorValueError` of one instance is recorded
+    (points end in metres x σs), :func:`thor.normalize.normalize_view` (``orient_x``,
+    ``pca`` passed on) with the camera at the origin looking along +z.  A :class:`ThorValueError` of one instance is recorded
     in its result (``error``, ``stage``) and the others go on; other exceptions are bugs
     and propagate.
     """
@@ -342,7 +343,11 @@ def process_frame(
             continue
         try:
             view = normalize_view(
-                processed.points, boundary=processed.boundary, orient_x=orient_x, name=name
+                processed.points,
+                boundary=processed.boundary,
+                orient_x=orient_x,
+                pca=pca,
+                name=name,
             )
         except ThorValueError as exc:
             out[inst] = InstanceResult(

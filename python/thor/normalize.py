@@ -4,8 +4,9 @@
 ``p' = R p + t`` (``R`` a proper rotation, det +1), built in this order:
 
 1. **PCA box**: principal axes of the convex-hull vertices (Open3D's
-   ``OrientedBoundingBox.create_from_points`` does the same), sorted by variance so that
-   x is the largest and z the smallest axis.
+   ``OrientedBoundingBox.create_from_points`` does the same; ``pca="points"`` uses all
+   points and skips the 3-D hull), sorted by variance so that x is the largest and z the
+   smallest axis.
 2. **Fine-tuning**: rotate about z so the exact minimum-area rectangle of the x-y
    projection is axis-aligned with its longer side along x; then rotate about x so the
    minimum-area rectangle of the y-z projection is axis-aligned with its longer side
@@ -116,6 +117,28 @@ def _as_vector(value: ArrayLike, what: str, name: str) -> Float64Array:
     return vec
 
 
+_OCTAGON = np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [-1.0, 1.0]])
+
+
+def _hull_candidates_2d(pts: Float64Array) -> Float64Array:
+    """Drop points strictly inside the octagon of the extreme points along x, y, x+y and
+    x-y (Akl-Toussaint): they cannot be hull vertices, so the hull is unchanged."""
+    proj = pts @ _OCTAGON.T  # (n, 4)
+    idx = np.concatenate([proj.argmax(axis=0), proj.argmin(axis=0)])
+    # Extremes in angular order: +x, +(x+y), +y, +(y-x), -x, -(x+y), -y, -(y-x).
+    ring = pts[idx[[0, 1, 2, 3, 4, 5, 6, 7]]]
+    edges = np.roll(ring, -1, axis=0) - ring
+    keep_edge = np.abs(edges).sum(axis=1) > 0
+    if np.count_nonzero(keep_edge) < 3:
+        return pts
+    ring, edges = ring[keep_edge], edges[keep_edge]
+    # cross(edge, p - start) > 0 for every edge: strictly inside the CCW octagon.
+    cross = np.outer(pts[:, 1], edges[:, 0]) - np.outer(pts[:, 0], edges[:, 1])
+    cross += ring[:, 0] * edges[:, 1] - ring[:, 1] * edges[:, 0]
+    inside = (cross > 0).all(axis=1)
+    return pts[~inside]
+
+
 def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array]:
     """Exact minimum-area enclosing rectangle of 2-D points.
 
@@ -125,13 +148,14 @@ def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array
     Raises :class:`DegenerateCloudError` for collinear input.
     """
     pts = np.asarray(points_2d, dtype=np.float64)
+    candidates = _hull_candidates_2d(pts) if pts.shape[0] > 64 else pts
     try:
-        hull = ConvexHull(pts)
+        hull = ConvexHull(candidates)
     except QhullError as exc:
         raise DegenerateCloudError(
             f"2-D projection of {pts.shape[0]} points is degenerate (collinear): {exc}"
         ) from exc
-    v = pts[hull.vertices]  # counter-clockwise
+    v = candidates[hull.vertices]  # counter-clockwise
     edges = np.roll(v, -1, axis=0) - v
     lengths = np.hypot(edges[:, 0], edges[:, 1])
     keep = lengths > 0
@@ -165,6 +189,14 @@ def _col_max(a: Float64Array) -> Float64Array:
     return np.array([a[:, j].max() for j in range(a.shape[1])])
 
 
+def _spreads(p: Float64Array) -> tuple[Float64Array, Float64Array]:
+    """Principal standard deviations (3,) descending, and the eigenvectors (columns,
+    ascending variance) of the covariance of ``p`` (n, 3)."""
+    centred = p - np.ones(p.shape[0]) @ p / p.shape[0]
+    evals, evecs = np.linalg.eigh(centred.T @ centred / p.shape[0])
+    return np.sqrt(np.maximum(evals[::-1], 0.0)), evecs
+
+
 def _raise_if_flat(spread: Float64Array, n: int, flatness_tol: float, name: str) -> None:
     """Raise DegenerateCloudError if principal spreads (descending) show no volume."""
     if spread[0] == 0.0:
@@ -196,6 +228,7 @@ def normalize_view(
     boundary: ArrayLike | None = None,
     *,
     orient_x: bool = True,
+    pca: Literal["hull", "points"] = "hull",
     flatness_tol: float = 1e-6,
     name: str = "cloud",
 ) -> NormalizedView:
@@ -203,12 +236,18 @@ def normalize_view(
 
     ``points`` (n, 3) in any frame and unit; the defaults for ``camera_position`` and
     ``camera_direction`` are the camera frame's (origin, +z).  ``boundary`` (n,) bool
-    flags are carried along (all False if ``None``).  ``flatness_tol``: a cloud whose
+    flags are carried along (all False if ``None``).  ``pca``: principal axes of the
+    convex-hull vertices (``"hull"``, Open3D's ``create_from_points``, insensitive to
+    sampling density) or of all points (``"points"``: no 3-D hull, about twice as fast;
+    the rectangles are the same either way, as the hull of a projection is the
+    projection of the hull).  ``flatness_tol``: a cloud whose
     second (third) principal standard deviation (of its convex-hull vertices, or of all
     points if the hull is flat) is at most this fraction of the first is rejected as
     collinear (coplanar).  ``name`` labels the input in error messages (e.g.
     ``"instance 3"``).
     """
+    if pca not in ("hull", "points"):
+        raise InvalidParameterError(f"{name}: pca={pca!r} must be 'hull' or 'points'")
     if not (np.isfinite(flatness_tol) and 0.0 < flatness_tol < 1.0):
         raise InvalidParameterError(f"{name}: flatness_tol={flatness_tol!r} must lie in (0, 1)")
     pts = _as_cloud(points, name)
@@ -229,23 +268,23 @@ def normalize_view(
             )
         flags = flags.copy()
 
-    # 1. PCA of the convex-hull vertices, axes sorted by decreasing variance.  Exactly
-    # flat input makes Qhull fail; the principal spreads of all points say why.
-    try:
-        hull_idx = ConvexHull(pts).vertices
-    except QhullError as exc:
-        centred = pts - np.ones(pts.shape[0]) @ pts / pts.shape[0]
-        evals = np.linalg.eigvalsh(centred.T @ centred / pts.shape[0])
-        _raise_if_flat(np.sqrt(np.maximum(evals[::-1], 0.0)), pts.shape[0], flatness_tol, name)
-        raise DegenerateCloudError(
-            f"{name}: the 3-D convex hull of {pts.shape[0]} points failed (nearly flat "
-            f"cloud): {exc}"
-        ) from exc
-    hv = pts[hull_idx]
-    hc = hv - np.ones(hv.shape[0]) @ hv / hv.shape[0]
-    evals, evecs = np.linalg.eigh(hc.T @ hc / hv.shape[0])
-    # Nearly flat clouds that Qhull still accepts: the hull's own spreads.
-    _raise_if_flat(np.sqrt(np.maximum(evals[::-1], 0.0)), pts.shape[0], flatness_tol, name)
+    # 1. PCA, axes sorted by decreasing variance: of the convex-hull vertices (exactly
+    # flat input makes Qhull fail; the spreads of all points then say why), or of all
+    # points.  ``hv`` holds the points the 2-D rectangles are computed from.
+    if pca == "hull":
+        try:
+            hull_idx = ConvexHull(pts).vertices
+        except QhullError as exc:
+            _raise_if_flat(_spreads(pts)[0], pts.shape[0], flatness_tol, name)
+            raise DegenerateCloudError(
+                f"{name}: the 3-D convex hull of {pts.shape[0]} points failed (nearly flat "
+                f"cloud): {exc}"
+            ) from exc
+        hv = pts[hull_idx]
+    else:
+        hv = pts
+    spread, evecs = _spreads(hv)
+    _raise_if_flat(spread, pts.shape[0], flatness_tol, name)
     rot = evecs[:, ::-1].T  # rows: principal axes, largest variance first
     if np.linalg.det(rot) < 0:
         rot[2] = -rot[2]
