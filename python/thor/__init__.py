@@ -2,8 +2,18 @@
 
 The pipeline, one module per stage:
 
+- :mod:`thor.camera`     -- pinhole intrinsics, depth conversion, back-projection
+- :mod:`thor.frames`     -- RGB-D frame + instance labels -> object clouds, occlusion boundary
+- :mod:`thor.preprocess` -- voxel downsampling, radius outlier removal, scaling (boundary-keeping)
+- :mod:`thor.normalize`  -- view normalization (object constancy), mirroring augmentation
 - :mod:`thor.params`     -- the typed, validated TOPS parameter object (SPEC defaults)
 - :mod:`thor.descriptor` -- TOPS diagrams (Rust core), persistence images, descriptors
+- :mod:`thor.meshes`     -- mesh loading (YCB layouts), metric-scale checks
+- :mod:`thor.procedural` -- the embedded default objects (procedural household shapes)
+- :mod:`thor.render`     -- training views on a sphere (CPU ray casting), front/side/top groups
+- :mod:`thor.sensor`     -- the depth-sensor noise model
+- :mod:`thor.scenes`     -- synthetic cluttered scenes with ground truth, and their on-disk format
+- :mod:`thor.reference`  -- a NumPy TOPS closed form (test oracle, benchmark baseline)
 - :mod:`thor.errors`     -- the typed errors every stage raises
 
 The version number comes from the Rust crate (``Cargo.toml``) through the extension.
