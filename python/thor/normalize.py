@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, QhullError
 
+from thor._arrays import col_max, col_min
 from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParameterError
 
 __all__ = [
@@ -180,15 +181,6 @@ def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array
     return axis, np.array([max(w, h), min(w, h)])
 
 
-def _col_min(a: Float64Array) -> Float64Array:
-    # Column by column: NumPy's axis-0 reduction over an (n, 3) array is ~10x slower.
-    return np.array([a[:, j].min() for j in range(a.shape[1])])
-
-
-def _col_max(a: Float64Array) -> Float64Array:
-    return np.array([a[:, j].max() for j in range(a.shape[1])])
-
-
 def _spreads(p: Float64Array) -> tuple[Float64Array, Float64Array]:
     """Principal standard deviations (3,) descending, and the eigenvectors (columns,
     ascending variance) of the covariance of ``p`` (n, 3)."""
@@ -301,7 +293,7 @@ def normalize_view(
     hv = hv @ rx.T
 
     # 3. Camera below the box centre along z: else rotate pi about x.
-    lo, hi = _col_min(hv), _col_max(hv)
+    lo, hi = col_min(hv), col_max(hv)
     centre = 0.5 * (lo + hi)
     if float(rot[2] @ cam_p) > centre[2]:
         rot = np.diag([1.0, -1.0, -1.0]) @ rot
@@ -315,7 +307,7 @@ def normalize_view(
             out = out @ flip  # diagonal: flip.T == flip
 
     # 5. First octant.
-    lo = _col_min(out)
+    lo = col_min(out)
     out -= lo
     transform = np.eye(4)
     transform[:3, :3] = rot
@@ -325,7 +317,7 @@ def normalize_view(
         transform=transform,
         camera_position=rot @ cam_p - lo,
         camera_direction=rot @ cam_d,
-        extents=_col_max(out),
+        extents=col_max(out),
         boundary=flags,
     )
 

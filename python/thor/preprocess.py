@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from thor._arrays import col_max, col_min
 from thor.errors import InvalidCloudError, InvalidParameterError
 
 __all__ = [
@@ -51,15 +52,6 @@ BoolArray = NDArray[np.bool_]
 #: count within it that a point needs (SPEC §8: 1.5 cm, 30 neighbours at 3 mm).
 _RADIUS_VOXELS = 5.0
 _DENSITY_FRACTION = 30.0 / (math.pi * _RADIUS_VOXELS**2)
-
-
-def _col_min(a: NDArray[np.generic]) -> NDArray[np.generic]:
-    # Column by column: NumPy's axis-0 reduction over an (n, 3) array is ~10x slower.
-    return np.array([a[:, j].min() for j in range(a.shape[1])])
-
-
-def _col_max(a: NDArray[np.generic]) -> NDArray[np.generic]:
-    return np.array([a[:, j].max() for j in range(a.shape[1])])
 
 
 def scale_aware_outlier_params(voxel_size: float) -> tuple[float, int]:
@@ -208,7 +200,7 @@ def voxel_downsample(
     if n_cells >= 2.0**62:
         raise InvalidParameterError(
             f"{name}: voxel_size={voxel_size} is too small for a cloud spanning "
-            f"{(_col_max(pts) - _col_min(pts)).tolist()} (grid overflows int64)"
+            f"{(col_max(pts) - col_min(pts)).tolist()} (grid overflows int64)"
         )
     key = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]
     if n_cells < 2.0**31:
