@@ -22,6 +22,12 @@ __all__ = [
     "MeshError",
     "SceneError",
     "MeshScaleWarning",
+    "LibraryError",
+    "LibraryExistsError",
+    "LibraryFormatError",
+    "LibraryIntegrityError",
+    "LibraryParamsError",
+    "UntrustedModelError",
 ]
 
 
@@ -76,3 +82,30 @@ class MeshScaleWarning(UserWarning):
 
 class InvalidFiltrationError(ThorValueError):
     """A vertex/edge filtration that is not one (edge before its vertices, NaN, bad index)."""
+
+
+class LibraryError(ThorValueError):
+    """A trained-model library directory that cannot be written or loaded.  Subclasses say why."""
+
+
+class LibraryExistsError(LibraryError):
+    """The target of a library write already exists (and ``overwrite`` is off, or it is not a
+    thor library that may be replaced)."""
+
+
+class LibraryFormatError(LibraryError):
+    """A library whose ``manifest.json`` is missing, unreadable, malformed, of another format
+    or of an unsupported format version, or whose models cannot be loaded by this install."""
+
+
+class LibraryIntegrityError(LibraryError):
+    """A library whose files do not match its manifest: checksum mismatch (tampered or
+    truncated), a listed file missing, an unlisted file present, or an unsafe path."""
+
+
+class LibraryParamsError(LibraryError):
+    """A library built with parameters other than the ones the caller expects."""
+
+
+class UntrustedModelError(LibraryError):
+    """A model file holding types outside the explicit trusted list (it is not loaded)."""

@@ -1,0 +1,759 @@
+"""The on-disk format of a trained THOR library (SPEC §4): a safe, versioned, verified directory.
+
+Layout of a library directory::
+
+    manifest.json          format name/version, package version, creation time, the builder's
+                           fields (params, classes, n_slices, groups, metrics, rule_codes,
+                           config), the model table and the sha256 + size of every other file
+    manifest.sha256        sha256 of manifest.json's exact bytes (``sha256sum -c`` format)
+    models/front_03.skops  one skops file per (group, n_slices) model
+
+Safety and integrity:
+
+- Models are stored with :mod:`skops.io` (never pickle) and are loaded only if *every* node of
+  the file's schema is of a type in :data:`TRUSTED_TYPES`, an explicit, minimal list (skops's own
+  default trust list, which admits every scikit-learn estimator, is not relied on), and uses
+  one of the plain skops loaders in ``_TRUSTED_LOADERS`` (no function, method or ``__reduce__``
+  nodes).  The same check runs when the library is written, so an unloadable library is never
+  produced.
+- The manifest cannot hold its own hash, so manifest tampering is detected in three layers:
+  the ``manifest.sha256`` sidecar catches any edit or truncation of ``manifest.json``
+  (accidental corruption, or an edit that forgot the sidecar); the manifest's schema is then
+  validated strictly (types, model table consistent with groups x 1..n_slices, safe relative
+  paths); and :func:`load_library`'s ``expected_params`` catches a library built (or edited) for
+  other parameters.  A deliberate attacker who rewrites manifest and sidecar together can swap
+  files, but can never make loading execute code: that is what the trusted-type audit is for.
+- Every file except the manifest and its sidecar is listed with its sha256 and size; a file
+  missing, shorter/longer (truncated), changed, or not listed at all fails verification.  Model
+  bytes are read once and the same bytes are hashed, audited and loaded (no check-then-use gap).
+- :func:`write_library` builds the directory in a temporary sibling, fsyncs it, and renames it
+  into place, so a crash never leaves a partial library at the target path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import os
+import re
+import secrets
+import shutil
+import sys
+import zipfile
+from collections.abc import Iterator, Mapping
+from datetime import datetime, timezone
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import numpy as np
+import skops
+import skops.io
+import sklearn
+from sklearn.base import BaseEstimator
+from skops.io.exceptions import UntrustedTypesFoundException
+
+from thor.errors import (
+    LibraryExistsError,
+    LibraryFormatError,
+    LibraryIntegrityError,
+    LibraryParamsError,
+    UntrustedModelError,
+)
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "GROUPS",
+    "MANIFEST_NAME",
+    "MANIFEST_HASH_NAME",
+    "TRUSTED_TYPES",
+    "ModelKey",
+    "model_file_name",
+    "write_library",
+    "read_manifest",
+    "verify_library",
+    "load_library",
+]
+
+FORMAT_NAME = "thor-library"
+FORMAT_VERSION = 1
+GROUPS: tuple[str, ...] = ("front", "side", "top")
+MANIFEST_NAME = "manifest.json"
+MANIFEST_HASH_NAME = "manifest.sha256"
+
+ModelKey = tuple[str, int]
+
+#: Every type a library model file may contain, by skops's fully-qualified name (defining
+#: module + qualified name).  Derived empirically (scikit-learn 1.9.1, skops 0.16.0, numpy 2.4):
+#: fit Pipeline(StandardScaler, [VarianceThreshold,] CalibratedClassifierCV(SVC)) and
+#: Pipeline(VarianceThreshold|StandardScaler, MLPClassifier(solver='adam')) on float32/float64
+#: features with int, str and object labels, dump with skops and collect the ``__module__`` +
+#: ``__class__`` of every schema node.  ``tests/test_library_format.py`` re-derives the set and
+#: requires it to equal this tuple exactly (sufficient and minimal), and checks that each
+#: scikit-learn name still resolves to the public class it stands for.
+TRUSTED_TYPES: tuple[str, ...] = (
+    # containers and scalars of the skops schema itself
+    "builtins.dict",
+    "builtins.list",
+    "builtins.str",
+    "builtins.tuple",
+    # numpy: arrays (loaded with allow_pickle=False), float64 scalars, MLP's RandomState
+    "numpy.ndarray",
+    "numpy.float64",
+    "numpy.random.mtrand.RandomState",
+    # scikit-learn estimators of the SVM and MLP classifiers (SPEC §4)
+    "sklearn.pipeline.Pipeline",
+    "sklearn.preprocessing._data.StandardScaler",
+    "sklearn.feature_selection._variance_threshold.VarianceThreshold",
+    "sklearn.svm._classes.SVC",
+    "sklearn.calibration.CalibratedClassifierCV",
+    "sklearn.calibration._CalibratedClassifier",
+    "sklearn.calibration._SigmoidCalibration",
+    "sklearn.neural_network._multilayer_perceptron.MLPClassifier",
+    "sklearn.neural_network._stochastic_optimizers.AdamOptimizer",
+    "sklearn.preprocessing._label.LabelBinarizer",
+)
+
+#: skops node loaders a model file may use: plain data, arrays and estimator objects restored
+#: from their ``__dict__``.  Function, method, operator, ``__reduce__`` and other nodes are refused.
+_TRUSTED_LOADERS: frozenset[str] = frozenset(
+    {"ObjectNode", "DictNode", "ListNode", "TupleNode", "JsonNode", "TypeNode", "NdArrayNode",
+     "RandomStateNode"}
+)
+
+#: Keys the builder must supply, and their JSON types.
+_BUILDER_KEYS: dict[str, tuple[type, ...]] = {
+    "params": (dict,),
+    "classes": (list,),
+    "n_slices": (int,),
+    "groups": (list,),
+    "metrics": (dict,),
+    "rule_codes": (dict, list),
+    "config": (dict,),
+}
+#: Keys :func:`write_library` adds (the builder must not supply them).
+_FORMAT_KEYS: tuple[str, ...] = (
+    "format", "format_version", "package_version", "created", "software", "models", "files",
+    "sizes",
+)
+_SHA256_RE = re.compile(r"[0-9a-f]{64}")
+_MODEL_KEY_RE = re.compile(r"(front|side|top)/([1-9][0-9]*)")
+_REBUILD = "rebuild the library"
+
+
+# --------------------------------------------------------------------------------------------
+# small helpers
+
+
+def model_file_name(key: ModelKey) -> str:
+    """Relative path of a model's file inside the library, e.g. ``models/front_03.skops``."""
+    group, n = _check_key(key, "model key")
+    return f"models/{group}_{n:02d}.skops"
+
+
+def _key_str(key: ModelKey) -> str:
+    return f"{key[0]}/{key[1]}"
+
+
+def _check_key(key: object, where: str) -> ModelKey:
+    if not (
+        isinstance(key, tuple)
+        and len(key) == 2
+        and isinstance(key[0], str)
+        and key[0] in GROUPS
+        and isinstance(key[1], int)
+        and not isinstance(key[1], bool)
+        and key[1] >= 1
+    ):
+        raise LibraryFormatError(
+            f"{where} {key!r}: expected a (group, n_slices) tuple with group in {list(GROUPS)} "
+            "and an integer n_slices >= 1"
+        )
+    return key[0], key[1]
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _json_problem(obj: object, where: str) -> str | None:
+    """Why ``obj`` does not survive a strict JSON round trip unchanged, or None."""
+    if obj is None or isinstance(obj, (str, bool, int)):
+        return None
+    if isinstance(obj, float):
+        return None if math.isfinite(obj) else f"{where} = {obj!r} is not a finite number"
+    if isinstance(obj, list):
+        for i, v in enumerate(obj):
+            problem = _json_problem(v, f"{where}[{i}]")
+            if problem:
+                return problem
+        return None
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if not isinstance(k, str):
+                return f"{where} has a non-string key {k!r}"
+            problem = _json_problem(v, f"{where}[{k!r}]")
+            if problem:
+                return problem
+        return None
+    return f"{where} is a {type(obj).__name__}, not a JSON value (dict/list/str/int/float/bool/None)"
+
+
+def _dump_types(data: bytes, where: str) -> tuple[set[str], set[str]]:
+    """The fully-qualified types and the loaders of every node in a skops dump's schema.
+
+    Only the zip directory and ``schema.json`` are read (plain JSON): nothing is imported or
+    constructed.
+    """
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            schema = json.loads(archive.read("schema.json"))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as exc:
+        raise LibraryIntegrityError(
+            f"{where}: not a readable skops file ({exc}); {_REBUILD}"
+        ) from exc
+    types: set[str] = set()
+    loaders: set[str] = set()
+    stack: list[Any] = [schema]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, dict):
+            if "__loader__" in node or "__module__" in node or "__class__" in node:
+                module, cls, loader = node.get("__module__"), node.get("__class__"), node.get("__loader__")
+                types.add(f"{module}.{cls}" if isinstance(module, str) and isinstance(cls, str)
+                          else f"<malformed node {module!r}.{cls!r}>")
+                loaders.add(loader if isinstance(loader, str) else f"<malformed loader {loader!r}>")
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return types, loaders
+
+
+def _audit(data: bytes, where: str) -> None:
+    """Raise :class:`UntrustedModelError` unless every node type and loader is trusted."""
+    types, loaders = _dump_types(data, where)
+    bad_types = sorted(types - set(TRUSTED_TYPES))
+    bad_loaders = sorted(loaders - _TRUSTED_LOADERS)
+    if bad_types or bad_loaders:
+        parts = []
+        if bad_types:
+            parts.append(f"untrusted types {bad_types}")
+        if bad_loaders:
+            parts.append(f"untrusted skops loaders {bad_loaders}")
+        raise UntrustedModelError(
+            f"{where}: holds {' and '.join(parts)}; only thor.library_format.TRUSTED_TYPES "
+            f"({len(TRUSTED_TYPES)} types) may be loaded.  The file was not loaded; {_REBUILD} "
+            "with the supported SVM/MLP classifiers"
+        )
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _make_sibling(target: Path, tag: str) -> Path:
+    """Create a new, uniquely named, empty directory next to ``target`` (mode from the umask)."""
+    while True:
+        candidate = target.parent / f".{target.name}.{tag}-{secrets.token_hex(6)}"
+        try:
+            candidate.mkdir()
+        except FileExistsError:
+            continue
+        return candidate
+
+
+def _write_file(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "xb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _manifest_bytes(manifest: Mapping[str, Any]) -> bytes:
+    return (json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n").encode("utf-8")
+
+
+def _safe_relpath(rel: object, where: str) -> str:
+    """Check that a manifest path is a plain relative POSIX path inside the library."""
+    if not isinstance(rel, str) or not rel:
+        raise LibraryFormatError(f"{where}: file path {rel!r} is not a non-empty string; {_REBUILD}")
+    pure = PurePosixPath(rel)
+    if (
+        pure.is_absolute()
+        or "\\" in rel
+        or any(part in ("", ".", "..") for part in rel.split("/"))
+        or str(pure) != rel
+        or rel in (MANIFEST_NAME, MANIFEST_HASH_NAME)
+    ):
+        raise LibraryIntegrityError(
+            f"{where}: file path {rel!r} is not a plain relative path inside the library "
+            f"(no '..', no absolute path, not the manifest); {_REBUILD}"
+        )
+    return rel
+
+
+# --------------------------------------------------------------------------------------------
+# manifest schema
+
+
+def _check_builder_fields(manifest: Mapping[str, Any], where: str) -> None:
+    for key, types in _BUILDER_KEYS.items():
+        if key not in manifest:
+            raise LibraryFormatError(f"{where}: missing required key {key!r}; {_REBUILD}")
+        value = manifest[key]
+        if not isinstance(value, types) or isinstance(value, bool):
+            names = " or ".join(t.__name__ for t in types)
+            raise LibraryFormatError(
+                f"{where}: {key!r} is a {type(value).__name__}, expected {names}; {_REBUILD}"
+            )
+    classes = manifest["classes"]
+    if not classes or not all(isinstance(c, str) and c for c in classes) or len(set(classes)) != len(classes):
+        raise LibraryFormatError(
+            f"{where}: 'classes' = {classes!r} must be a non-empty list of distinct non-empty "
+            f"strings; {_REBUILD}"
+        )
+    if manifest["n_slices"] < 1:
+        raise LibraryFormatError(f"{where}: 'n_slices' = {manifest['n_slices']!r} must be >= 1; {_REBUILD}")
+    groups = manifest["groups"]
+    if not groups or any(g not in GROUPS for g in groups) or len(set(groups)) != len(groups):
+        raise LibraryFormatError(
+            f"{where}: 'groups' = {groups!r} must be a non-empty list of distinct names from "
+            f"{list(GROUPS)}; {_REBUILD}"
+        )
+
+
+def _expected_keys(manifest: Mapping[str, Any]) -> list[ModelKey]:
+    return [(g, n) for g in manifest["groups"] for n in range(1, manifest["n_slices"] + 1)]
+
+
+def _validate_manifest(manifest: object, where: str) -> dict[str, Any]:
+    """Strict schema check of a parsed manifest (format keys already checked)."""
+    if not isinstance(manifest, dict):
+        raise LibraryFormatError(f"{where}: top level is a {type(manifest).__name__}, expected an object; {_REBUILD}")
+    _check_builder_fields(manifest, where)
+    for key, types in (("package_version", str), ("created", str), ("software", dict),
+                       ("models", dict), ("files", dict), ("sizes", dict)):
+        if not isinstance(manifest.get(key), types):
+            raise LibraryFormatError(
+                f"{where}: {key!r} missing or not a {types.__name__}; {_REBUILD}"
+            )
+    files: dict[str, Any] = manifest["files"]
+    sizes: dict[str, Any] = manifest["sizes"]
+    for rel, digest in files.items():
+        _safe_relpath(rel, where)
+        if not (isinstance(digest, str) and _SHA256_RE.fullmatch(digest)):
+            raise LibraryFormatError(f"{where}: files[{rel!r}] = {digest!r} is not a sha256 hex digest; {_REBUILD}")
+    if set(sizes) != set(files) or not all(
+        isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in sizes.values()
+    ):
+        raise LibraryFormatError(
+            f"{where}: 'sizes' must give a non-negative byte count for exactly the files in "
+            f"'files'; {_REBUILD}"
+        )
+    expected = {_key_str(k): model_file_name(k) for k in _expected_keys(manifest)}
+    models: dict[str, Any] = manifest["models"]
+    if set(models) != set(expected):
+        missing = sorted(set(expected) - set(models))
+        extra = sorted(set(models) - set(expected))
+        raise LibraryFormatError(
+            f"{where}: model table does not match groups {manifest['groups']} x n_slices "
+            f"1..{manifest['n_slices']} (missing {missing}, unexpected {extra}); {_REBUILD}"
+        )
+    for key_s, entry in models.items():
+        if not (isinstance(entry, dict) and set(entry) == {"file", "sha256"}):
+            raise LibraryFormatError(
+                f"{where}: models[{key_s!r}] = {entry!r}: expected {{'file': ..., 'sha256': ...}}; {_REBUILD}"
+            )
+        if entry["file"] != expected[key_s]:
+            raise LibraryFormatError(
+                f"{where}: models[{key_s!r}] file is {entry['file']!r}, expected {expected[key_s]!r}; {_REBUILD}"
+            )
+        if files.get(entry["file"]) != entry["sha256"]:
+            raise LibraryFormatError(
+                f"{where}: models[{key_s!r}] sha256 disagrees with files[{entry['file']!r}]; {_REBUILD}"
+            )
+    return manifest
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+
+
+def _is_thor_library(path: Path) -> bool:
+    """Whether ``path`` is a directory whose manifest names this format (any version)."""
+    manifest_path = path / MANIFEST_NAME
+    if not (path.is_dir() and not path.is_symlink() and manifest_path.is_file()):
+        return False
+    try:
+        data = json.loads(manifest_path.read_bytes())
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and data.get("format") == FORMAT_NAME
+
+
+def write_library(
+    path: str | os.PathLike[str],
+    manifest: dict[str, Any],
+    models: Mapping[ModelKey, BaseEstimator],
+    *,
+    overwrite: bool = False,
+) -> Path:
+    """Write a library directory atomically and return its path.
+
+    ``manifest`` is the builder's JSON-able dict (at least ``params``, ``classes``,
+    ``n_slices``, ``groups``, ``metrics``, ``rule_codes``, ``config``); ``models`` must hold
+    exactly one fitted estimator per ``(group, n)`` for ``group`` in ``manifest['groups']`` and
+    ``n`` in ``1..manifest['n_slices']``.  Each model is dumped with skops and audited against
+    :data:`TRUSTED_TYPES` before anything reaches the target.  If ``path`` exists,
+    ``overwrite=False`` raises :class:`LibraryExistsError`; ``overwrite=True`` replaces it only
+    if it is a thor library (never an arbitrary directory), with the old one moved aside first.
+    """
+    target = Path(path).absolute()
+    where = f"library {target}"
+    if not isinstance(manifest, dict):
+        raise LibraryFormatError(f"{where}: manifest is a {type(manifest).__name__}, expected a dict")
+    reserved = sorted(set(manifest) & set(_FORMAT_KEYS))
+    if reserved:
+        raise LibraryFormatError(
+            f"{where}: manifest keys {reserved} are written by write_library; remove them from "
+            "the builder's manifest"
+        )
+    _check_builder_fields(manifest, f"{where}: manifest")
+    problem = _json_problem(manifest, "manifest")
+    if problem:
+        raise LibraryFormatError(
+            f"{where}: {problem}; the manifest must be plain JSON (use lists for tuples, None "
+            "for missing numbers)"
+        )
+    keys = [_check_key(k, f"{where}: model key") for k in models]
+    expected = _expected_keys(manifest)
+    if sorted(keys) != sorted(expected):
+        raise LibraryFormatError(
+            f"{where}: models {sorted(_key_str(k) for k in keys)} do not match groups "
+            f"{manifest['groups']} x n_slices 1..{manifest['n_slices']} "
+            f"(missing {sorted(_key_str(k) for k in set(expected) - set(keys))}, unexpected "
+            f"{sorted(_key_str(k) for k in set(keys) - set(expected))})"
+        )
+    for key, model in models.items():
+        if not isinstance(model, BaseEstimator):
+            raise LibraryFormatError(
+                f"{where}: model {_key_str(key)} is a {type(model).__name__}, expected a "
+                "scikit-learn estimator"
+            )
+    if target.exists() or target.is_symlink():
+        if not overwrite:
+            raise LibraryExistsError(
+                f"{target} already exists; choose another path, delete it, or pass overwrite=True"
+            )
+        if not _is_thor_library(target):
+            raise LibraryExistsError(
+                f"{target} exists and is not a thor library (no {MANIFEST_NAME} with format "
+                f"{FORMAT_NAME!r}); refusing to replace it even with overwrite=True"
+            )
+    parent = target.parent
+    if not parent.is_dir():
+        raise LibraryExistsError(f"{where}: parent directory {parent} does not exist; create it first")
+
+    tmp = _make_sibling(target, "tmp")
+    try:
+        files: dict[str, str] = {}
+        sizes: dict[str, int] = {}
+        table: dict[str, dict[str, str]] = {}
+        for key in sorted(keys):
+            rel = model_file_name(key)
+            data = skops.io.dumps(models[key])
+            _audit(data, f"{where}: model {_key_str(key)} ({type(models[key]).__name__})")
+            _write_file(tmp / rel, data)
+            files[rel] = _sha256(data)
+            sizes[rel] = len(data)
+            table[_key_str(key)] = {"file": rel, "sha256": files[rel]}
+        full = dict(manifest)
+        full.update(
+            format=FORMAT_NAME,
+            format_version=FORMAT_VERSION,
+            package_version=_package_version(),
+            created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            software={
+                "python": sys.version.split()[0],
+                "numpy": np.__version__,
+                "scikit-learn": sklearn.__version__,
+                "skops": skops.__version__,
+            },
+            models=table,
+            files=files,
+            sizes=sizes,
+        )
+        _validate_manifest(full, f"{where}: manifest")
+        text = _manifest_bytes(full)
+        _write_file(tmp / MANIFEST_NAME, text)
+        _write_file(tmp / MANIFEST_HASH_NAME, f"{_sha256(text)}  {MANIFEST_NAME}\n".encode("ascii"))
+        if (tmp / "models").is_dir():
+            _fsync_dir(tmp / "models")
+        _fsync_dir(tmp)
+        _move_into_place(tmp, target)
+    except BaseException:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        raise
+    _fsync_dir(parent)
+    return target
+
+
+def _package_version() -> str:
+    import thor
+
+    return str(thor.__version__)
+
+
+def _move_into_place(tmp: Path, target: Path) -> None:
+    """Rename the finished ``tmp`` onto ``target``; an existing target is moved aside first
+    and deleted only after the new library is in place (restored if the rename fails)."""
+    if not (target.exists() or target.is_symlink()):
+        os.rename(tmp, target)
+        return
+    # Renaming a directory onto an empty directory is atomic on POSIX.
+    old = _make_sibling(target, "old")
+    os.rename(target, old)
+    try:
+        os.rename(tmp, target)
+    except BaseException:
+        os.rename(old, target)
+        raise
+    shutil.rmtree(old)
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+
+
+def _read_manifest_bytes(root: Path) -> bytes:
+    manifest_path = root / MANIFEST_NAME
+    if not root.is_dir():
+        raise LibraryFormatError(
+            f"{root}: no library directory here (expected a directory holding {MANIFEST_NAME}); "
+            f"check the path or {_REBUILD}"
+        )
+    try:
+        return manifest_path.read_bytes()
+    except FileNotFoundError as exc:
+        raise LibraryFormatError(
+            f"{manifest_path}: missing; {root} is not a complete thor library; {_REBUILD}"
+        ) from exc
+    except OSError as exc:
+        raise LibraryFormatError(f"{manifest_path}: cannot be read ({exc}); {_REBUILD}") from exc
+
+
+def _parse_manifest(data: bytes, manifest_path: Path) -> dict[str, Any]:
+    def _reject_constant(name: str) -> None:
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    try:
+        parsed = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise LibraryFormatError(
+            f"{manifest_path}: not valid JSON ({exc}); the file is damaged or truncated; {_REBUILD}"
+        ) from exc
+    if not isinstance(parsed, dict):
+        raise LibraryFormatError(
+            f"{manifest_path}: top level is a {type(parsed).__name__}, expected an object; {_REBUILD}"
+        )
+    fmt = parsed.get("format")
+    if fmt != FORMAT_NAME:
+        raise LibraryFormatError(
+            f"{manifest_path}: format is {fmt!r}, expected {FORMAT_NAME!r}; this is not a thor "
+            f"library; {_REBUILD}"
+        )
+    version = parsed.get("format_version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise LibraryFormatError(
+            f"{manifest_path}: format_version is {version!r}, expected the integer "
+            f"{FORMAT_VERSION}; {_REBUILD}"
+        )
+    if version > FORMAT_VERSION:
+        raise LibraryFormatError(
+            f"{manifest_path}: format_version {version} is newer than this thor supports "
+            f"({FORMAT_VERSION}); upgrade thor or {_REBUILD} with this version"
+        )
+    if version < FORMAT_VERSION:
+        raise LibraryFormatError(
+            f"{manifest_path}: format_version {version} is older than this thor reads "
+            f"({FORMAT_VERSION}); {_REBUILD}"
+        )
+    return _validate_manifest(parsed, str(manifest_path))
+
+
+def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parse ``manifest.json`` of the library at ``path`` and check its format name, version
+    and schema (checksums are :func:`verify_library`'s job)."""
+    root = Path(path)
+    return _parse_manifest(_read_manifest_bytes(root), root / MANIFEST_NAME)
+
+
+def _check_manifest_hash(root: Path, data: bytes) -> None:
+    sidecar = root / MANIFEST_HASH_NAME
+    try:
+        line = sidecar.read_text(encoding="ascii")
+    except FileNotFoundError as exc:
+        raise LibraryIntegrityError(f"{sidecar}: missing; cannot verify {MANIFEST_NAME}; {_REBUILD}") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LibraryIntegrityError(f"{sidecar}: cannot be read ({exc}); {_REBUILD}") from exc
+    fields = line.split()
+    if len(fields) != 2 or fields[1] != MANIFEST_NAME or not _SHA256_RE.fullmatch(fields[0]):
+        raise LibraryIntegrityError(
+            f"{sidecar}: expected one line '<sha256>  {MANIFEST_NAME}', got {line[:120]!r}; {_REBUILD}"
+        )
+    actual = _sha256(data)
+    if actual != fields[0]:
+        raise LibraryIntegrityError(
+            f"{root / MANIFEST_NAME}: sha256 {actual} does not match {fields[0]} recorded in "
+            f"{MANIFEST_HASH_NAME}; the manifest was edited, damaged or truncated after writing; "
+            f"{_REBUILD}"
+        )
+
+
+def _check_file(root: Path, rel: str, digest: str, size: int) -> bytes:
+    """Return the bytes of a listed file after checking its type, size and sha256 (the
+    returned bytes are the very bytes that were hashed)."""
+    file = root / rel
+    try:
+        st = os.lstat(file)
+    except FileNotFoundError as exc:
+        raise LibraryIntegrityError(f"{file}: listed in the manifest but missing; {_REBUILD}") from exc
+    if not os.path.isfile(file) or os.path.islink(file):
+        raise LibraryIntegrityError(f"{file}: not a regular file (symlink or directory); {_REBUILD}")
+    for parent in PurePosixPath(rel).parents:
+        if str(parent) != "." and (root / parent).is_symlink():
+            raise LibraryIntegrityError(f"{file}: {root / parent} is a symlink; {_REBUILD}")
+    if st.st_size != size:
+        raise LibraryIntegrityError(_size_message(file, st.st_size, size))
+    data = file.read_bytes()
+    if len(data) != size:
+        raise LibraryIntegrityError(_size_message(file, len(data), size))
+    actual = _sha256(data)
+    if actual != digest:
+        raise LibraryIntegrityError(
+            f"{file}: sha256 {actual} does not match {digest} in the manifest; the file was "
+            f"modified or damaged after writing; {_REBUILD}"
+        )
+    return data
+
+
+def _size_message(file: Path, actual: int, expected: int) -> str:
+    what = "truncated" if actual < expected else "longer than written"
+    return (
+        f"{file}: {actual} bytes, expected {expected} ({what}); the file was damaged or "
+        f"modified after writing; {_REBUILD}"
+    )
+
+
+def _walk_files(root: Path) -> Iterator[str]:
+    for dirpath, dirnames, filenames in os.walk(root):
+        rel_dir = Path(dirpath).relative_to(root)
+        for name in filenames + [d for d in dirnames if (Path(dirpath) / d).is_symlink()]:
+            yield (rel_dir / name).as_posix()
+
+
+def verify_library(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Check the manifest (sidecar hash, format, version, schema) and the size and sha256 of
+    every listed file, and that no file is missing or unlisted; return the manifest."""
+    root = Path(path)
+    data = _read_manifest_bytes(root)
+    _check_manifest_hash(root, data)
+    manifest = _parse_manifest(data, root / MANIFEST_NAME)
+    for rel, digest in manifest["files"].items():
+        _check_file(root, rel, digest, manifest["sizes"][rel])
+    listed = set(manifest["files"]) | {MANIFEST_NAME, MANIFEST_HASH_NAME}
+    unlisted = sorted(set(_walk_files(root)) - listed)
+    if unlisted:
+        raise LibraryIntegrityError(
+            f"{root}: files not listed in the manifest: {unlisted}; something was added after "
+            f"writing (remove them or {_REBUILD})"
+        )
+    return manifest
+
+
+def _param_diff(expected: object, actual: object, prefix: str = "") -> list[str]:
+    if isinstance(expected, dict) and isinstance(actual, dict):
+        out: list[str] = []
+        for key in sorted(set(expected) | set(actual), key=str):
+            name = f"{prefix}.{key}" if prefix else str(key)
+            if key not in expected or key not in actual:
+                out.append(name)
+            else:
+                out.extend(_param_diff(expected[key], actual[key], name))
+        return out
+    return [] if expected == actual else [prefix or "<params>"]
+
+
+def _check_params(manifest: dict[str, Any], expected_params: dict[str, Any], manifest_path: Path) -> None:
+    # Compare in JSON form: the manifest went through JSON (tuples are lists there).
+    try:
+        wanted = json.loads(json.dumps(expected_params, allow_nan=False))
+    except (TypeError, ValueError) as exc:
+        raise LibraryParamsError(
+            f"expected_params is not plain JSON ({exc}); pass e.g. TopsParams().to_dict()"
+        ) from exc
+    differing = _param_diff(wanted, manifest["params"])
+    if differing:
+        details = "; ".join(
+            f"{k}: library {_lookup(manifest['params'], k)!r}, expected {_lookup(wanted, k)!r}"
+            for k in differing[:10]
+        )
+        raise LibraryParamsError(
+            f"{manifest_path}: library parameters differ from the expected ones in "
+            f"{differing} ({details}); {_REBUILD} with these parameters or use matching ones"
+        )
+
+
+def _lookup(params: object, dotted: str) -> object:
+    value = params
+    for part in dotted.split("."):
+        if not isinstance(value, dict) or part not in value:
+            return "<absent>"
+        value = value[part]
+    return value
+
+
+def load_library(
+    path: str | os.PathLike[str], *, expected_params: dict[str, Any] | None = None
+) -> tuple[dict[str, Any], dict[ModelKey, BaseEstimator]]:
+    """Verify the library at ``path`` and load its models; return ``(manifest, models)``.
+
+    Raises :class:`LibraryParamsError` (listing the differing keys) if ``expected_params`` is
+    given and differs from ``manifest['params']``, and :class:`UntrustedModelError` for a model
+    file holding any type outside :data:`TRUSTED_TYPES` (such a file is never loaded).
+    """
+    root = Path(path)
+    manifest = verify_library(root)
+    if expected_params is not None:
+        _check_params(manifest, expected_params, root / MANIFEST_NAME)
+    models: dict[ModelKey, BaseEstimator] = {}
+    for key_s, entry in sorted(manifest["models"].items()):
+        group, n = _MODEL_KEY_RE.fullmatch(key_s).groups()  # type: ignore[union-attr]
+        file = root / entry["file"]
+        # Read once; hash, audit and load these very bytes.
+        data = _check_file(root, entry["file"], entry["sha256"], manifest["sizes"][entry["file"]])
+        _audit(data, str(file))
+        try:
+            model = skops.io.loads(data, trusted=list(TRUSTED_TYPES))
+        except UntrustedTypesFoundException as exc:
+            raise UntrustedModelError(f"{file}: skops refused untrusted types ({exc}); {_REBUILD}") from exc
+        except Exception as exc:
+            raise LibraryFormatError(
+                f"{file}: cannot be loaded with scikit-learn {sklearn.__version__} / skops "
+                f"{skops.__version__} (written with {manifest['software']}): {exc!r}; {_REBUILD} "
+                "with this installation"
+            ) from exc
+        if not isinstance(model, BaseEstimator):
+            raise LibraryFormatError(
+                f"{file}: holds a {type(model).__name__}, expected a scikit-learn estimator; {_REBUILD}"
+            )
+        models[(group, int(n))] = model
+    return manifest, models
