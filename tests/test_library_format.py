@@ -175,6 +175,11 @@ def test_trusted_types_are_sufficient_and_minimal() -> None:
                 found |= types
                 loaders |= nodes
     assert found == set(TRUSTED_TYPES)
+    # SVC's own (deprecated in scikit-learn 1.9) Platt scaling needs nothing more.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "The `probability` parameter was deprecated", FutureWarning)
+        platt = _fit(Pipeline([("scale", StandardScaler()), ("svm", SVC(probability=True))]), x, y)
+    assert _types_of(platt)[0] <= set(TRUSTED_TYPES)
     assert len(TRUSTED_TYPES) == len(set(TRUSTED_TYPES))
     assert loaders <= lf._TRUSTED_LOADERS
 
@@ -464,6 +469,25 @@ def test_failed_rename_restores_old_library(
     monkeypatch.undo()
     assert _siblings(tmp_path) == ["lib"]
     assert verify_library(lib) == before
+
+
+def test_target_appearing_during_write_is_left_alone(
+    tmp_path: Path, fitted: dict[str, BaseEstimator], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real_dumps = skops.io.dumps
+    other = tmp_path / "lib"
+
+    def racing_dumps(obj: Any) -> bytes:
+        if not other.exists():  # another writer finishes first
+            other.mkdir()
+            (other / "theirs.txt").write_text("theirs")
+        return real_dumps(obj)
+
+    monkeypatch.setattr(skops.io, "dumps", racing_dumps)
+    with pytest.raises(LibraryExistsError, match="appeared while the library was being written"):
+        _write(other, fitted)
+    assert _siblings(tmp_path) == ["lib"]
+    assert _siblings(other) == ["theirs.txt"]
 
 
 def test_overwrite_semantics(tmp_path: Path, fitted: dict[str, BaseEstimator]) -> None:

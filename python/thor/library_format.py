@@ -32,6 +32,7 @@ Safety and integrity:
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import json
@@ -447,7 +448,8 @@ def write_library(
                 f"{where}: model {_key_str(key)} is a {type(model).__name__}, expected a "
                 "scikit-learn estimator"
             )
-    if target.exists() or target.is_symlink():
+    existed = target.exists() or target.is_symlink()
+    if existed:
         if not overwrite:
             raise LibraryExistsError(
                 f"{target} already exists; choose another path, delete it, or pass overwrite=True"
@@ -497,7 +499,7 @@ def write_library(
         if (tmp / "models").is_dir():
             _fsync_dir(tmp / "models")
         _fsync_dir(tmp)
-        _move_into_place(tmp, target)
+        _move_into_place(tmp, target, replace=existed)
     except BaseException:
         if tmp.exists():
             shutil.rmtree(tmp)
@@ -512,21 +514,35 @@ def _package_version() -> str:
     return str(thor.__version__)
 
 
-def _move_into_place(tmp: Path, target: Path) -> None:
-    """Rename the finished ``tmp`` onto ``target``; an existing target is moved aside first
-    and deleted only after the new library is in place (restored if the rename fails)."""
-    if not (target.exists() or target.is_symlink()):
-        os.rename(tmp, target)
+def _move_into_place(tmp: Path, target: Path, *, replace: bool) -> None:
+    """Rename the finished ``tmp`` onto ``target``.  With ``replace`` an existing thor library
+    there is moved aside first and deleted only after the new one is in place (moved back if
+    the rename fails); without it, anything that appeared at ``target`` meanwhile is left alone."""
+    if replace and (target.exists() or target.is_symlink()):
+        if not _is_thor_library(target):
+            raise LibraryExistsError(
+                f"{target} changed while the library was being written and is no longer a thor "
+                "library; it was left untouched and nothing was written"
+            )
+        # Renaming a directory onto an empty directory is atomic on POSIX.
+        old = _make_sibling(target, "old")
+        os.rename(target, old)
+        try:
+            os.rename(tmp, target)
+        except BaseException:
+            os.rename(old, target)
+            raise
+        shutil.rmtree(old)
         return
-    # Renaming a directory onto an empty directory is atomic on POSIX.
-    old = _make_sibling(target, "old")
-    os.rename(target, old)
     try:
-        os.rename(tmp, target)
-    except BaseException:
-        os.rename(old, target)
+        os.rename(tmp, target)  # fails on a non-empty directory or (on Linux) a file
+    except OSError as exc:
+        if exc.errno in (errno.EEXIST, errno.ENOTEMPTY, errno.ENOTDIR, errno.EISDIR):
+            raise LibraryExistsError(
+                f"{target} appeared while the library was being written (another writer?); "
+                "it was left untouched and nothing was written"
+            ) from exc
         raise
-    shutil.rmtree(old)
 
 
 # --------------------------------------------------------------------------------------------
