@@ -104,7 +104,11 @@ def sym3_eigenvalues(cov6: Float64Array) -> Float64Array:
 
     Smith's trigonometric closed form; exact ties (e.g. the zero matrix) give equal values.
     """
-    a00, a01, a02, a11, a12, a22 = (cov6[:, k] for k in range(6))
+    # Scale each matrix to a unit largest entry so squares and cubes neither underflow
+    # nor overflow; the eigenvalues scale back linearly.
+    scale = np.abs(cov6).max(axis=1)
+    scale = np.where(scale > 0.0, scale, 1.0)
+    a00, a01, a02, a11, a12, a22 = (cov6[:, k] / scale for k in range(6))
     q = (a00 + a11 + a22) / 3.0
     b00, b11, b22 = a00 - q, a11 - q, a22 - q
     off = a01 * a01 + a02 * a02 + a12 * a12
@@ -121,7 +125,7 @@ def sym3_eigenvalues(cov6: Float64Array) -> Float64Array:
     hi = q + 2.0 * p * np.cos(phi)
     lo = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
     mid = 3.0 * q - hi - lo
-    out = np.stack([lo, mid, hi], axis=1)
+    out = np.stack([lo, mid, hi], axis=1) * scale[:, None]
     # Rounding can swap nearly equal values; one sort of three columns keeps the contract.
     out.sort(axis=1)
     return out
