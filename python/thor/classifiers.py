@@ -1,0 +1,125 @@
+"""The classifiers of a library: an MLP and a calibrated RBF SVM (SPEC §4), as
+scikit-learn pipelines built from one typed config.
+
+What the MLP cannot match in scikit-learn's ``MLPClassifier`` (SPEC: Dense 512-256-128-64
+with BatchNorm, ReLU and Dropout 0.2 each, softmax; Adam, lr 1e-2 for 50 epochs then
+1e-3, 100 epochs, batch 32):
+
+- no batch normalization and no dropout: an L2 penalty (``alpha``) regularizes instead;
+- one constant learning rate (default 1e-3; 1e-2 without BatchNorm diverges easily) —
+  ``MLPClassifier`` has no step schedule for Adam;
+- early stopping on a held-out ``validation_fraction`` of the training samples
+  (``n_iter_no_change`` epochs without improvement), at most ``max_epochs`` epochs;
+- batch 256 instead of 32 (NumPy pays per batch; 32 is ~5x slower per epoch here).
+Same: the layer sizes, ReLU, softmax output with cross-entropy, Adam.
+
+The SVM is the reference's: standardize, RBF ``SVC(gamma='auto')`` inside
+``CalibratedClassifierCV(cv=3)`` (Platt scaling, ``method='sigmoid'``).
+Both optionally drop constant features first (``remove_constant``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+from sklearn.calibration import CalibratedClassifierCV
+from sklearn.feature_selection import VarianceThreshold
+from sklearn.neural_network import MLPClassifier
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import StandardScaler
+from sklearn.svm import SVC
+
+from thor.errors import InvalidParameterError
+
+__all__ = ["ClassifierConfig", "make_classifier"]
+
+
+@dataclass(frozen=True)
+class ClassifierConfig:
+    """Kind and hyperparameters of the library's classifiers (see the module docstring)."""
+
+    kind: Literal["mlp", "svm"] = "mlp"
+    hidden_layers: tuple[int, ...] = (512, 256, 128, 64)
+    alpha: float = 1e-4
+    learning_rate: float = 1e-3
+    batch_size: int = 256
+    max_epochs: int = 100
+    patience: int = 10
+    validation_fraction: float = 0.1
+    svm_c: float = 1.0
+    svm_gamma: str | float = "auto"
+    calibration_cv: int = 3
+    remove_constant: bool = True
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("mlp", "svm"):
+            raise InvalidParameterError(f"classifier kind = {self.kind!r}: must be 'mlp' or 'svm'")
+        object.__setattr__(self, "hidden_layers", tuple(int(h) for h in self.hidden_layers))
+        if not self.hidden_layers or min(self.hidden_layers) < 1:
+            raise InvalidParameterError(f"hidden_layers = {self.hidden_layers!r}: need one or more positive sizes")
+        for name in ("alpha", "learning_rate", "svm_c"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InvalidParameterError(f"{name} = {v!r}: must be positive and finite")
+        for name, lo in (("batch_size", 1), ("max_epochs", 1), ("patience", 1), ("calibration_cv", 2)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= lo):
+                raise InvalidParameterError(f"{name} = {v!r}: must be an integer >= {lo}")
+        if not 0 < self.validation_fraction < 1:
+            raise InvalidParameterError(f"validation_fraction = {self.validation_fraction!r}: must be in (0, 1)")
+        if isinstance(self.svm_gamma, str) and self.svm_gamma not in ("auto", "scale"):
+            raise InvalidParameterError(f"svm_gamma = {self.svm_gamma!r}: must be 'auto', 'scale' or a positive number")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["hidden_layers"] = list(self.hidden_layers)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ClassifierConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise InvalidParameterError(f"unknown classifier parameter(s) {unknown}; expected {sorted(known)}")
+        return cls(**data)
+
+
+def make_classifier(config: ClassifierConfig, random_state: int) -> Pipeline:
+    """An unfitted pipeline for ``config``; deterministic for a given ``random_state``."""
+    steps: list[tuple[str, Any]] = []
+    if config.remove_constant:
+        steps.append(("constant", VarianceThreshold(0.0)))
+    if config.kind == "mlp":
+        steps.append(
+            (
+                "mlp",
+                MLPClassifier(
+                    hidden_layer_sizes=config.hidden_layers,
+                    activation="relu",
+                    solver="adam",
+                    alpha=config.alpha,
+                    batch_size=config.batch_size,
+                    learning_rate_init=config.learning_rate,
+                    max_iter=config.max_epochs,
+                    early_stopping=True,
+                    validation_fraction=config.validation_fraction,
+                    n_iter_no_change=config.patience,
+                    random_state=random_state,
+                ),
+            )
+        )
+    else:
+        steps.append(("scale", StandardScaler()))
+        steps.append(
+            (
+                "svm",
+                CalibratedClassifierCV(
+                    SVC(kernel="rbf", C=config.svm_c, gamma=config.svm_gamma, random_state=random_state),
+                    method="sigmoid",
+                    cv=config.calibration_cv,
+                ),
+            )
+        )
+    return Pipeline(steps)

@@ -1,0 +1,342 @@
+"""The training set of a library: meshes -> rendered views -> clouds -> view normalization
+-> mirroring -> TOPS slice images, cached per object (SPEC §4).
+
+One *sample* is one mirrored copy of one view.  Per object the samples are kept as
+float32 slice images (m, S_obj, nb * np) with the sample's own slice count, so that the
+library can pad them to any Ns and cut the first n slices for the n-slice models.
+
+Everything a sample depends on is (mesh, view index, :class:`TrainsetConfig`): views can
+be split over any number of worker processes and the result is bit-identical.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+
+from thor.camera import CameraIntrinsics
+from thor.descriptor import diagrams_batch, persistence_images
+from thor.errors import InvalidParameterError, MeshError, ThorValueError
+from thor.normalize import NormalizedView, mirror, normalize_view
+from thor.params import TopsParams
+from thor.preprocess import PreprocessParams, preprocess_cloud
+from thor.render import DEFAULT_INTRINSICS, GROUPS, MeshRaycaster, ViewSphere, render_view, sphere_angles
+
+__all__ = [
+    "CacheMismatchError",
+    "ObjectSamples",
+    "TrainsetConfig",
+    "load_or_build_samples",
+    "load_samples",
+    "object_samples",
+    "save_samples",
+    "require_views",
+    "view_chunks",
+]
+
+#: Mirror codes of a sample: 0 = as rendered, then across x, y, both.
+MIRRORS: tuple[str | None, ...] = (None, "x", "y", "xy")
+
+
+class CacheMismatchError(ThorValueError):
+    """A descriptor cache made with other parameters, or for another mesh."""
+
+
+@dataclass(frozen=True)
+class TrainsetConfig:
+    """How training samples are made.
+
+    Attributes:
+        view_step_deg: polar and azimuth step of the view sphere (degrees; SPEC: 5).
+        polar_min_deg, polar_max_deg: polar range (degrees; SPEC drops the poles: 10, 170).
+        intrinsics: the virtual camera (default 640 x 480, f = 525 px).
+        voxel_size: voxel grid of synthetic clouds (metres; SPEC: 0.004).
+        mirror: add the x, y and xy mirror images of every view (4x data).
+        min_points: views with fewer points after the voxel grid are skipped (and counted).
+        tops: descriptor parameters (σs, σ1, σ2, α, image grid, pad value 0.0).
+    """
+
+    view_step_deg: float = 5.0
+    polar_min_deg: float = 10.0
+    polar_max_deg: float = 170.0
+    intrinsics: CameraIntrinsics = DEFAULT_INTRINSICS
+    voxel_size: float = 0.004
+    mirror: bool = True
+    min_points: int = 50
+    # Pad 0.0, not the reference's 1.0: on held-out views of the procedural set (12
+    # classes, full-slice MLP models) 0.98-0.99 accuracy against 0.54-0.84 with 1.0
+    # (benches/bench_library.py compare).
+    tops: TopsParams = field(default_factory=lambda: TopsParams(pad_value=0.0))
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.view_step_deg) and 0 < self.view_step_deg <= 180):
+            raise InvalidParameterError(f"view_step_deg = {self.view_step_deg!r}: must be in (0, 180] degrees")
+        if not (math.isfinite(self.voxel_size) and self.voxel_size > 0):
+            raise InvalidParameterError(f"voxel_size = {self.voxel_size!r}: must be a positive size in metres")
+        if not (isinstance(self.min_points, int) and self.min_points >= 4):
+            raise InvalidParameterError(f"min_points = {self.min_points!r}: must be an integer >= 4")
+        self.sphere()  # validates the polar range
+
+    def sphere(self) -> ViewSphere:
+        """The view sphere of these settings."""
+        step = math.radians(self.view_step_deg)
+        return ViewSphere(
+            polar_step=step,
+            azimuth_step=step,
+            polar_min=math.radians(self.polar_min_deg),
+            polar_max=math.radians(self.polar_max_deg),
+        )
+
+    def preprocess(self) -> PreprocessParams:
+        """Synthetic-cloud preprocessing: voxel grid, no outlier removal, scale by σs."""
+        return PreprocessParams(
+            voxel_size=self.voxel_size, outlier_radius=None, outlier_min_neighbours=1, sigma_s=self.tops.sigma_s
+        )
+
+    @property
+    def n_views(self) -> int:
+        """Views per object."""
+        return int(sphere_angles(self.sphere())[0].size)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form."""
+        d = asdict(self)
+        d["intrinsics"] = self.intrinsics.to_json()
+        d["tops"] = self.tops.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainsetConfig:
+        """Inverse of :meth:`to_dict`."""
+        d = dict(data)
+        d["intrinsics"] = CameraIntrinsics.from_json(d["intrinsics"])
+        d["tops"] = TopsParams.from_dict(d["tops"])
+        return cls(**d)
+
+    def digest(self) -> str:
+        """sha256 of the canonical JSON form: what a cache must match."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class ObjectSamples:
+    """The training samples of one object.
+
+    - ``images`` (m, S, P) float32: the slice images of each sample, slices beyond the
+      sample's own count are 0 (the library pads them with its pad value).
+    - ``n_slices`` (m,) int16: each sample's own slice count (1 .. S).
+    - ``groups`` (m, 3) bool: membership in front/side/top (:data:`thor.render.GROUPS`).
+    - ``view`` (m,) int32 view index on the sphere, ``mirror`` (m,) int8 (see :data:`MIRRORS`).
+    - ``relation`` (m,) int16: the face-area relation code of the sample (-1 if unknown).
+    - ``skipped``: {view index: reason} for views that gave no usable cloud.
+    """
+
+    images: NDArray[np.float32]
+    n_slices: NDArray[np.int16]
+    groups: NDArray[np.bool_]
+    view: NDArray[np.int32]
+    mirror: NDArray[np.int8]
+    relation: NDArray[np.int16]
+    skipped: dict[int, str]
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.n_slices.shape[0])
+
+    @staticmethod
+    def concatenate(parts: Sequence[ObjectSamples]) -> ObjectSamples:
+        """Join samples of several view chunks of one object (in the given order)."""
+        s = max((p.images.shape[1] for p in parts), default=1)
+        pix = next((p.images.shape[2] for p in parts if p.images.ndim == 3), 0)
+        images = np.zeros((sum(p.n_samples for p in parts), s, pix), dtype=np.float32)
+        k = 0
+        for p in parts:
+            images[k : k + p.n_samples, : p.images.shape[1]] = p.images
+            k += p.n_samples
+        skipped: dict[int, str] = {}
+        for p in parts:
+            skipped.update(p.skipped)
+        return ObjectSamples(
+            images=images,
+            n_slices=np.concatenate([p.n_slices for p in parts]),
+            groups=np.concatenate([p.groups for p in parts]),
+            view=np.concatenate([p.view for p in parts]),
+            mirror=np.concatenate([p.mirror for p in parts]),
+            relation=np.concatenate([p.relation for p in parts]),
+            skipped=skipped,
+        )
+
+
+RelationFn = Callable[[NormalizedView], int]
+
+
+def object_samples(
+    mesh: trimesh.Trimesh,
+    views: Sequence[int],
+    config: TrainsetConfig,
+    relation: RelationFn | None = None,
+) -> ObjectSamples:
+    """Render ``views`` of ``mesh`` and turn each into (mirrored) samples.
+
+    ``relation`` maps a normalized view to its face-area relation code (the library
+    passes :func:`thor.faces` 's); ``None`` stores -1.  A view whose cloud is too small or
+    degenerate is skipped with its reason; any other error propagates.
+    """
+    caster = MeshRaycaster(mesh)
+    sphere, pre, tops = config.sphere(), config.preprocess(), config.tops
+    mirrors = MIRRORS if config.mirror else MIRRORS[:1]
+    clouds: list[NDArray[np.float64]] = []
+    meta: list[tuple[int, int, NDArray[np.bool_], int]] = []
+    skipped: dict[int, str] = {}
+    for v in views:
+        rv = render_view(caster, int(v), sphere, config.intrinsics, nthreads=1)
+        if rv.points.shape[0] == 0:
+            skipped[int(v)] = "the mesh is not visible in this view (no pixel hit)"
+            continue
+        cloud = preprocess_cloud(rv.points, pre, name=f"view {v}")
+        if cloud.points.shape[0] < config.min_points:
+            skipped[int(v)] = f"{cloud.points.shape[0]} points after the voxel grid (< min_points = {config.min_points})"
+            continue
+        try:
+            nv = normalize_view(cloud.points, name=f"view {v}")
+        except ThorValueError as exc:  # degenerate (flat, collinear) views are skipped, with the reason
+            skipped[int(v)] = str(exc)
+            continue
+        code = relation(nv) if relation is not None else -1
+        groups = np.array([g in rv.groups for g in GROUPS])
+        for m, axis in enumerate(mirrors):
+            clouds.append((mirror(nv, axis) if axis else nv).points)
+            meta.append((int(v), m, groups, code))
+    dgms = diagrams_batch(clouds, tops) if clouds else []
+    s = max((len(d) for d in dgms), default=1)
+    images = np.zeros((len(dgms), s, tops.pi_size), dtype=np.float32)
+    for k, d in enumerate(dgms):
+        images[k, : len(d)] = persistence_images(d, tops).reshape(len(d), -1)
+    return ObjectSamples(
+        images=images,
+        n_slices=np.array([len(d) for d in dgms], dtype=np.int16),
+        groups=np.array([m[2] for m in meta], dtype=bool).reshape(-1, 3),
+        view=np.array([m[0] for m in meta], dtype=np.int32),
+        mirror=np.array([m[1] for m in meta], dtype=np.int8),
+        relation=np.array([m[3] for m in meta], dtype=np.int16),
+        skipped=skipped,
+    )
+
+
+def view_chunks(n_views: int, n_chunks: int) -> list[range]:
+    """Split view indices 0..n_views-1 into ``n_chunks`` contiguous ranges (some may be empty)."""
+    bounds = np.linspace(0, n_views, n_chunks + 1).round().astype(int)
+    return [range(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+def mesh_digest(mesh: trimesh.Trimesh) -> str:
+    """sha256 of a mesh's vertices and faces (what an object's cache must match)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
+def save_samples(path: Path, samples: ObjectSamples, meta: dict[str, Any]) -> None:
+    """Write samples and their metadata to ``path`` (.npz, no pickle) atomically."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.savez_compressed(
+            f,
+            images=samples.images,
+            n_slices=samples.n_slices,
+            groups=samples.groups,
+            view=samples.view,
+            mirror=samples.mirror,
+            relation=samples.relation,
+            meta=np.frombuffer(json.dumps({**meta, "skipped": samples.skipped}).encode(), dtype=np.uint8),
+        )
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_samples(path: Path) -> tuple[ObjectSamples, dict[str, Any]]:
+    """Read samples written by :func:`save_samples`: (samples, metadata)."""
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(z["meta"].tobytes().decode())
+        samples = ObjectSamples(
+            images=z["images"],
+            n_slices=z["n_slices"],
+            groups=z["groups"],
+            view=z["view"],
+            mirror=z["mirror"],
+            relation=z["relation"],
+            skipped={int(k): v for k, v in meta.pop("skipped").items()},
+        )
+    return samples, meta
+
+
+def check_cache_dir(cache_dir: Path, config: TrainsetConfig) -> None:
+    """Create ``cache_dir`` for ``config``, or check that it was made for the same config."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    stamp = cache_dir / "trainset.json"
+    want = {"digest": config.digest(), "config": config.to_dict()}
+    if stamp.exists():
+        have = json.loads(stamp.read_text())
+        if have.get("digest") != want["digest"]:
+            diff = sorted(
+                k for k in set(want["config"]) | set(have.get("config", {}))
+                if want["config"].get(k) != have.get("config", {}).get(k)
+            )
+            raise CacheMismatchError(
+                f"descriptor cache {cache_dir} was made with other training-set parameters "
+                f"(differing: {diff}); use another cache folder or delete {cache_dir}"
+            )
+    else:
+        tmp = stamp.with_name(".trainset.json.tmp")
+        tmp.write_text(json.dumps(want, indent=1, sort_keys=True))
+        os.replace(tmp, stamp)
+
+
+def require_views(name: str, samples: ObjectSamples) -> None:
+    """Raise :class:`MeshError` naming the class if none of its views gave a sample."""
+    if samples.n_samples == 0:
+        raise MeshError(
+            f"mesh of class {name!r} rendered to no usable view ({len(samples.skipped)} views skipped, e.g. "
+            f"{next(iter(samples.skipped.values()), 'none')}); check its scale (metres) and geometry"
+        )
+
+
+def load_or_build_samples(
+    name: str,
+    mesh: trimesh.Trimesh,
+    config: TrainsetConfig,
+    build: Callable[[], ObjectSamples],
+    cache_dir: Path | None,
+) -> tuple[ObjectSamples, bool]:
+    """Samples of object ``name`` from ``cache_dir`` if cached for this mesh, else ``build()``
+    them and cache them (atomically).  Returns (samples, came_from_cache)."""
+    if cache_dir is None:
+        samples = build()
+        require_views(name, samples)
+        return samples, False
+    path = cache_dir / f"{name}.npz"
+    digest = mesh_digest(mesh)
+    if path.exists():
+        samples, meta = load_samples(path)
+        if meta.get("mesh_sha256") != digest:
+            raise CacheMismatchError(
+                f"cached samples {path} are of another mesh for class {name!r} (mesh changed?); "
+                f"delete {path} to rebuild them"
+            )
+        return samples, True
+    samples = build()
+    require_views(name, samples)
+    save_samples(path, samples, {"mesh_sha256": digest, "class": name})
+    return samples, False

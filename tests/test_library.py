@@ -1,0 +1,164 @@
+"""Library building: samples, determinism, resume, atomicity, loading, bad input."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import thor.library as library_mod
+from thor.classifiers import ClassifierConfig
+from thor.errors import LibraryIntegrityError, MeshError
+from thor.library import Library, LibraryConfig, LibraryInputError, build_library, stack_slices
+from thor.procedural import make_object
+from thor.trainset import CacheMismatchError, TrainsetConfig, object_samples
+
+# A small but real configuration: 20-degree views, a small MLP.
+SMALL = LibraryConfig(
+    trainset=TrainsetConfig(view_step_deg=20.0, polar_min_deg=20.0, polar_max_deg=160.0),
+    classifier=ClassifierConfig(hidden_layers=(64,), max_epochs=60, patience=8),
+    heldout_fraction=0.2,
+    n_jobs=1,
+)
+CLASSES = ("cracker_box", "soup_can", "plate")
+
+
+@pytest.fixture(scope="module")
+def meshes() -> dict[str, trimesh.Trimesh]:
+    return {n: make_object(n) for n in CLASSES}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory, meshes: dict[str, trimesh.Trimesh]) -> tuple[Path, Path, object]:
+    root = tmp_path_factory.mktemp("lib")
+    report = build_library(meshes, root / "lib", SMALL, cache_dir=root / "cache", progress=False)
+    return root, root / "lib", report
+
+
+def test_stack_slices_pads_missing_slices() -> None:
+    images = np.arange(2 * 3 * 2, dtype=np.float32).reshape(2, 3, 2) + 1
+    n_slices = np.array([1, 3], dtype=np.int16)
+    x = stack_slices(images, n_slices, 4, pad_value=-1.0)
+    assert x.shape == (2, 8)
+    np.testing.assert_array_equal(x[0], [1, 2, -1, -1, -1, -1, -1, -1])
+    np.testing.assert_array_equal(x[1], [7, 8, 9, 10, 11, 12, -1, -1])
+    np.testing.assert_array_equal(stack_slices(images, n_slices, 1, 0.0), [[1, 2], [7, 8]])
+
+
+def test_library_builds_reloads_and_predicts_heldout_views(built: tuple[Path, Path, object]) -> None:
+    _, path, report = built
+    lib = Library.load(path)
+    assert lib.classes_ == sorted(CLASSES)
+    assert set(lib.models_) == {(g, n) for g in ("front", "side", "top") for n in range(1, lib.n_slices_ + 1)}
+    m = lib.manifest["metrics"]
+    assert set(m) == {f"{g}/{n}" for g in ("front", "side", "top") for n in range(1, lib.n_slices_ + 1)}
+    full = [m[f"{g}/{lib.n_slices_}"]["heldout_accuracy"] for g in ("front", "side", "top")]
+    assert min(full) > 0.85, full  # three very different shapes; chance is 1/3
+    # Rule codes come from the data: every class has at least one, all non-negative ints.
+    assert set(lib.rule_codes_) == set(CLASSES)
+    assert all(codes and min(codes) >= 0 for codes in lib.rule_codes_.values())
+    assert report.stage_seconds["total"] > 0 and report.peak_rss_mib > 0  # type: ignore[attr-defined]
+
+
+def test_prediction_matches_the_stored_model(built: tuple[Path, Path, object], meshes: dict[str, trimesh.Trimesh]) -> None:
+    _, path, _ = built
+    lib = Library.load(path)
+    samples = object_samples(meshes["plate"], range(0, SMALL.trainset.n_views, 7), SMALL.trainset)
+    x = stack_slices(samples.images, samples.n_slices, lib.n_slices_, lib.params_.pad_value)
+    proba = lib.predict_proba("front", lib.n_slices_, x)
+    assert proba.shape == (samples.n_samples, 3)
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0, atol=1e-6)
+    assert np.mean(np.array(lib.classes_)[proba.argmax(axis=1)] == "plate") > 0.8
+
+
+def test_samples_do_not_depend_on_worker_count(meshes: dict[str, trimesh.Trimesh]) -> None:
+    cfg = SMALL.trainset
+    whole = object_samples(meshes["soup_can"], range(cfg.n_views), cfg)
+    from thor.trainset import ObjectSamples, view_chunks
+
+    split = ObjectSamples.concatenate(
+        [object_samples(meshes["soup_can"], ch, cfg) for ch in view_chunks(cfg.n_views, 3)]
+    )
+    np.testing.assert_array_equal(whole.images, split.images)
+    np.testing.assert_array_equal(whole.n_slices, split.n_slices)
+    np.testing.assert_array_equal(whole.groups, split.groups)
+
+
+def test_rebuild_resumes_from_the_cache(built: tuple[Path, Path, object], meshes: dict[str, trimesh.Trimesh]) -> None:
+    root, _, _ = built
+    again = build_library(meshes, root / "lib2", SMALL, cache_dir=root / "cache", progress=False)
+    assert sorted(again.cached_objects) == sorted(CLASSES)
+
+
+def test_interrupted_build_leaves_no_library_and_resumes(
+    tmp_path: Path, meshes: dict[str, trimesh.Trimesh], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = library_mod._samples_task
+
+    def crash_on_second_object(mesh: trimesh.Trimesh, *args: object) -> object:
+        if mesh is meshes["plate"]:
+            raise KeyboardInterrupt("simulated crash")
+        return real(mesh, *args)
+
+    monkeypatch.setattr(library_mod, "_samples_task", crash_on_second_object)
+    with pytest.raises(KeyboardInterrupt):
+        build_library(meshes, tmp_path / "lib", SMALL, cache_dir=tmp_path / "cache", progress=False)
+    assert not (tmp_path / "lib").exists()
+    assert [p.name for p in sorted((tmp_path / "cache").glob("*.npz"))] == ["cracker_box.npz"]
+    monkeypatch.setattr(library_mod, "_samples_task", real)
+    report = build_library(meshes, tmp_path / "lib", SMALL, cache_dir=tmp_path / "cache", progress=False)
+    assert report.cached_objects == ["cracker_box"]
+    assert Library.load(tmp_path / "lib").classes_ == sorted(CLASSES)
+
+
+def test_cache_made_with_other_parameters_is_refused(built: tuple[Path, Path, object], meshes: dict[str, trimesh.Trimesh]) -> None:
+    root, _, _ = built
+    other = LibraryConfig(
+        trainset=TrainsetConfig(view_step_deg=45.0, polar_min_deg=20.0, polar_max_deg=160.0),
+        classifier=SMALL.classifier,
+        n_jobs=1,
+    )
+    with pytest.raises(CacheMismatchError, match=r"other training-set parameters \(differing: \['view_step_deg'\]\)"):
+        build_library(meshes, root / "lib3", other, cache_dir=root / "cache", progress=False)
+
+
+def test_cached_samples_of_another_mesh_are_refused(built: tuple[Path, Path, object], meshes: dict[str, trimesh.Trimesh]) -> None:
+    root, _, _ = built
+    changed = dict(meshes)
+    changed["plate"] = make_object("bowl")
+    with pytest.raises(CacheMismatchError, match=r"plate.npz are of another mesh"):
+        build_library(changed, root / "lib4", SMALL, cache_dir=root / "cache", progress=False)
+
+
+def test_tampered_library_is_refused(built: tuple[Path, Path, object], tmp_path: Path) -> None:
+    _, path, _ = built
+    copy = tmp_path / "lib"
+    shutil.copytree(path, copy)
+    victim = next(p for p in sorted((copy / "models").iterdir()) if p.suffix == ".skops")
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    victim.write_bytes(bytes(data))
+    with pytest.raises(LibraryIntegrityError, match=victim.name):
+        Library.load(copy)
+
+
+def test_bad_inputs(tmp_path: Path, meshes: dict[str, trimesh.Trimesh]) -> None:
+    with pytest.raises(LibraryInputError, match="at least two classes"):
+        build_library({"plate": meshes["plate"]}, tmp_path / "a", SMALL, progress=False)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(MeshError, match="empty"):
+        build_library(empty, tmp_path / "b", SMALL, progress=False)
+    dup = tmp_path / "dup"
+    (dup / "mug").mkdir(parents=True)
+    make_object("mug").export(dup / "mug" / "textured.obj")
+    make_object("mug").export(dup / "mug.ply")
+    with pytest.raises(MeshError, match="mug"):
+        build_library(dup, tmp_path / "c", SMALL, progress=False)
+    # A mesh far too small to see: every view is skipped, and the build names it.
+    speck = trimesh.creation.box(extents=(1e-4, 1e-4, 1e-4))
+    with pytest.raises(MeshError, match="speck"):
+        build_library({"speck": speck, "plate": meshes["plate"]}, tmp_path / "d", SMALL, cache_dir=tmp_path / "cc", progress=False)
