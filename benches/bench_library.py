@@ -22,9 +22,9 @@ import numpy as np
 from sklearn.exceptions import ConvergenceWarning
 
 from thor.classifiers import ClassifierConfig, make_classifier
-from thor.library import DEMO_CONFIG, LibraryConfig, build_library, stack_slices
+from thor.library import DEMO_CONFIG, Library, LibraryConfig, build_library, heldout_masks, stack_slices
 from thor.meshes import load_mesh
-from thor.trainset import ObjectSamples, TrainsetConfig, load_samples
+from thor.trainset import TrainsetConfig, load_samples
 
 REPO = Path(__file__).resolve().parents[1]
 YCB = Path(os.environ.get("THOR_SHARED_DATA", REPO.parent / "shared" / "data")) / "ycb"
@@ -59,11 +59,38 @@ def print_report(title: str, report: object) -> None:
     print(f"classifier fit: total {sum(fits):.1f} s, max {max(fits):.1f} s per model")
 
 
-def run_build(meshes: object, config: LibraryConfig, cache: Path | None, title: str) -> None:
+def reload_and_check(path: Path, cache: Path) -> None:
+    """Load the built library (verifying it) and predict its held-out views from the cache."""
+    t = time.perf_counter()
+    lib = Library.load(path)
+    load_s = time.perf_counter() - t
+    samples = {f.stem: load_samples(f)[0] for f in sorted(cache.glob("*.npz"))}
+    held = heldout_masks(samples, lib.config_)
+    names = lib.classes_
+    print(f"\nreloaded and verified {path} in {load_s:.2f} s; held-out accuracy of the reloaded models:")
+    for g_i, g in enumerate(("front", "side", "top")):
+        row = []
+        for n in range(1, lib.n_slices_ + 1):
+            hits = total = 0
+            for c, name in enumerate(names):
+                s = samples[name]
+                m = held[name] & s.groups[:, g_i]
+                if m.any():
+                    x = stack_slices(s.images[m], s.n_slices[m], n, lib.params_.pad_value)
+                    hits += int((lib.predict_proba(g, n, x).argmax(axis=1) == c).sum())
+                    total += int(m.sum())
+            row.append(hits / total if total else float("nan"))
+        print(f"{g:<26}" + "".join(f"{a:>7.3f}" for a in row))
+
+
+def run_build(meshes: object, config: LibraryConfig, cache: Path | None, title: str, keep: Path | None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        report = build_library(meshes, Path(tmp) / "lib", config, cache_dir=cache, progress=True)
+        out = keep if keep is not None else Path(tmp) / "lib"
+        report = build_library(meshes, out, config, cache_dir=cache, progress=True, overwrite=keep is not None)
         print_report(title, report)
         print(json.dumps({"stage_seconds": report.stage_seconds, "peak_rss_mib": report.peak_rss_mib}))
+        if cache is not None:
+            reload_and_check(out, cache)
 
 
 def compare(cache: Path) -> None:
@@ -108,6 +135,7 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=None, help="per-object sample cache folder")
     ap.add_argument("--objects", type=int, default=None, help="use only the first N objects")
     ap.add_argument("--step", type=float, default=None, help="view step in degrees")
+    ap.add_argument("--keep", type=Path, default=None, help="write the library here (default: a temporary folder)")
     args = ap.parse_args()
     if args.what == "compare":
         compare(args.cache or Path("bench-out/demo-cache"))
@@ -126,7 +154,7 @@ def main() -> None:
             classifier=ClassifierConfig(kind=kind),
         )
         title = f"{len(names)} YCB objects, {step:g}° views, {kind.upper()} library"
-    run_build(meshes, cfg, args.cache, title)
+    run_build(meshes, cfg, args.cache, title, args.keep)
 
 
 if __name__ == "__main__":

@@ -162,3 +162,24 @@ def test_bad_inputs(tmp_path: Path, meshes: dict[str, trimesh.Trimesh]) -> None:
     speck = trimesh.creation.box(extents=(1e-4, 1e-4, 1e-4))
     with pytest.raises(MeshError, match="speck"):
         build_library({"speck": speck, "plate": meshes["plate"]}, tmp_path / "d", SMALL, cache_dir=tmp_path / "cc", progress=False)
+
+
+def test_expensive_builds_warn_with_the_estimate(built: tuple[Path, Path, object], meshes: dict[str, trimesh.Trimesh]) -> None:
+    from thor.library import LibraryCostWarning, estimate_build_seconds
+
+    mlp = estimate_build_seconds(17, LibraryConfig(trainset=TrainsetConfig(view_step_deg=10.0)))
+    svm = estimate_build_seconds(
+        17, LibraryConfig(trainset=TrainsetConfig(view_step_deg=10.0), classifier=ClassifierConfig(kind="svm"))
+    )
+    assert 0 < mlp < svm  # an SVM library of this size costs more than an MLP one
+    root, _, _ = built
+    stingy = LibraryConfig(
+        trainset=TrainsetConfig(view_step_deg=45.0, polar_min_deg=20.0, polar_max_deg=160.0),
+        classifier=SMALL.classifier,
+        n_jobs=1,
+        max_build_seconds=1e-3,
+    )
+    # It warns before any work; the mismatched cache then stops the build straight away.
+    with pytest.warns(LibraryCostWarning, match=r"estimated build time .* exceeds max_build_seconds"):
+        with pytest.raises(CacheMismatchError):
+            build_library(meshes, root / "lib5", stingy, cache_dir=root / "cache", progress=False)

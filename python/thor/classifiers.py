@@ -9,7 +9,10 @@ with BatchNorm, ReLU and Dropout 0.2 each, softmax; Adam, lr 1e-2 for 50 epochs 
 - one constant learning rate (default 1e-3; 1e-2 without BatchNorm diverges easily) —
   ``MLPClassifier`` has no step schedule for Adam;
 - early stopping on a held-out ``validation_fraction`` of the training samples
-  (``n_iter_no_change`` epochs without improvement), at most ``max_epochs`` epochs;
+  (``patience`` epochs without improvement), at most ``max_epochs`` = 40 epochs rather
+  than 100: an epoch of the full-slice model on the 17 YCB objects at 10° views (21k
+  samples x 4.7k features) takes 8.3 s on two cores, and 21 models x 100 epochs would
+  take over two hours;
 - batch 256 instead of 32 (NumPy pays per batch; 32 is ~5x slower per epoch here).
 Same: the layer sizes, ReLU, softmax output with cross-entropy, Adam.
 
@@ -45,8 +48,8 @@ class ClassifierConfig:
     alpha: float = 1e-4
     learning_rate: float = 1e-3
     batch_size: int = 256
-    max_epochs: int = 100
-    patience: int = 10
+    max_epochs: int = 40
+    patience: int = 5
     validation_fraction: float = 0.1
     svm_c: float = 1.0
     svm_gamma: str | float = "auto"

@@ -9,6 +9,7 @@ versioned library directory (:mod:`thor.library_format`).
 from __future__ import annotations
 
 import json
+import logging
 import resource
 import time
 import warnings
@@ -51,8 +52,12 @@ __all__ = [
     "build_library",
     "build_report_json",
     "estimate_build_seconds",
+    "heldout_masks",
     "stack_slices",
 ]
+
+
+log = logging.getLogger(__name__)
 
 
 class LibraryInputError(ThorValueError):
@@ -117,7 +122,7 @@ class LibraryConfig:
 #: procedural objects in about two minutes on two cores.
 DEMO_CONFIG = LibraryConfig(
     trainset=TrainsetConfig(view_step_deg=20.0, polar_min_deg=20.0, polar_max_deg=160.0),
-    classifier=ClassifierConfig(hidden_layers=(256, 128), max_epochs=60, patience=8),
+    classifier=ClassifierConfig(hidden_layers=(256, 128), max_epochs=30, patience=5),
 )
 
 
@@ -147,22 +152,37 @@ def stack_slices(images: NDArray[np.float32], n_slices: NDArray[np.int16], n: in
     return out.reshape(m, n * p)
 
 
+#: Measured on this project's 2-core reference machine (benches/bench_library.py):
+#: samples cost 18 ms of one core per view (render, voxel grid, normalization, faces,
+#: 4 mirrored descriptors); an MLP epoch costs 1.5e-10 s per training sample x
+#: multiply-add of one forward pass with both cores; constant-feature removal keeps
+#: ~66 % of the pixels; the three groups together hold ~1.22x the samples.
+_VIEW_CORE_SECONDS = 0.018
+_MLP_SECONDS_PER_MAC = 1.5e-10
+_SVM_SECONDS_PER_PAIR_FEATURE = 2.0e-10
+_KEPT_FEATURES = 0.66
+_GROUP_SHARE = 1.22
+
+
 def estimate_build_seconds(n_objects: int, config: LibraryConfig, n_slices: int = 7) -> float:
-    """Rough wall-time estimate (s) on a 2-core machine of this kind, from measured rates:
-    ~11 ms per view for samples (4 mirrors), and for classifiers per group and slice count
-    an MLP epoch cost of ~2.5e-9 s per sample x feature x first-layer unit, or an SVM cost
-    of ~4e-10 s per sample^2 x feature (x calibration folds)."""
+    """Upper-bound wall time (s) of a build on a 2-core machine, from measured rates (see
+    the constants above): samples, plus for each group and slice count n = 1 .. n_slices
+    an MLP run for ``max_epochs`` epochs, or a calibrated SVM (quadratic in samples)."""
     ts, cl = config.trainset, config.classifier
     views = n_objects * ts.n_views
-    samples_per_group = views * (4 if ts.mirror else 1) * (1 - config.heldout_fraction) * 0.45
-    render = views * 0.011 / max(1, min(config.n_jobs, 2)) * 1.6
-    feats = sum(n * ts.tops.pi_size for n in range(1, n_slices + 1))
-    if cl.kind == "mlp":
-        train = 3 * 2.5e-9 * samples_per_group * feats * cl.hidden_layers[0] * min(cl.max_epochs, 40)
-    else:
-        fold = samples_per_group * (1 - 1 / cl.calibration_cv)
-        train = 3 * 4e-10 * fold**2 * feats * cl.calibration_cv
-    return render + train
+    seconds = 5.0 + views * _VIEW_CORE_SECONDS / min(config.n_jobs, 2)
+    train = views * (4 if ts.mirror else 1) * (1 - config.heldout_fraction) * _GROUP_SHARE / 3
+    for n in range(1, n_slices + 1):
+        feats = _KEPT_FEATURES * n * ts.tops.pi_size if cl.remove_constant else n * ts.tops.pi_size
+        if cl.kind == "mlp":
+            layers = (feats, *cl.hidden_layers, n_objects)
+            macs = sum(a * b for a, b in zip(layers[:-1], layers[1:]))
+            fit = train * (1 - cl.validation_fraction)
+            seconds += _MLP_SECONDS_PER_MAC * fit * macs * cl.max_epochs
+        else:
+            fold = train * (1 - 1 / cl.calibration_cv)
+            seconds += _SVM_SECONDS_PER_PAIR_FEATURE * fold**2 * feats * cl.calibration_cv
+    return seconds
 
 
 def _resolve_meshes(meshes: Mapping[str, trimesh.Trimesh] | str | Path | list[Any] | None) -> dict[str, trimesh.Trimesh]:
@@ -183,12 +203,17 @@ def _samples_task(mesh: trimesh.Trimesh, views: range, config: TrainsetConfig, t
         return object_samples(mesh, views, config, relation=lambda v: analyze_faces(v, fp).relation.code)
 
 
-def _split_views(samples: ObjectSamples, fraction: float, rng: np.random.Generator) -> NDArray[np.bool_]:
-    """Held-out mask over samples: a seeded choice of views, all mirrors of a view together."""
-    views = np.unique(samples.view)
-    n_out = int(round(fraction * views.size))
-    held = rng.choice(views, size=n_out, replace=False) if n_out else np.array([], dtype=views.dtype)
-    return np.isin(samples.view, held)
+def heldout_masks(samples: Mapping[str, ObjectSamples], config: LibraryConfig) -> dict[str, NDArray[np.bool_]]:
+    """Per class (in sorted order), the held-out mask over its samples: a seeded choice of
+    ``heldout_fraction`` of its views, all mirror images of a view together."""
+    rng = np.random.default_rng(config.random_state)
+    out = {}
+    for name in sorted(samples):
+        views = np.unique(samples[name].view)
+        n_out = int(round(config.heldout_fraction * views.size))
+        held = rng.choice(views, size=n_out, replace=False) if n_out else np.array([], dtype=views.dtype)
+        out[name] = np.isin(samples[name].view, held)
+    return out
 
 
 def _peak_rss_mib() -> float:
@@ -231,7 +256,8 @@ def build_library(
         warnings.warn(
             f"estimated build time {est / 3600:.1f} h for {len(names)} objects x {config.trainset.n_views} views "
             f"with a {config.classifier.kind.upper()} library exceeds max_build_seconds = "
-            f"{config.max_build_seconds:.0f} s; coarsen view_step_deg or use the MLP",
+            f"{config.max_build_seconds:.0f} s; coarsen view_step_deg, use fewer objects"
+            + (", or use the MLP" if config.classifier.kind == "svm" else ", or lower max_epochs"),
             LibraryCostWarning,
             stacklevel=2,
         )
@@ -264,13 +290,15 @@ def build_library(
     for n in cached:
         samples[n], _ = load_or_build_samples(n, objects[n], config.trainset, lambda: ObjectSamples.concatenate([]), cdir)
     stages["views -> descriptors"] = time.perf_counter() - t
+    for n in names:
+        if samples[n].skipped:
+            log.info("class %s: %d views skipped, e.g. %s", n, len(samples[n].skipped), next(iter(samples[n].skipped.values())))
 
     # Training.
     t = time.perf_counter()
     tops = config.trainset.tops
     ns = int(max(int(s.n_slices.max()) for s in samples.values()))
-    rng = np.random.default_rng(config.random_state)
-    held = {n: _split_views(samples[n], config.heldout_fraction, rng) for n in names}
+    held = heldout_masks(samples, config)
     labels = np.concatenate([np.full(samples[n].n_samples, i, dtype=np.int32) for i, n in enumerate(names)])
     heldout = np.concatenate([held[n] for n in names])
     groups = np.concatenate([samples[n].groups for n in names])
@@ -318,6 +346,15 @@ def build_library(
             if config.classifier.kind == "mlp":
                 metrics[key]["epochs"] = int(clf[-1].n_iter_)
             models[(g, n)] = clf
+            log.info(
+                "model %s: held-out accuracy %s on %d views (trained on %d, %.1f s%s)",
+                key,
+                "n/a" if acc is None else f"{acc:.4f}",
+                int(te.sum()),
+                int(tr.sum()),
+                fit_s,
+                "" if not notes else ", did not converge",
+            )
             bar.set_postfix_str(f"{key}: " + ("no held-out views" if acc is None else f"{acc:.3f}"))
             bar.update(1)
     bar.close()
