@@ -1,0 +1,267 @@
+"""Test-time recognition (SPEC §5): per instance, occluded-end flip, slice count, face
+analysis, model-set selection, and the decision by face-area relation then probability.
+
+``Recognizer(Library.load("lib/")).recognize_frame(depth, labels, intrinsics)`` returns a
+:class:`FrameRecognition` with one :class:`InstanceRecognition` per instance -- failed
+instances included, with their reason, never dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from thor.camera import CameraIntrinsics
+from thor.curvature import surface_flows
+from thor.descriptor import diagrams, persistence_images
+from thor.errors import InvalidParameterError
+from thor.faces import FaceParams, analyze_faces, model_sets
+from thor.frames import FrameParams, InstanceResult, extract_instances
+from thor.library import Library
+from thor.normalize import NormalizedView, mirror, normalize_view
+from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud
+from thor.render import GROUPS
+
+__all__ = [
+    "FrameRecognition",
+    "InstanceRecognition",
+    "Recognizer",
+    "RecognizerParams",
+    "occluded_end_is_low",
+]
+
+Status = Literal["ok", "unknown", "failed"]
+
+
+@dataclass(frozen=True)
+class RecognizerParams:
+    """How instances are recognized.
+
+    Attributes:
+        use_heuristics: select model sets by face areas and curvature flow (SPEC §5.6);
+            ``False`` uses all three groups, as the paper's ablation does.
+        reject_below: open-set threshold: a best probability below it answers
+            ``"unknown"`` (``None``: off, the paper's behaviour).
+        top_k: how many (class, probability) pairs to report.
+        end_bin: width of the x bins that locate the occluded end (scaled units; 0.01).
+        end_bins: how many bins at each end of x count as that end (5 -> 0.05 = 2 cm).
+        frame: how the depth/label images are read.
+        preprocess: real-sensor preprocessing (its ``sigma_s`` must be the library's).
+        faces: neighbourhood and area tolerance of the face analysis.
+        max_workers: threads over a frame's instances (1: in the caller's thread).
+    """
+
+    use_heuristics: bool = True
+    reject_below: float | None = None
+    top_k: int = 3
+    end_bin: float = 0.01
+    end_bins: int = 5
+    frame: FrameParams = field(default_factory=FrameParams)
+    preprocess: PreprocessParams = REAL_SENSOR
+    faces: FaceParams = field(default_factory=FaceParams)
+    max_workers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.reject_below is not None and not 0 <= self.reject_below <= 1:
+            raise InvalidParameterError(f"reject_below = {self.reject_below!r}: must be a probability in [0, 1] or None")
+        if not (isinstance(self.top_k, int) and self.top_k >= 1):
+            raise InvalidParameterError(f"top_k = {self.top_k!r}: must be an integer >= 1")
+        if not (math.isfinite(self.end_bin) and self.end_bin > 0):
+            raise InvalidParameterError(f"end_bin = {self.end_bin!r}: must be a positive width (scaled units)")
+        if not (isinstance(self.end_bins, int) and self.end_bins >= 1):
+            raise InvalidParameterError(f"end_bins = {self.end_bins!r}: must be an integer >= 1")
+        if not (isinstance(self.max_workers, int) and self.max_workers >= 1):
+            raise InvalidParameterError(f"max_workers = {self.max_workers!r}: must be an integer >= 1")
+
+
+@dataclass(frozen=True)
+class InstanceRecognition:
+    """The answer for one instance.  ``status`` is ``"ok"``, ``"unknown"`` (open-set
+    rejection; ``label`` None, ``top_k`` still filled) or ``"failed"`` (``reason`` says
+    why, ``stage`` where).  Timings in milliseconds per stage."""
+
+    instance_id: int
+    status: Status
+    label: str | None = None
+    probability: float | None = None
+    top_k: list[tuple[str, float]] = field(default_factory=list)
+    groups: list[str] = field(default_factory=list)
+    n_slices: int | None = None
+    occluded: bool | None = None
+    flipped: bool | None = None
+    relation: int | None = None
+    predictions: dict[str, tuple[str, float]] = field(default_factory=dict)
+    reason: str | None = None
+    stage: str | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FrameRecognition:
+    """All instances of a frame, in id order, and the frame's wall time (ms)."""
+
+    instances: list[InstanceRecognition]
+    total_ms: float
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        """The results as a JSON document."""
+        return json.dumps(asdict(self), indent=1)
+
+
+def occluded_end_is_low(view: NormalizedView, end_bin: float = 0.01, end_bins: int = 5) -> bool:
+    """True if the low-x end of ``view`` holds more occlusion-boundary points than the
+    high-x end: x is binned by ``end_bin`` and each end is its ``end_bins`` outer bins."""
+    x = view.points[view.boundary, 0]
+    if x.size == 0:
+        return False
+    top = math.floor(float(view.extents[0]) / end_bin)
+    b = np.floor(x / end_bin)
+    return int(np.count_nonzero(b < end_bins)) > int(np.count_nonzero(b > top - end_bins))
+
+
+class Recognizer:
+    """Recognizes the instances of frames with one loaded :class:`~thor.library.Library`."""
+
+    def __init__(self, library: Library, params: RecognizerParams = RecognizerParams()) -> None:
+        self.library = library
+        self.params = params
+
+    def _check(self) -> None:
+        lib_s = self.library.params_.sigma_s
+        if self.params.preprocess.sigma_s != lib_s:
+            raise InvalidParameterError(
+                f"preprocess.sigma_s = {self.params.preprocess.sigma_s} but library {self.library.path} "
+                f"was built with sigma_s = {lib_s}; use the library's scale"
+            )
+
+    def recognize_frame(
+        self,
+        depth: NDArray[Any],
+        labels: NDArray[Any],
+        intrinsics: CameraIntrinsics,
+        color: NDArray[Any] | None = None,
+        *,
+        instance_ids: Iterable[int] | None = None,
+        use_heuristics: bool | None = None,
+    ) -> FrameRecognition:
+        """Recognize every instance (or ``instance_ids``) of a frame.  Mismatched images or
+        a requested id that is not in ``labels`` raise :class:`~thor.errors.FrameError`."""
+        self._check()
+        t0 = time.perf_counter()
+        instances = extract_instances(
+            depth, labels, intrinsics, color, params=self.params.frame, instance_ids=instance_ids
+        )
+        t_extract = (time.perf_counter() - t0) * 1e3
+        heur = self.params.use_heuristics if use_heuristics is None else use_heuristics
+        items = list(instances.values())
+        if self.params.max_workers > 1 and len(items) > 1:
+            with ThreadPoolExecutor(max_workers=self.params.max_workers) as pool:
+                results = list(pool.map(lambda r: self._instance(r, heur), items))
+        else:
+            results = [self._instance(r, heur) for r in items]
+        return FrameRecognition(
+            instances=results,
+            total_ms=(time.perf_counter() - t0) * 1e3,
+            timings_ms={"extract": t_extract},
+        )
+
+    def _instance(self, res: InstanceResult, use_heuristics: bool) -> InstanceRecognition:
+        timings: dict[str, float] = {}
+        stage = "extract"
+        name = f"instance {res.instance_id}"
+        try:
+            if res.cloud is None:
+                raise res.error if res.error is not None else InvalidParameterError(f"{name}: no cloud")
+            t = time.perf_counter()
+            stage = "preprocess"
+            pre = preprocess_cloud(res.cloud.points, self.params.preprocess, res.cloud.boundary, name=name)
+            timings[stage] = (time.perf_counter() - t) * 1e3
+            t = time.perf_counter()
+            stage = "normalize"
+            view = normalize_view(pre.points, boundary=pre.boundary, name=name)
+            timings[stage] = (time.perf_counter() - t) * 1e3
+            return self.recognize_view(view, res.instance_id, use_heuristics=use_heuristics, timings=timings)
+        except Exception as exc:  # every failure becomes a result with its reason, never a dropped instance
+            return InstanceRecognition(
+                instance_id=res.instance_id,
+                status="failed",
+                reason=f"{type(exc).__name__}: {exc}",
+                stage=stage,
+                timings_ms=timings,
+            )
+
+    def recognize_view(
+        self,
+        view: NormalizedView,
+        instance_id: int = 0,
+        *,
+        use_heuristics: bool | None = None,
+        timings: dict[str, float] | None = None,
+    ) -> InstanceRecognition:
+        """Recognize one view-normalized cloud (scaled units, boundary flags set)."""
+        heur = self.params.use_heuristics if use_heuristics is None else use_heuristics
+        lib, p = self.library, self.params
+        timings = dict(timings or {})
+        t = time.perf_counter()
+        occluded = bool(view.boundary.any())
+        flipped = occluded and occluded_end_is_low(view, p.end_bin, p.end_bins)
+        if flipped:  # the occluded end goes last: rotate pi about z (= mirror in x and y)
+            view = mirror(view, "xy")
+        dgms = diagrams(view.points, lib.params_)
+        n_own = len(dgms)
+        n = min(n_own, lib.n_slices_) if occluded else lib.n_slices_
+        images = persistence_images(dgms[:n], lib.params_).reshape(min(n_own, n), -1)
+        x = np.full((n, lib.params_.pi_size), lib.params_.pad_value, dtype=np.float32)
+        x[: images.shape[0]] = images
+        timings["descriptor"] = (time.perf_counter() - t) * 1e3
+
+        t = time.perf_counter()
+        analysis = analyze_faces(view, p.faces, name=f"instance {instance_id}")
+        relation = analysis.relation
+        if heur:
+            flows = None
+            if relation.primary_rank == "mid":
+                flows = surface_flows(view, analysis)
+            groups = list(model_sets(relation, flows))
+        else:
+            groups = list(GROUPS)
+        timings["faces"] = (time.perf_counter() - t) * 1e3
+
+        t = time.perf_counter()
+        probas = {g: lib.predict_proba(g, n, x.reshape(1, -1))[0] for g in groups}
+        timings["classify"] = (time.perf_counter() - t) * 1e3
+        best = {g: int(np.argmax(pr)) for g, pr in probas.items()}
+        candidates = list(groups)
+        if len({best[g] for g in groups}) > 1:
+            valid = [g for g in groups if relation.code in lib.rule_codes_.get(lib.classes_[best[g]], frozenset())]
+            if 0 < len(valid) < len(groups):
+                candidates = valid
+        chosen = max(candidates, key=lambda g: (probas[g][best[g]], -groups.index(g)))
+        pr = probas[chosen]
+        order = np.argsort(-pr, kind="stable")[: p.top_k]
+        top = [(lib.classes_[i], float(pr[i])) for i in order]
+        prob = float(pr[best[chosen]])
+        rejected = p.reject_below is not None and prob < p.reject_below
+        return InstanceRecognition(
+            instance_id=instance_id,
+            status="unknown" if rejected else "ok",
+            label=None if rejected else lib.classes_[best[chosen]],
+            probability=prob,
+            top_k=top,
+            groups=groups,
+            n_slices=n,
+            occluded=occluded,
+            flipped=flipped,
+            relation=relation.code,
+            predictions={g: (lib.classes_[best[g]], float(probas[g][best[g]])) for g in groups},
+            timings_ms=timings,
+        )

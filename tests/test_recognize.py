@@ -1,0 +1,135 @@
+"""Test-time recognition: flip, slice-count choice, model sets, open set, failures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from thor.classifiers import ClassifierConfig
+from thor.errors import FrameError, InvalidParameterError
+from thor.library import Library, LibraryConfig, build_library
+from thor.normalize import NormalizedView
+from thor.procedural import make_object
+from thor.recognize import Recognizer, RecognizerParams, occluded_end_is_low
+from thor.render import GROUPS
+from thor.scenes import SceneParams, generate_scenes, read_frame
+from thor.trainset import TrainsetConfig
+
+CLASSES = ("cracker_box", "soup_can", "bottle")
+CONFIG = LibraryConfig(
+    trainset=TrainsetConfig(view_step_deg=30.0, polar_min_deg=30.0, polar_max_deg=150.0),
+    classifier=ClassifierConfig(hidden_layers=(64,), max_epochs=60, patience=8),
+    heldout_fraction=0.0,
+    n_jobs=1,
+)
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
+    path = tmp_path_factory.mktemp("reclib") / "lib"
+    build_library({n: make_object(n) for n in CLASSES}, path, CONFIG, progress=False)
+    return Library.load(path)
+
+
+def box_view(boundary_at: str | None, size: tuple[float, float, float] = (0.5, 0.2, 0.15)) -> NormalizedView:
+    """A normalized, camera-facing box surface (scaled units) with boundary flags at an end."""
+    rng = np.random.default_rng(0)
+    ex, ey, ez = size
+    pts = np.column_stack([rng.random(3000) * ex, rng.random(3000) * ey, np.zeros(3000)])
+    boundary = np.zeros(3000, dtype=bool)
+    if boundary_at == "low":
+        boundary[pts[:, 0] < 0.02] = True
+    elif boundary_at == "high":
+        boundary[pts[:, 0] > ex - 0.02] = True
+    pts[:, 2] = rng.random(3000) * 1e-3 + np.where(rng.random(3000) < 0.3, rng.random(3000) * ez, 0)
+    return NormalizedView(
+        points=pts,
+        transform=np.eye(4),
+        camera_position=np.array([ex / 2, ey / 2, -1.0]),
+        camera_direction=np.array([0.0, 0.0, 1.0]),
+        extents=pts.max(axis=0),
+        boundary=boundary,
+    )
+
+
+def test_occluded_end_detection() -> None:
+    assert occluded_end_is_low(box_view("low"))
+    assert not occluded_end_is_low(box_view("high"))
+    assert not occluded_end_is_low(box_view(None))
+
+
+def test_flip_and_slice_count_choice(library: Library) -> None:
+    rec = Recognizer(library, RecognizerParams(max_workers=1))
+    low = rec.recognize_view(box_view("low"))
+    assert low.occluded and low.flipped
+    high = rec.recognize_view(box_view("high"))
+    assert high.occluded and not high.flipped
+    # Occluded: the models of the cloud's own slice count; unoccluded: Ns with padding.
+    assert high.n_slices is not None and high.n_slices <= library.n_slices_
+    free = rec.recognize_view(box_view(None))
+    assert not free.occluded and not free.flipped and free.n_slices == library.n_slices_
+    short = rec.recognize_view(box_view("high", size=(0.1, 0.08, 0.02)))
+    assert short.n_slices is not None and short.n_slices < library.n_slices_
+
+
+def test_heuristics_switch_and_result_fields(library: Library) -> None:
+    rec = Recognizer(library, RecognizerParams(max_workers=1))
+    view = box_view(None)
+    with_h = rec.recognize_view(view)
+    without = rec.recognize_view(view, use_heuristics=False)
+    assert without.groups == list(GROUPS)
+    assert set(with_h.groups) <= set(GROUPS) and 1 <= len(with_h.groups) <= 2
+    assert with_h.status == "ok" and with_h.label in CLASSES
+    assert with_h.top_k[0] == (with_h.label, with_h.probability)
+    assert [p for _, p in with_h.top_k] == sorted((p for _, p in with_h.top_k), reverse=True)
+    assert set(with_h.predictions) == set(with_h.groups)
+    assert {"descriptor", "faces", "classify"} <= set(with_h.timings_ms)
+
+
+def test_open_set_rejection(library: Library) -> None:
+    strict = Recognizer(library, RecognizerParams(reject_below=0.999999, max_workers=1))
+    r = strict.recognize_view(box_view(None, size=(0.3, 0.3, 0.3)))
+    assert r.status == "unknown" and r.label is None and r.top_k
+    assert Recognizer(library, RecognizerParams(max_workers=1)).recognize_view(box_view(None)).status == "ok"
+    with pytest.raises(InvalidParameterError, match="reject_below"):
+        RecognizerParams(reject_below=1.5)
+
+
+def test_frame_recognition_reports_every_instance(library: Library, tmp_path: Path) -> None:
+    meshes = {n: make_object(n) for n in CLASSES}
+    (path,) = generate_scenes(meshes, tmp_path, n=1, seed=3, params=SceneParams(n_objects=(3, 3), cameras=SceneParams().cameras[:1]))
+    frame = read_frame(path)
+    labels = frame.labels.copy()
+    # A tiny extra instance (2 pixels) must come back as a failure with its reason.
+    labels[0, :2] = 99
+    depth = frame.depth.copy()
+    depth[0, :2] = 800
+    result = Recognizer(library, RecognizerParams(max_workers=2)).recognize_frame(depth, labels, frame.intrinsics)
+    ids = [r.instance_id for r in result.instances]
+    assert ids == sorted(set(np.unique(labels)) - {0})
+    failed = {r.instance_id: r for r in result.instances if r.status == "failed"}
+    assert 99 in failed and failed[99].reason and failed[99].stage
+    ok = [r for r in result.instances if r.status == "ok"]
+    assert ok and all(r.label in CLASSES for r in ok)
+    doc = json.loads(result.to_json())
+    assert len(doc["instances"]) == len(ids) and doc["total_ms"] > 0
+    with pytest.raises(FrameError):
+        Recognizer(library).recognize_frame(depth[:-1], labels, frame.intrinsics)
+
+
+def test_scale_mismatch_is_refused(library: Library) -> None:
+    from thor.preprocess import PreprocessParams
+
+    other = PreprocessParams(voxel_size=0.003, outlier_radius=None, outlier_min_neighbours=1, sigma_s=1.0)
+    rec = Recognizer(library, RecognizerParams(preprocess=other))
+    with pytest.raises(InvalidParameterError, match="sigma_s"):
+        rec.recognize_frame(np.zeros((4, 4), np.uint16), np.zeros((4, 4), np.uint8), library_intrinsics())
+
+
+def library_intrinsics():  # a small valid camera for the refusal test
+    from thor.camera import CameraIntrinsics
+
+    return CameraIntrinsics(fx=10.0, fy=10.0, cx=2.0, cy=2.0, width=4, height=4)
