@@ -13,6 +13,13 @@ The pipeline, one module per stage:
 - :mod:`thor.render`     -- training views on a sphere (CPU ray casting), front/side/top groups
 - :mod:`thor.sensor`     -- the depth-sensor noise model
 - :mod:`thor.scenes`     -- synthetic cluttered scenes with ground truth, and their on-disk format
+- :mod:`thor.faces`      -- box faces, primary face, face-area relation codes, model-set rules
+- :mod:`thor.curvature`  -- per-point curvature and the curvature flow of face surfaces
+- :mod:`thor.trainset`   -- training samples (views -> descriptors), cached per object
+- :mod:`thor.classifiers` -- the MLP and calibrated-SVM pipelines
+- :mod:`thor.library`    -- building, loading and querying classifier libraries
+- :mod:`thor.library_format` -- the verified, versioned library directory format
+- :mod:`thor.recognize`  -- test-time recognition of a frame's instances
 - :mod:`thor.reference`  -- a NumPy TOPS closed form (test oracle, benchmark baseline)
 - :mod:`thor.errors`     -- the typed errors every stage raises
 
