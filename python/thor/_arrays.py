@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["col_max", "col_min"]
+from thor.errors import InvalidParameterError
+
+__all__ = ["as_vector3", "col_max", "col_min"]
 
 
 def col_min(a: NDArray[np.generic]) -> NDArray[np.generic]:
@@ -17,3 +19,12 @@ def col_min(a: NDArray[np.generic]) -> NDArray[np.generic]:
 def col_max(a: NDArray[np.generic]) -> NDArray[np.generic]:
     """Per-column maximum of an (n, k) array, (k,)."""
     return np.array([a[:, j].max() for j in range(a.shape[1])])
+
+
+def as_vector3(value: ArrayLike, what: str, name: str) -> NDArray[np.float64]:
+    """``value`` as a finite (3,) float64 vector, or :class:`InvalidParameterError`
+    naming ``what`` (e.g. "camera_position") of input ``name``."""
+    vec = np.asarray(value, dtype=np.float64)
+    if vec.shape != (3,) or not np.isfinite(vec).all():
+        raise InvalidParameterError(f"{name}: {what} must be 3 finite numbers, got {value!r}")
+    return vec

@@ -70,7 +70,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from thor._arrays import col_max, col_min
+from thor._arrays import as_vector3, col_max, col_min
 from thor._neighbourhood import LocalGeometry, local_geometry
 from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParameterError
 from thor.normalize import NormalizedView
@@ -293,12 +293,6 @@ def _check_cloud(points: ArrayLike, name: str) -> Float64Array:
     return arr
 
 
-def _check_vector(value: ArrayLike, what: str, name: str) -> Float64Array:
-    vec = np.asarray(value, dtype=np.float64)
-    if vec.shape != (3,) or not np.isfinite(vec).all():
-        raise InvalidParameterError(f"{name}: {what} must be 3 finite numbers, got {value!r}")
-    return vec
-
 
 def _geometry(points: Float64Array, camera_position: Float64Array, radius: float, min_neighbours: int, name: str) -> LocalGeometry:
     n = points.shape[0]
@@ -331,7 +325,7 @@ def point_normals(
     """
     FaceParams(radius=radius, min_neighbours=min_neighbours)
     pts = _check_cloud(points, name)
-    cam = _check_vector(camera_position, "camera_position", name)
+    cam = as_vector3(camera_position, "camera_position", name)
     return _geometry(pts, cam, radius, min_neighbours, name).normals.copy()
 
 
@@ -359,8 +353,8 @@ def primary_face(
     pts = _check_cloud(points, name)
     if pts.shape[0] == 0:
         raise InvalidCloudError(f"{name}: the cloud is empty (0 points)")
-    cam = _check_vector(camera_position, "camera_position", name)
-    direction = _check_vector(camera_direction, "camera_direction", name)
+    cam = as_vector3(camera_position, "camera_position", name)
+    direction = as_vector3(camera_direction, "camera_direction", name)
     return _primary(pts, cam, direction, name)[0]
 
 
@@ -446,8 +440,8 @@ def analyze_faces(view: NormalizedView, params: FaceParams = FaceParams(), *, na
     ``name`` labels the input in error messages (e.g. ``"instance 3"``).
     """
     pts = _check_cloud(view.points, name)
-    cam = _check_vector(view.camera_position, "camera_position", name)
-    direction = _check_vector(view.camera_direction, "camera_direction", name)
+    cam = as_vector3(view.camera_position, "camera_position", name)
+    direction = as_vector3(view.camera_direction, "camera_direction", name)
     geo = _geometry(pts, cam, params.radius, params.min_neighbours, name)
     faces = assign_faces(geo.normals)
     prim, sight = _primary(pts, cam, direction, name)

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, QhullError
 
-from thor._arrays import col_max, col_min
+from thor._arrays import as_vector3, col_max, col_min
 from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParameterError
 
 __all__ = [
@@ -110,12 +110,6 @@ def _as_cloud(points: ArrayLike, name: str) -> Float64Array:
         )
     return arr
 
-
-def _as_vector(value: ArrayLike, what: str, name: str) -> Float64Array:
-    vec = np.asarray(value, dtype=np.float64)
-    if vec.shape != (3,) or not np.isfinite(vec).all():
-        raise InvalidParameterError(f"{name}: {what} must be 3 finite numbers, got {value!r}")
-    return vec
 
 
 _OCTAGON = np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [-1.0, 1.0]])
@@ -243,8 +237,8 @@ def normalize_view(
     if not (np.isfinite(flatness_tol) and 0.0 < flatness_tol < 1.0):
         raise InvalidParameterError(f"{name}: flatness_tol={flatness_tol!r} must lie in (0, 1)")
     pts = _as_cloud(points, name)
-    cam_p = _as_vector(camera_position, "camera_position", name)
-    cam_d = _as_vector(camera_direction, "camera_direction", name)
+    cam_p = as_vector3(camera_position, "camera_position", name)
+    cam_d = as_vector3(camera_direction, "camera_direction", name)
     norm_d = float(np.linalg.norm(cam_d))
     if norm_d == 0.0:
         raise InvalidParameterError(f"{name}: camera_direction is the zero vector")
