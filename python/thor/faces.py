@@ -293,7 +293,6 @@ def _check_cloud(points: ArrayLike, name: str) -> Float64Array:
     return arr
 
 
-
 def _geometry(points: Float64Array, camera_position: Float64Array, radius: float, min_neighbours: int, name: str) -> LocalGeometry:
     n = points.shape[0]
     if n < min_neighbours:

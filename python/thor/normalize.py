@@ -111,7 +111,6 @@ def _as_cloud(points: ArrayLike, name: str) -> Float64Array:
     return arr
 
 
-
 _OCTAGON = np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [-1.0, 1.0]])
 
 
