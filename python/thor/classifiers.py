@@ -18,7 +18,8 @@ Same: the layer sizes, ReLU, softmax output with cross-entropy, Adam.
 
 The SVM is the reference's: standardize, RBF ``SVC(gamma='auto')`` inside
 ``CalibratedClassifierCV(cv=3)`` (Platt scaling, ``method='sigmoid'``).
-Both optionally drop constant features first (``remove_constant``).
+Both optionally drop constant features first (``remove_constant``: variance at most
+``constant_variance`` = 1e-12, i.e. pixels that only ever see a Gaussian tail).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
+import numpy as np
 from sklearn.calibration import CalibratedClassifierCV
 from sklearn.feature_selection import VarianceThreshold
 from sklearn.neural_network import MLPClassifier
@@ -55,6 +57,13 @@ class ClassifierConfig:
     svm_gamma: str | float = "auto"
     calibration_cv: int = 3
     remove_constant: bool = True
+    constant_variance: float = 1e-12
+
+    @property
+    def dtype(self) -> type[np.floating]:
+        """Feature dtype: float32 for the MLP; float64 for the SVM, whose scaler divides
+        by standard deviations that underflow in float32 (Gaussian tails of ~1e-45)."""
+        return np.float32 if self.kind == "mlp" else np.float64
 
     def __post_init__(self) -> None:
         if self.kind not in ("mlp", "svm"):
@@ -70,6 +79,8 @@ class ClassifierConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= lo):
                 raise InvalidParameterError(f"{name} = {v!r}: must be an integer >= {lo}")
+        if not (math.isfinite(self.constant_variance) and self.constant_variance >= 0):
+            raise InvalidParameterError(f"constant_variance = {self.constant_variance!r}: must be finite and >= 0")
         if not 0 < self.validation_fraction < 1:
             raise InvalidParameterError(f"validation_fraction = {self.validation_fraction!r}: must be in (0, 1)")
         if isinstance(self.svm_gamma, str) and self.svm_gamma not in ("auto", "scale"):
@@ -93,7 +104,7 @@ def make_classifier(config: ClassifierConfig, random_state: int) -> Pipeline:
     """An unfitted pipeline for ``config``; deterministic for a given ``random_state``."""
     steps: list[tuple[str, Any]] = []
     if config.remove_constant:
-        steps.append(("constant", VarianceThreshold(0.0)))
+        steps.append(("constant", VarianceThreshold(config.constant_variance)))
     if config.kind == "mlp":
         steps.append(
             (

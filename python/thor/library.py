@@ -152,22 +152,25 @@ def stack_slices(images: NDArray[np.float32], n_slices: NDArray[np.int16], n: in
     return out.reshape(m, n * p)
 
 
-#: Measured on this project's 2-core reference machine (benches/bench_library.py):
-#: samples cost 18 ms of one core per view (render, voxel grid, normalization, faces,
-#: 4 mirrored descriptors); an MLP epoch costs 1.5e-10 s per training sample x
-#: multiply-add of one forward pass with both cores; constant-feature removal keeps
-#: ~66 % of the pixels; the three groups together hold ~1.22x the samples.
+#: Rates measured on this project's 2-core reference machine (benches/bench_library.py):
+#: samples cost 18 ms of one core per view (render, voxel grid, normalization, faces, 4
+#: mirrored descriptors).  Per group and slice count, an MLP costs 6.3e-11 s per fitted
+#: sample x forward multiply-add x max_epochs (fits the 17-object 10-degree build: 1086 s
+#: measured, early stopping included); a calibrated SVM costs 1.9e-10 s per (fold
+#: samples)^2 x feature x fold (fits 547 s for 17 objects at 15 degrees; the measured
+#: growth is samples^1.81, so the quadratic model overestimates larger builds).
+#: Constant-feature removal keeps ~66 % of the pixels; a group holds ~1.22/3 of the samples.
 _VIEW_CORE_SECONDS = 0.018
-_MLP_SECONDS_PER_MAC = 1.5e-10
-_SVM_SECONDS_PER_PAIR_FEATURE = 2.0e-10
+_MLP_SECONDS_PER_MAC = 6.3e-11
+_SVM_SECONDS_PER_PAIR_FEATURE = 1.9e-10
 _KEPT_FEATURES = 0.66
 _GROUP_SHARE = 1.22
 
 
 def estimate_build_seconds(n_objects: int, config: LibraryConfig, n_slices: int = 7) -> float:
-    """Upper-bound wall time (s) of a build on a 2-core machine, from measured rates (see
-    the constants above): samples, plus for each group and slice count n = 1 .. n_slices
-    an MLP run for ``max_epochs`` epochs, or a calibrated SVM (quadratic in samples)."""
+    """Estimated wall time (s) of a build on a 2-core machine, from the measured rates
+    above: samples, plus for each of the 3 groups and each slice count n = 1 .. n_slices
+    an MLP (``max_epochs`` epochs) or a calibrated SVM (quadratic in samples)."""
     ts, cl = config.trainset, config.classifier
     views = n_objects * ts.n_views
     seconds = 5.0 + views * _VIEW_CORE_SECONDS / min(config.n_jobs, 2)
@@ -178,10 +181,10 @@ def estimate_build_seconds(n_objects: int, config: LibraryConfig, n_slices: int 
             layers = (feats, *cl.hidden_layers, n_objects)
             macs = sum(a * b for a, b in zip(layers[:-1], layers[1:]))
             fit = train * (1 - cl.validation_fraction)
-            seconds += _MLP_SECONDS_PER_MAC * fit * macs * cl.max_epochs
+            seconds += 3 * _MLP_SECONDS_PER_MAC * fit * macs * cl.max_epochs
         else:
             fold = train * (1 - 1 / cl.calibration_cv)
-            seconds += _SVM_SECONDS_PER_PAIR_FEATURE * fold**2 * feats * cl.calibration_cv
+            seconds += 3 * _SVM_SECONDS_PER_PAIR_FEATURE * fold**2 * feats * cl.calibration_cv
     return seconds
 
 
@@ -322,7 +325,7 @@ def build_library(
                 f"group {g!r} has training views of {present.size} class(es) only; use a finer view_step_deg"
             )
         for n in range(1, ns + 1):
-            x = stack_slices(images, n_sl, n, tops.pad_value)
+            x = stack_slices(images, n_sl, n, tops.pad_value).astype(config.classifier.dtype, copy=False)
             clf = make_classifier(config.classifier, config.random_state)
             if config.classifier.kind == "mlp":  # small groups: a batch cannot exceed the data
                 fit_part = int(tr.sum() * (1 - config.classifier.validation_fraction)) - 1
@@ -419,7 +422,7 @@ class Library:
                 f"no model {group}/{n} in library {self.path}: groups are {list(GROUPS)}, n is 1..{self.n_slices_}"
             )
         model = self.models_[key]
-        x = np.asarray(x, dtype=np.float32).reshape(-1, n * self.params_.pi_size)
+        x = np.asarray(x, dtype=self.config_.classifier.dtype).reshape(-1, n * self.params_.pi_size)
         proba = model.predict_proba(x)
         out = np.zeros((x.shape[0], len(self.classes_)))
         out[:, model.classes_.astype(int)] = proba
