@@ -1,0 +1,76 @@
+"""Benchmark: recognition latency per instance and per frame (1280x720, 6 instances).
+
+    python benches/bench_recognize.py LIB [--frames 50] [--workers 1 2]
+
+Frames are synthetic cluttered scenes of the library's own classes (``thor.scenes``,
+sensor noise on) seen by the UW-IS camera (1280x720, SPEC §7).  The meshes come from
+../shared/data/ycb by class name.  For one-core figures run under
+``taskset -c 0 env OMP_NUM_THREADS=1 RAYON_NUM_THREADS=1`` with ``--workers 1``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from thor.camera import CameraIntrinsics
+from thor.library import Library
+from thor.meshes import load_mesh
+from thor.recognize import Recognizer, RecognizerParams
+from thor.scenes import SceneParams, generate_scenes, read_frame
+
+REPO = Path(__file__).resolve().parents[1]
+YCB = Path(os.environ.get("THOR_SHARED_DATA", REPO.parent / "shared" / "data")) / "ycb"
+UWIS = CameraIntrinsics(fx=920.458618, fy=921.807800, cx=626.486084, cy=358.848206, width=1280, height=720)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("library", type=Path)
+    ap.add_argument("--frames", type=int, default=50)
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--seed", type=int, default=100)
+    args = ap.parse_args()
+
+    lib = Library.load(args.library)
+    meshes = {n: load_mesh(YCB / f"{n}.ply") for n in lib.classes_}
+    params = SceneParams(n_objects=(6, 6), intrinsics=UWIS, cameras=SceneParams().cameras[:1])
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        paths = generate_scenes(meshes, tmp, n=args.frames, seed=args.seed, params=params)
+        gen_s = time.perf_counter() - t
+        frames = [read_frame(p) for p in paths]
+    print(f"{len(frames)} frames 1280x720 ({gen_s:.0f} s to generate), library {args.library} ({len(lib.classes_)} classes, Ns={lib.n_slices_})")
+    print(f"{'workers':>8}{'stage':>22}{'median ms':>12}{'p95 ms':>10}")
+    for workers in args.workers:
+        rec = Recognizer(lib, RecognizerParams(max_workers=workers))
+        rec.recognize_frame(frames[0].depth, frames[0].labels, frames[0].intrinsics)  # warm-up
+        per_frame, per_inst, stages = [], [], {}
+        correct = total = failed = 0
+        for f in frames:
+            r = rec.recognize_frame(f.depth, f.labels, f.intrinsics)
+            per_frame.append(r.total_ms)
+            for inst in r.instances:
+                total += 1
+                if inst.status == "failed":
+                    failed += 1
+                    continue
+                per_inst.append(sum(inst.timings_ms.values()))
+                for k, v in inst.timings_ms.items():
+                    stages.setdefault(k, []).append(v)
+                truth = f.instances[inst.instance_id].class_name
+                correct += int(inst.label == truth)
+        rows = [("frame total", per_frame), ("instance (cloud -> label)", per_inst)]
+        rows += [(f"  {k}", v) for k, v in stages.items()]
+        for name, v in rows:
+            print(f"{workers:>8}{name:>26}{np.median(v):>8.1f}{np.percentile(v, 95):>10.1f}")
+        print(f"{workers:>8}  accuracy {correct}/{total} = {correct / total:.3f} (failed {failed})")
+
+
+if __name__ == "__main__":
+    main()
