@@ -45,9 +45,10 @@ def ycb_meshes(names: tuple[str, ...]) -> dict[str, object]:
 def print_report(title: str, report: object) -> None:
     r = report.__dict__
     print(f"\n{title}")
-    print(f"{'stage':<26}{'wall s':>10}")
+    print(f"{'stage':<26}{'wall s':>10}{'peak RSS MiB':>14}")
     for k, v in r["stage_seconds"].items():
-        print(f"{k:<26}{v:>10.1f}")
+        peak = r["stage_peak_rss_mib"].get(k)
+        print(f"{k:<26}{v:>10.1f}" + (f"{peak:>14.0f}" if peak is not None else ""))
     print(f"peak RSS {r['peak_rss_mib']:.0f} MiB; samples {sum(r['n_samples'].values())} "
           f"({len(r['n_samples'])} objects); skipped views {sum(r['skipped_views'].values())}")
     accs = {k: m["heldout_accuracy"] for k, m in r["metrics"].items()}

@@ -39,7 +39,7 @@ def main() -> None:
 
     lib = Library.load(args.library)
     meshes = {n: load_mesh(YCB / f"{n}.ply") for n in lib.classes_}
-    params = SceneParams(n_objects=(6, 6), intrinsics=UWIS, cameras=SceneParams().cameras[:1])
+    params = SceneParams(n_objects=(6, 6), region_m=(0.9, 0.6), intrinsics=UWIS, cameras=SceneParams().cameras[:1])
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
         paths = generate_scenes(meshes, tmp, n=args.frames, seed=args.seed, params=params)

@@ -128,12 +128,14 @@ DEMO_CONFIG = LibraryConfig(
 
 @dataclass(frozen=True)
 class BuildReport:
-    """What a build did: per-stage wall time (s) and peak RSS (MiB), sample counts,
-    per-model held-out accuracy, skipped views."""
+    """What a build did: per-stage wall time (s); peak RSS (MiB) of the build and, per
+    stage, of the building process up to the end of that stage (worker processes are in
+    the total once they have exited); sample counts, per-model held-out accuracy, skipped views."""
 
     path: Path
     stage_seconds: dict[str, float]
     peak_rss_mib: float
+    stage_peak_rss_mib: dict[str, float]
     n_samples: dict[str, int]
     metrics: dict[str, dict[str, Any]]
     skipped_views: dict[str, int]
@@ -219,10 +221,12 @@ def heldout_masks(samples: Mapping[str, ObjectSamples], config: LibraryConfig) -
     return out
 
 
-def _peak_rss_mib() -> float:
-    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return max(own, children) / 1024.0
+def _peak_rss_mib(children: bool = True) -> float:
+    """Peak resident memory (MiB) of this process, or of it and its finished children."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    if children:
+        peak = max(peak, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+    return peak / 1024.0
 
 
 def build_library(
@@ -245,6 +249,7 @@ def build_library(
     """
     t_all = time.perf_counter()
     stages: dict[str, float] = {}
+    peaks: dict[str, float] = {}
     t = time.perf_counter()
     objects = _resolve_meshes(meshes)
     if len(objects) < 2:
@@ -254,6 +259,7 @@ def build_library(
         )
     names = sorted(objects)
     stages["load meshes"] = time.perf_counter() - t
+    peaks["load meshes"] = _peak_rss_mib(children=False)
     est = estimate_build_seconds(len(names), config)
     if est > config.max_build_seconds:
         warnings.warn(
@@ -293,6 +299,7 @@ def build_library(
     for n in cached:
         samples[n], _ = load_or_build_samples(n, objects[n], config.trainset, lambda: ObjectSamples.concatenate([]), cdir)
     stages["views -> descriptors"] = time.perf_counter() - t
+    peaks["views -> descriptors"] = _peak_rss_mib(children=False)
     for n in names:
         if samples[n].skipped:
             log.info("class %s: %d views skipped, e.g. %s", n, len(samples[n].skipped), next(iter(samples[n].skipped.values())))
@@ -362,6 +369,7 @@ def build_library(
             bar.update(1)
     bar.close()
     stages["classifiers"] = time.perf_counter() - t
+    peaks["classifiers"] = _peak_rss_mib(children=False)
 
     t = time.perf_counter()
     rule_codes = {n: sorted({int(c) for c in np.unique(samples[n].relation) if c >= 0}) for n in names}
@@ -378,11 +386,13 @@ def build_library(
     }
     path = write_library(out, manifest, models, overwrite=overwrite)
     stages["write library"] = time.perf_counter() - t
+    peaks["write library"] = _peak_rss_mib(children=False)
     stages["total"] = time.perf_counter() - t_all
     return BuildReport(
         path=Path(path),
         stage_seconds=stages,
         peak_rss_mib=_peak_rss_mib(),
+        stage_peak_rss_mib=peaks,
         n_samples={n: samples[n].n_samples for n in names},
         metrics=metrics,
         skipped_views={n: len(samples[n].skipped) for n in names},
