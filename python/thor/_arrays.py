@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from thor.errors import InvalidParameterError
+from thor.errors import InvalidCloudError, InvalidParameterError
 
-__all__ = ["as_vector3", "col_max", "col_min"]
+__all__ = ["as_cloud", "as_vector3", "col_max", "col_min"]
 
 
 def col_min(a: NDArray[np.generic]) -> NDArray[np.generic]:
@@ -28,3 +28,18 @@ def as_vector3(value: ArrayLike, what: str, name: str) -> NDArray[np.float64]:
     if vec.shape != (3,) or not np.isfinite(vec).all():
         raise InvalidParameterError(f"{name}: {what} must be 3 finite numbers, got {value!r}")
     return vec
+
+
+def as_cloud(points: ArrayLike, name: str) -> NDArray[np.float64]:
+    """``points`` as a C-contiguous, finite (n, 3) float64 array, or
+    :class:`InvalidCloudError` naming input ``name`` (wrong shape or dtype, NaN/inf)."""
+    arr = np.asarray(points)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InvalidCloudError(f"{name}: points must have shape (n, 3), got {arr.shape}")
+    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise InvalidCloudError(f"{name}: points dtype {arr.dtype} is not numeric")
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    if not np.isfinite(arr).all():
+        bad = int((~np.isfinite(arr).all(axis=1)).sum())
+        raise InvalidCloudError(f"{name}: {bad} of {arr.shape[0]} points hold NaN/inf; drop invalid depth first")
+    return arr

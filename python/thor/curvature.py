@@ -44,7 +44,8 @@ from thor._neighbourhood import (
     tangent_basis,
 )
 from thor.errors import InvalidParameterError
-from thor.faces import FaceAnalysis, FaceParams, _check_cloud, _geometry
+from thor._arrays import as_cloud
+from thor.faces import FaceAnalysis, FaceParams, _geometry
 from thor.normalize import NormalizedView
 
 __all__ = [
@@ -110,7 +111,7 @@ def point_curvatures(
     within ``radius``, or collinear ones).
     """
     FaceParams(radius=radius, min_neighbours=min_neighbours)
-    pts = _check_cloud(points, name)
+    pts = as_cloud(points, name)
     geo = _geometry(pts, np.zeros(3), radius, min_neighbours, name)
     return _curvature(geo)
 

@@ -70,7 +70,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from thor._arrays import as_vector3, col_max, col_min
+from thor._arrays import as_cloud, as_vector3, col_max, col_min
 from thor._neighbourhood import LocalGeometry, local_geometry
 from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParameterError
 from thor.normalize import NormalizedView
@@ -278,21 +278,6 @@ def model_sets(
     return ("side", "top") if least else ("front", "side")
 
 
-def _check_cloud(points: ArrayLike, name: str) -> Float64Array:
-    arr = np.asarray(points)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise InvalidCloudError(f"{name}: points must have shape (n, 3), got {arr.shape}")
-    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-        raise InvalidCloudError(f"{name}: points dtype {arr.dtype} is not numeric")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
-    if not np.isfinite(arr).all():
-        bad = int((~np.isfinite(arr).all(axis=1)).sum())
-        raise InvalidCloudError(
-            f"{name}: {bad} of {arr.shape[0]} points hold NaN/inf; drop invalid depth first"
-        )
-    return arr
-
-
 def _geometry(points: Float64Array, camera_position: Float64Array, radius: float, min_neighbours: int, name: str) -> LocalGeometry:
     n = points.shape[0]
     if n < min_neighbours:
@@ -323,7 +308,7 @@ def point_normals(
     NaN rows for points without a valid ball neighbourhood (see the module docstring).
     """
     FaceParams(radius=radius, min_neighbours=min_neighbours)
-    pts = _check_cloud(points, name)
+    pts = as_cloud(points, name)
     cam = as_vector3(camera_position, "camera_position", name)
     return _geometry(pts, cam, radius, min_neighbours, name).normals.copy()
 
@@ -349,7 +334,7 @@ def primary_face(
     points: ArrayLike, camera_position: ArrayLike, camera_direction: ArrayLike, *, name: str = "cloud"
 ) -> int:
     """Face id of the box face in direct view of the camera (see the module docstring, step 3)."""
-    pts = _check_cloud(points, name)
+    pts = as_cloud(points, name)
     if pts.shape[0] == 0:
         raise InvalidCloudError(f"{name}: the cloud is empty (0 points)")
     cam = as_vector3(camera_position, "camera_position", name)
@@ -438,7 +423,7 @@ def analyze_faces(view: NormalizedView, params: FaceParams = FaceParams(), *, na
 
     ``name`` labels the input in error messages (e.g. ``"instance 3"``).
     """
-    pts = _check_cloud(view.points, name)
+    pts = as_cloud(view.points, name)
     cam = as_vector3(view.camera_position, "camera_position", name)
     direction = as_vector3(view.camera_direction, "camera_direction", name)
     geo = _geometry(pts, cam, params.radius, params.min_neighbours, name)

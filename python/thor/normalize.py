@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, QhullError
 
-from thor._arrays import as_vector3, col_max, col_min
+from thor._arrays import as_cloud, as_vector3, col_max, col_min
 from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParameterError
 
 __all__ = [
@@ -89,20 +89,9 @@ class NormalizedView:
 
 
 def _as_cloud(points: ArrayLike, name: str) -> Float64Array:
-    arr = np.asarray(points)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise InvalidCloudError(f"{name}: points must have shape (n, 3), got {arr.shape}")
-    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
-        raise InvalidCloudError(f"{name}: points dtype {arr.dtype} is not numeric")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    arr = as_cloud(points, name)
     if arr.shape[0] == 0:
         raise InvalidCloudError(f"{name}: the cloud is empty (0 points); a box needs >= {MIN_POINTS}")
-    if not np.isfinite(arr).all():
-        finite = np.isfinite(arr).all(axis=1)
-        raise InvalidCloudError(
-            f"{name}: {int((~finite).sum())} of {arr.shape[0]} points hold NaN/inf; drop "
-            "invalid depth before normalizing"
-        )
     if arr.shape[0] < MIN_POINTS:
         raise DegenerateCloudError(
             f"{name}: {arr.shape[0]} points, but a 3-D box needs at least {MIN_POINTS} "
