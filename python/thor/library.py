@@ -37,8 +37,9 @@ from thor.trainset import (
     ObjectSamples,
     TrainsetConfig,
     check_cache_dir,
-    load_or_build_samples,
+    load_cached_samples,
     object_samples,
+    store_samples,
     view_chunks,
 )
 
@@ -293,11 +294,12 @@ def build_library(
             bar.update(1)
             remaining[n] -= 1
             if remaining[n] == 0:  # object complete: cache it now, so a crash loses only the rest
-                joined = ObjectSamples.concatenate(parts.pop(n))
-                samples[n], _ = load_or_build_samples(n, objects[n], config.trainset, lambda j=joined: j, cdir)
+                samples[n] = ObjectSamples.concatenate(parts.pop(n))
+                store_samples(n, objects[n], samples[n], cdir)
         bar.close()
-    for n in cached:
-        samples[n], _ = load_or_build_samples(n, objects[n], config.trainset, lambda: ObjectSamples.concatenate([]), cdir)
+    if cdir is not None:
+        for n in cached:
+            samples[n] = load_cached_samples(n, objects[n], cdir)
     stages["views -> descriptors"] = time.perf_counter() - t
     peaks["views -> descriptors"] = _peak_rss_mib(children=False)
     for n in names:

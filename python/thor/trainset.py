@@ -36,10 +36,11 @@ __all__ = [
     "CacheMismatchError",
     "ObjectSamples",
     "TrainsetConfig",
-    "load_or_build_samples",
+    "load_cached_samples",
     "load_samples",
     "object_samples",
     "save_samples",
+    "store_samples",
     "require_views",
     "view_chunks",
 ]
@@ -313,30 +314,22 @@ def require_views(name: str, samples: ObjectSamples) -> None:
         )
 
 
-def load_or_build_samples(
-    name: str,
-    mesh: trimesh.Trimesh,
-    config: TrainsetConfig,
-    build: Callable[[], ObjectSamples],
-    cache_dir: Path | None,
-) -> tuple[ObjectSamples, bool]:
-    """Samples of object ``name`` from ``cache_dir`` if cached for this mesh, else ``build()``
-    them and cache them (atomically).  Returns (samples, came_from_cache)."""
-    if cache_dir is None:
-        samples = build()
-        require_views(name, samples)
-        return samples, False
+def load_cached_samples(name: str, mesh: trimesh.Trimesh, cache_dir: Path) -> ObjectSamples:
+    """The cached samples of class ``name``; :class:`CacheMismatchError` if they were made
+    from another mesh."""
     path = cache_dir / f"{name}.npz"
-    digest = mesh_digest(mesh)
-    if path.exists():
-        samples, meta = load_samples(path)
-        if meta.get("mesh_sha256") != digest:
-            raise CacheMismatchError(
-                f"cached samples {path} are of another mesh for class {name!r} (mesh changed?); "
-                f"delete {path} to rebuild them"
-            )
-        return samples, True
-    samples = build()
+    samples, meta = load_samples(path)
+    if meta.get("mesh_sha256") != mesh_digest(mesh):
+        raise CacheMismatchError(
+            f"cached samples {path} are of another mesh for class {name!r} (mesh changed?); "
+            f"delete {path} to rebuild them"
+        )
+    return samples
+
+
+def store_samples(name: str, mesh: trimesh.Trimesh, samples: ObjectSamples, cache_dir: Path | None) -> None:
+    """Check that class ``name`` has samples (:func:`require_views`) and, with a
+    ``cache_dir``, cache them atomically with the mesh's digest."""
     require_views(name, samples)
-    save_samples(path, samples, {"mesh_sha256": digest, "class": name})
-    return samples, False
+    if cache_dir is not None:
+        save_samples(cache_dir / f"{name}.npz", samples, {"mesh_sha256": mesh_digest(mesh), "class": name})
