@@ -29,6 +29,7 @@ __all__ = [
     "diagrams",
     "diagrams_batch",
     "persistence_images",
+    "stack_diagrams",
     "tops_descriptor",
     "tops_descriptors",
 ]
@@ -135,9 +136,12 @@ def persistence_images(
     return out
 
 
-def _stack(
-    dgms: list[NDArray[np.float64]], params: TopsParams, n_slices: int | None, name: str
+def stack_diagrams(
+    dgms: Sequence[NDArray[np.float64]], params: TopsParams, n_slices: int | None = None, name: str = "points"
 ) -> NDArray[np.float64]:
+    """Descriptor of per-slice diagrams: their flattened images, padded with
+    ``params.pad_value`` to ``n_slices`` slices (1-D, n_slices * pi_size).  More diagrams
+    than ``n_slices`` raise :class:`SliceCountError` naming ``name``."""
     n = len(dgms)
     if n_slices is None:
         n_slices = n
@@ -169,7 +173,7 @@ def tops_descriptor(
     """
     p = params or _DEFAULT
     _check_n_slices(n_slices)
-    return _stack(diagrams(points, p), p, n_slices, "points")
+    return stack_diagrams(diagrams(points, p), p, n_slices, "points")
 
 
 def tops_descriptors(
@@ -184,5 +188,5 @@ def tops_descriptors(
         n_slices = max((len(d) for d in all_dgms), default=1)
     out = np.empty((len(all_dgms), n_slices * p.pi_size))
     for k, d in enumerate(all_dgms):
-        out[k] = _stack(d, p, n_slices, f"clouds[{k}]")
+        out[k] = stack_diagrams(d, p, n_slices, f"clouds[{k}]")
     return out

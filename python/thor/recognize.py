@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
-from thor.descriptor import diagrams, persistence_images
+from thor.descriptor import diagrams, stack_diagrams
 from thor.errors import InvalidParameterError
 from thor.faces import FaceParams, analyze_faces, model_sets
 from thor.frames import FrameParams, InstanceResult, extract_instances
@@ -219,9 +219,7 @@ class Recognizer:
         dgms = diagrams(view.points, lib.params_)
         n_own = len(dgms)
         n = min(n_own, lib.n_slices_) if occluded else lib.n_slices_
-        images = persistence_images(dgms[:n], lib.params_).reshape(min(n_own, n), -1)
-        x = np.full((n, lib.params_.pi_size), lib.params_.pad_value, dtype=np.float32)
-        x[: images.shape[0]] = images
+        x = stack_diagrams(dgms[:n], lib.params_, n, f"instance {instance_id}")
         timings["descriptor"] = (time.perf_counter() - t) * 1e3
 
         t = time.perf_counter()
