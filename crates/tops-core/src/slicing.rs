@@ -127,8 +127,13 @@ pub fn check_extent(input: &str, aligned: &[[f64; 3]], params: &TopsParams) -> R
         max_x = max_x.max(p[0]);
         max_z = max_z.max(p[2]);
     }
+    check_extents(input, max_x, max_z, params)
+}
+
+/// [`check_extent`] for known extents along x and z (after the alpha rotation).
+pub fn check_extents(input: &str, extent_x: f64, extent_z: f64, params: &TopsParams) -> Result<()> {
     for (axis, extent, thickness, what) in
-        [("x", max_x, params.sigma2, "strips"), ("z", max_z, params.sigma1, "slices")]
+        [("x", extent_x, params.sigma2, "strips"), ("z", extent_z, params.sigma1, "slices")]
     {
         let cells = (extent / thickness).floor() + 1.0;
         if !(cells < MAX_CELLS as f64) {

@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use crate::error::Result;
 use crate::persistence::{persistence0, Edge, Filtration, Persistence0};
 use crate::slicing::{
-    align, check_cloud, check_extent, rotate, rotation, slice_index, strip_index, strip_points, strip_table, strip_x,
+    align, check_cloud, check_extent, check_extents, rotate, rotation, slice_index, strip_index, strip_points, strip_table, strip_x,
     StripPoints, TopsParams,
 };
 
@@ -177,7 +177,7 @@ fn closed_form_fused(points: &[[f64; 3]], params: &TopsParams, input: &str) -> R
     }
     let extent_x = hi[0] - lo[0];
     let extent_z = hi[2] - lo[2];
-    check_extent(input, &[[extent_x, 0.0, extent_z]], params)?;
+    check_extents(input, extent_x, extent_z, params)?;
     let n_slices = slice_index(extent_z, params.sigma1) as usize + 1;
     let n_strips = strip_index(extent_x, params.sigma2) as usize + 1;
     if n_slices * n_strips > (4 * points.len()).max(4096) {
