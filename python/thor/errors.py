@@ -28,6 +28,7 @@ __all__ = [
     "LibraryIntegrityError",
     "LibraryParamsError",
     "UntrustedModelError",
+    "DatasetError",
 ]
 
 
@@ -109,3 +110,9 @@ class LibraryParamsError(LibraryError):
 
 class UntrustedModelError(LibraryError):
     """A model file holding types outside the explicit trusted list (it is not loaded)."""
+
+
+class DatasetError(ThorValueError):
+    """A dataset folder that cannot be read: wrong layout, no frames, images of mismatched
+    sizes, ground truth naming classes the library does not know.  The message names the
+    file and what was expected."""
