@@ -1,6 +1,6 @@
 """Benchmark: recognition latency per instance and per frame (1280x720, 6 instances).
 
-    python benches/bench_recognize.py LIB [--frames 50] [--workers 1 2]
+    python benches/bench_recognize.py LIB [--frames 50] [--workers 1 2] [--executor process]
 
 Frames are synthetic cluttered scenes of the library's own classes (``thor.scenes``,
 sensor noise on) seen by the UW-IS camera (1280x720, SPEC §7).  The meshes come from
@@ -35,6 +35,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=50)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--seed", type=int, default=100)
+    ap.add_argument("--executor", choices=["process", "thread"], default="process")
     args = ap.parse_args()
 
     lib = Library.load(args.library)
@@ -48,8 +49,9 @@ def main() -> None:
     print(f"{len(frames)} frames 1280x720 ({gen_s:.0f} s to generate), library {args.library} ({len(lib.classes_)} classes, Ns={lib.n_slices_})")
     print(f"{'workers':>8}{'stage':>22}{'median ms':>12}{'p95 ms':>10}")
     for workers in args.workers:
-        rec = Recognizer(lib, RecognizerParams(max_workers=workers))
-        rec.recognize_frame(frames[0].depth, frames[0].labels, frames[0].intrinsics)  # warm-up
+        rec = Recognizer(lib, RecognizerParams(max_workers=workers, executor=args.executor))
+        for f in frames[:2]:  # warm-up (and the pool's start)
+            rec.recognize_frame(f.depth, f.labels, f.intrinsics)
         per_frame, per_inst, stages = [], [], {}
         correct = total = failed = 0
         for f in frames:
@@ -70,6 +72,7 @@ def main() -> None:
         for name, v in rows:
             print(f"{workers:>8}{name:>26}{np.median(v):>8.1f}{np.percentile(v, 95):>10.1f}")
         print(f"{workers:>8}  accuracy {correct}/{total} = {correct / total:.3f} (failed {failed})")
+        rec.close()
 
 
 if __name__ == "__main__":

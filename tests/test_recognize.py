@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from thor.classifiers import ClassifierConfig
-from thor.errors import FrameError, InvalidParameterError
+from thor.errors import FrameError, InvalidParameterError, WorkerError
 from thor.library import Library, LibraryConfig, build_library
 from thor.normalize import NormalizedView
 from thor.procedural import make_object
@@ -107,7 +107,7 @@ def test_frame_recognition_reports_every_instance(library: Library, tmp_path: Pa
     labels[0, :2] = 99
     depth = frame.depth.copy()
     depth[0, :2] = 800
-    result = Recognizer(library, RecognizerParams(max_workers=2)).recognize_frame(depth, labels, frame.intrinsics)
+    result = Recognizer(library, RecognizerParams(max_workers=1)).recognize_frame(depth, labels, frame.intrinsics)
     ids = [r.instance_id for r in result.instances]
     assert ids == sorted(set(np.unique(labels)) - {0})
     failed = {r.instance_id: r for r in result.instances if r.status == "failed"}
@@ -133,3 +133,54 @@ def library_intrinsics():  # a small valid camera for the refusal test
     from thor.camera import CameraIntrinsics
 
     return CameraIntrinsics(fx=10.0, fy=10.0, cx=2.0, cy=2.0, width=4, height=4)
+
+
+@pytest.fixture(scope="module")
+def scene_frame(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+    meshes = {n: make_object(n) for n in CLASSES}
+    out = tmp_path_factory.mktemp("recscene")
+    (path,) = generate_scenes(meshes, out, n=1, seed=4, params=SceneParams(n_objects=(3, 3), cameras=SceneParams().cameras[:1]))
+    return read_frame(path)
+
+
+def _answers(result):  # type: ignore[no-untyped-def]
+    return [(r.instance_id, r.status, r.label, r.probability, r.groups, r.n_slices) for r in result.instances]
+
+
+@pytest.mark.parametrize("executor", ["process", "thread"])
+def test_parallel_executors_give_the_serial_answers(library: Library, scene_frame, executor: str) -> None:  # type: ignore[no-untyped-def]
+    f = scene_frame
+    serial = Recognizer(library, RecognizerParams(max_workers=1)).recognize_frame(f.depth, f.labels, f.intrinsics)
+    with Recognizer(library, RecognizerParams(max_workers=2, executor=executor)) as rec:  # type: ignore[arg-type]
+        first = rec.recognize_frame(f.depth, f.labels, f.intrinsics)
+        second = rec.recognize_frame(f.depth, f.labels, f.intrinsics)  # the same pool serves again
+    assert len(serial.instances) == 3
+    assert _answers(first) == _answers(serial) == _answers(second)
+
+
+def test_requested_ids_absent_from_the_labels_are_a_frame_error(library: Library, scene_frame) -> None:  # type: ignore[no-untyped-def]
+    f = scene_frame
+    rec = Recognizer(library)
+    present = sorted(set(np.unique(f.labels).tolist()) - {0})
+    assert [r.instance_id for r in rec.recognize_frame(f.depth, f.labels, f.intrinsics, instance_ids=present[:1]).instances] == present[:1]
+    with pytest.raises(FrameError, match=r"instance ids \[77\] do not occur in the label map"):
+        rec.recognize_frame(f.depth, f.labels, f.intrinsics, instance_ids=[present[0], 77])
+
+
+def test_a_worker_that_cannot_load_the_library_is_a_worker_error(library: Library, scene_frame, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    import shutil
+
+    copy = tmp_path / "lib"
+    shutil.copytree(library.path, copy)
+    moved = Library.load(copy)
+    (copy / "manifest.json").write_text("{}")  # the workers load a broken library
+    f = scene_frame
+    with Recognizer(moved, RecognizerParams(max_workers=2)) as rec:
+        with pytest.raises(WorkerError, match="max_workers=1"):
+            rec.recognize_frame(f.depth, f.labels, f.intrinsics)
+
+
+def test_recognizer_params_are_validated() -> None:
+    for kwargs in ({"executor": "fork"}, {"blas_threads": 0}, {"max_workers": 0}, {"top_k": 0}, {"reject_below": 1.5}):
+        with pytest.raises(InvalidParameterError):
+            RecognizerParams(**kwargs)  # type: ignore[arg-type]

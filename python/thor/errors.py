@@ -29,6 +29,7 @@ __all__ = [
     "LibraryParamsError",
     "UntrustedModelError",
     "DatasetError",
+    "WorkerError",
 ]
 
 
@@ -116,3 +117,8 @@ class DatasetError(ThorValueError):
     """A dataset folder that cannot be read: wrong layout, no frames, images of mismatched
     sizes, ground truth naming classes the library does not know.  The message names the
     file and what was expected."""
+
+
+class WorkerError(ThorError, RuntimeError):
+    """A worker process of a parallel recognizer could not start or died; the message
+    carries the worker's own error."""

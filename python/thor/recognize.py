@@ -4,25 +4,34 @@ analysis, model-set selection, and the decision by face-area relation then proba
 ``Recognizer(Library.load("lib/")).recognize_frame(depth, labels, intrinsics)`` returns a
 :class:`FrameRecognition` with one :class:`InstanceRecognition` per instance -- failed
 instances included, with their reason, never dropped.
+
+Parallelism: ``RecognizerParams(max_workers=2)`` spreads a frame's instances over a bounded
+pool.  The default executor is processes (spawned once per :class:`Recognizer`, each loading
+the library itself and pinned to ``blas_threads``): the per-instance work is mostly Python
+and NumPy under the GIL, so threads do not scale.  Use the recognizer as a context manager
+(or call :meth:`Recognizer.close`) to stop the workers.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import time
 from collections.abc import Iterable
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import ThreadpoolController, threadpool_limits
 
 from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
 from thor.descriptor import diagrams, stack_diagrams
-from thor.errors import InvalidParameterError
+from thor.errors import FrameError, InvalidParameterError, WorkerError
 from thor.faces import FaceParams, analyze_faces, model_sets
 from thor.frames import FrameParams, InstanceResult, extract_instances
 from thor.library import Library
@@ -56,7 +65,11 @@ class RecognizerParams:
         frame: how the depth/label images are read.
         preprocess: real-sensor preprocessing (its ``sigma_s`` must be the library's).
         faces: neighbourhood and area tolerance of the face analysis.
-        max_workers: threads over a frame's instances (1: in the caller's thread).
+        max_workers: workers over a frame's instances (1: in the caller's thread).
+        executor: ``"process"`` (default; scales with cores) or ``"thread"``.
+        blas_threads: BLAS threads while classifying (1: a one-sample prediction gains
+            nothing from more, and idle BLAS threads spinning against busy cores cost
+            ~8 ms per prediction here); ``None`` leaves the BLAS setting alone.
     """
 
     use_heuristics: bool = True
@@ -67,7 +80,9 @@ class RecognizerParams:
     frame: FrameParams = field(default_factory=FrameParams)
     preprocess: PreprocessParams = REAL_SENSOR
     faces: FaceParams = field(default_factory=FaceParams)
-    max_workers: int = 2
+    max_workers: int = 1
+    executor: Literal["process", "thread"] = "process"
+    blas_threads: int | None = 1
 
     def __post_init__(self) -> None:
         if self.reject_below is not None and not 0 <= self.reject_below <= 1:
@@ -80,6 +95,10 @@ class RecognizerParams:
             raise InvalidParameterError(f"end_bins = {self.end_bins!r}: must be an integer >= 1")
         if not (isinstance(self.max_workers, int) and self.max_workers >= 1):
             raise InvalidParameterError(f"max_workers = {self.max_workers!r}: must be an integer >= 1")
+        if self.executor not in ("process", "thread"):
+            raise InvalidParameterError(f"executor = {self.executor!r}: must be 'process' or 'thread'")
+        if self.blas_threads is not None and not (isinstance(self.blas_threads, int) and self.blas_threads >= 1):
+            raise InvalidParameterError(f"blas_threads = {self.blas_threads!r}: must be an integer >= 1 or None")
 
 
 @dataclass(frozen=True)
@@ -128,12 +147,72 @@ def occluded_end_is_low(view: NormalizedView, end_bin: float = 0.01, end_bins: i
     return int(np.count_nonzero(b < end_bins)) > int(np.count_nonzero(b > top - end_bins))
 
 
+_WORKER: Recognizer | None = None
+_BLAS: ThreadpoolController | None = None
+
+
+def _blas() -> ThreadpoolController:
+    """One controller per process: its library scan (~0.7 ms) is done once; a limit
+    through it costs ~13 us."""
+    global _BLAS
+    if _BLAS is None:
+        _BLAS = ThreadpoolController()
+    return _BLAS
+
+
+def _start_worker(library_path: str, params: RecognizerParams) -> None:
+    """Process-pool initializer: load the library once per worker, pin BLAS threads."""
+    global _WORKER
+    if params.blas_threads is not None:
+        threadpool_limits(params.blas_threads)  # this worker process only
+    _WORKER = Recognizer(Library.load(library_path), replace(params, max_workers=1))
+
+
+def _work(res: InstanceResult, use_heuristics: bool) -> InstanceRecognition:
+    assert _WORKER is not None, "worker process without a library (initializer not run)"
+    return _WORKER._instance(res, use_heuristics)
+
+
+def _size(res: InstanceResult) -> int:
+    return 0 if res.cloud is None else int(res.cloud.points.shape[0])
+
+
 class Recognizer:
-    """Recognizes the instances of frames with one loaded :class:`~thor.library.Library`."""
+    """Recognizes the instances of frames with one loaded :class:`~thor.library.Library`.
+
+    With ``params.max_workers > 1`` the worker pool starts on the first frame and lives
+    until :meth:`close` (or the end of a ``with`` block)."""
 
     def __init__(self, library: Library, params: RecognizerParams = RecognizerParams()) -> None:
         self.library = library
         self.params = params
+        self._pool: Executor | None = None
+
+    def __enter__(self) -> Recognizer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the worker pool (if any); the recognizer can still be used (it restarts)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def _executor(self) -> Executor:
+        if self._pool is None:
+            p = self.params
+            if p.executor == "thread":
+                self._pool = ThreadPoolExecutor(max_workers=p.max_workers)
+            else:
+                self._pool = ProcessPoolExecutor(
+                    max_workers=p.max_workers,
+                    mp_context=multiprocessing.get_context("spawn"),  # no fork of Open3D/BLAS state
+                    initializer=_start_worker,
+                    initargs=(str(self.library.path), p),
+                )
+        return self._pool
 
     def _check(self) -> None:
         lib_s = self.library.params_.sigma_s
@@ -153,10 +232,26 @@ class Recognizer:
         instance_ids: Iterable[int] | None = None,
         use_heuristics: bool | None = None,
     ) -> FrameRecognition:
-        """Recognize every instance (or ``instance_ids``) of a frame.  Mismatched images or
-        a requested id that is not in ``labels`` raise :class:`~thor.errors.FrameError`."""
+        """Recognize every instance (or ``instance_ids``) of a frame.
+
+        ``depth`` (H, W) raw (metres = raw x ``params.frame.depth_unit``), ``labels`` (H, W)
+        integer instance ids, ``color`` optional (H, W, 3).  Mismatched images, or an id in
+        ``instance_ids`` that does not occur in ``labels``, raise
+        :class:`~thor.errors.FrameError`; any per-instance problem is a ``"failed"`` result.
+        """
         self._check()
         t0 = time.perf_counter()
+        if instance_ids is not None:
+            wanted = sorted({int(i) for i in instance_ids})
+            present = set(np.unique(np.asarray(labels)).tolist()) if wanted else set()
+            missing = [i for i in wanted if i not in present]
+            if missing:
+                raise FrameError(
+                    f"instance ids {missing} do not occur in the label map (ids present: "
+                    f"{sorted(present - set(self.params.frame.background_ids))}); check the "
+                    "ground truth against the labels image"
+                )
+            instance_ids = wanted
         instances = extract_instances(
             depth, labels, intrinsics, color, params=self.params.frame, instance_ids=instance_ids
         )
@@ -164,8 +259,23 @@ class Recognizer:
         heur = self.params.use_heuristics if use_heuristics is None else use_heuristics
         items = list(instances.values())
         if self.params.max_workers > 1 and len(items) > 1:
-            with ThreadPoolExecutor(max_workers=self.params.max_workers) as pool:
-                results = list(pool.map(lambda r: self._instance(r, heur), items))
+            pool = self._executor()
+            # Largest clouds first: the frame waits for its slowest instance, so the big
+            # ones must not start last.
+            order = sorted(range(len(items)), key=lambda k: -_size(items[k]))
+            todo = [items[k] for k in order]
+            try:
+                if isinstance(pool, ProcessPoolExecutor):
+                    done = list(pool.map(_work, todo, [heur] * len(todo)))
+                else:
+                    done = list(pool.map(lambda r: self._instance(r, heur), todo))
+                results = [done[order.index(k)] for k in range(len(items))]
+            except BrokenProcessPool as exc:
+                self._pool = None
+                raise WorkerError(
+                    f"a recognizer worker process died or could not load library {self.library.path} "
+                    f"({exc}); run with max_workers=1 to see the error in this process"
+                ) from exc
         else:
             results = [self._instance(r, heur) for r in items]
         return FrameRecognition(
@@ -235,7 +345,11 @@ class Recognizer:
         timings["faces"] = (time.perf_counter() - t) * 1e3
 
         t = time.perf_counter()
-        probas = {g: lib.predict_proba(g, n, x.reshape(1, -1))[0] for g in groups}
+        if p.blas_threads is None:
+            probas = {g: lib.predict_proba(g, n, x.reshape(1, -1))[0] for g in groups}
+        else:
+            with _blas().limit(limits=p.blas_threads, user_api="blas"):
+                probas = {g: lib.predict_proba(g, n, x.reshape(1, -1))[0] for g in groups}
         timings["classify"] = (time.perf_counter() - t) * 1e3
         best = {g: int(np.argmax(pr)) for g, pr in probas.items()}
         candidates = list(groups)
