@@ -1,0 +1,600 @@
+"""Pictures of the pipeline: the TOPS descriptor of one cloud (the paper's Fig. 3) and
+recognition results drawn over a frame.
+
+- :func:`describe_figure` / :func:`save_describe_figure`: the aligned cloud coloured by
+  slice, then per slice its 2-D points with the origin and termination points of every
+  strip, its persistence diagram and its persistence image.
+- :func:`overlay_labels` / :func:`save_overlay`: each instance's mask tinted and outlined,
+  its predicted label (+ probability, or ``unknown`` / ``failed``) written at the mask
+  centroid.  :func:`depth_to_rgb` renders a depth image as grey when there is no colour.
+
+Figures are built on :class:`matplotlib.figure.Figure` with the Agg canvas directly: no
+pyplot, no global backend or rcParams change.  Evaluation plots live in ``report.py``.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure, SubFigure
+from numpy.typing import ArrayLike, NDArray
+from PIL import Image, ImageDraw, ImageFont
+
+from thor.descriptor import align, as_points, diagrams, persistence_images
+from thor.errors import FrameError, InvalidParameterError
+from thor.normalize import NormalizedView, normalize_view
+from thor.params import TopsParams
+from thor.recognize import FrameRecognition, InstanceRecognition
+
+__all__ = [
+    "SliceStrips",
+    "TopsSlicing",
+    "depth_to_rgb",
+    "describe_figure",
+    "overlay_labels",
+    "save_describe_figure",
+    "save_overlay",
+    "tops_slicing",
+]
+
+Float64Array = NDArray[np.float64]
+RGB = tuple[int, int, int]
+
+#: Paper's colours: origin points black, termination points blue.
+_ORIGIN_COLOUR = "black"
+_TERMINATION_COLOUR = "tab:blue"
+#: Points drawn at most per 3-D / side view and per slice panel (every k-th point beyond).
+_MAX_DRAWN = 6000
+_LABEL_FONT = 7
+_TICK_FONT = 6
+
+
+# --------------------------------------------------------------------------- slicing
+
+
+@dataclass(frozen=True)
+class SliceStrips:
+    """One TOPS slice Sⁱ of an aligned cloud and its strips (SPEC §3), scaled units.
+
+    - ``index``: slice number i; the slice holds i·σ1 <= z < (i+1)·σ1.
+    - ``points`` (m, 2): the (x, y) of the slice's aligned points (z is dropped: every
+      point of Sⁱ gets z = i·σ1).
+    - ``strip`` (m,) int: strip number j of each point, j·σ2 <= x < (j+1)·σ2.
+    - ``strips`` (k,) int: the non-empty strips, ascending.
+    - ``origins`` (k, 2): per strip, o = ((j+1)·σ2, min y) (its z is i·σ1 + ε1).
+    - ``terminations`` (k, 2): per strip, t = ((j+1)·σ2, max y) (z = i·σ1 + ε2).
+    """
+
+    index: int
+    points: Float64Array
+    strip: NDArray[np.int64]
+    strips: NDArray[np.int64]
+    origins: Float64Array
+    terminations: Float64Array
+
+    @property
+    def n_points(self) -> int:
+        """Points in the slice."""
+        return int(self.points.shape[0])
+
+    def expected_diagram(self) -> Float64Array:
+        """The slice's filtered diagram as SPEC §3 states it: one (birth, death) pair per
+        strip, (x', x' + (max y - min y)), ascending in birth: (k, 2)."""
+        births = self.origins[:, 0]
+        return np.stack([births, births + (self.terminations[:, 1] - self.origins[:, 1])], axis=1)
+
+
+@dataclass(frozen=True)
+class TopsSlicing:
+    """The slicing of one view-normalized cloud: ``aligned`` (n, 3) is the cloud rotated
+    by -α about y and moved to the first octant (:func:`thor.descriptor.align`),
+    ``slice_of`` (n,) each point's slice number, ``slices`` every slice 0 .. ⌊h/σ1⌋
+    (empty ones included, as the descriptor has them)."""
+
+    aligned: Float64Array
+    slice_of: NDArray[np.int64]
+    slices: list[SliceStrips]
+
+    @property
+    def n_slices(self) -> int:
+        """Number of slices, ⌊h/σ1⌋ + 1 with h the aligned z extent."""
+        return len(self.slices)
+
+
+def tops_slicing(points: ArrayLike, params: TopsParams | None = None) -> TopsSlicing:
+    """Slices, strips, origin and termination points of a view-normalized cloud (n, 3),
+    scaled units, computed in Python from SPEC §3 (the Rust core returns only the
+    diagrams).  The alignment is the core's own (:func:`thor.descriptor.align`) and the
+    slice/strip numbers use the same floor rule, so :meth:`SliceStrips.expected_diagram`
+    equals :func:`thor.descriptor.diagrams` slice by slice."""
+    p = params or TopsParams()
+    aligned = align(as_points(points), p)
+    slice_of = np.floor(aligned[:, 2] / p.sigma1).astype(np.int64)
+    strip_of = np.floor(aligned[:, 0] / p.sigma2).astype(np.int64)
+    n_slices = int(slice_of.max()) + 1 if slice_of.size else 0
+    slices: list[SliceStrips] = []
+    for i in range(n_slices):
+        members = np.flatnonzero(slice_of == i)
+        xy = aligned[members, :2]
+        strip = strip_of[members]
+        order = np.argsort(strip, kind="stable")
+        sorted_strip = strip[order]
+        starts = np.flatnonzero(np.r_[True, sorted_strip[1:] != sorted_strip[:-1]]) if strip.size else np.array([], dtype=np.intp)
+        strips = sorted_strip[starts]
+        y_sorted = xy[order, 1]
+        if strip.size:
+            y_min = np.minimum.reduceat(y_sorted, starts)
+            y_max = np.maximum.reduceat(y_sorted, starts)
+        else:
+            y_min = y_max = np.empty(0)
+        x_q = (strips + 1).astype(np.float64) * p.sigma2
+        slices.append(
+            SliceStrips(
+                index=i,
+                points=xy,
+                strip=strip,
+                strips=strips,
+                origins=np.stack([x_q, y_min], axis=1),
+                terminations=np.stack([x_q, y_max], axis=1),
+            )
+        )
+    return TopsSlicing(aligned=aligned, slice_of=slice_of, slices=slices)
+
+
+# --------------------------------------------------------------------------- describe figure
+
+
+def _slice_colours(n: int) -> list[Any]:
+    """One colour per slice: tab10 up to 10 slices, viridis samples beyond."""
+    if n <= 10:
+        cmap = colormaps["tab10"]
+        return [cmap(i) for i in range(n)]
+    cmap = colormaps["viridis"]
+    return [cmap(v) for v in np.linspace(0.0, 0.95, n)]
+
+
+def _every(n: int, limit: int = _MAX_DRAWN) -> slice:
+    """A stride that keeps at most ``limit`` of ``n`` items (for drawing only)."""
+    return slice(None, None, max(1, -(-n // limit)))
+
+
+def _small(ax: Axes) -> None:
+    ax.tick_params(labelsize=_TICK_FONT, length=2, pad=1)
+
+
+def _draw_overview(
+    sub: SubFigure,
+    slicing: TopsSlicing,
+    images: Float64Array,
+    colours: list[Any],
+    params: TopsParams,
+    shown: int,
+) -> None:
+    """Top row: aligned cloud in 3-D, its x-z side view, and the stacked descriptor."""
+    ax3d, axside, axdesc = (
+        sub.add_subplot(1, 3, 1, projection="3d"),
+        sub.add_subplot(1, 3, 2),
+        sub.add_subplot(1, 3, 3),
+    )
+    pts = slicing.aligned
+    keep = _every(pts.shape[0])
+    face = np.asarray(colours, dtype=np.float64)[slicing.slice_of[keep]] if colours else None
+    hi = pts.max(axis=0)
+    # (a) 3-D: points coloured by slice; slice boundaries z = i*sigma1 as rectangles.
+    ax3d.scatter(pts[keep, 0], pts[keep, 1], pts[keep, 2], c=face, s=1.0, depthshade=False, linewidths=0)
+    rx = [0.0, hi[0], hi[0], 0.0, 0.0]
+    ry = [0.0, 0.0, hi[1], hi[1], 0.0]
+    for i in range(slicing.n_slices + 1):
+        ax3d.plot(rx, ry, [i * params.sigma1] * 5, color="0.4", linewidth=0.6)
+    ax3d.set_box_aspect((max(hi[0], 1e-9), max(hi[1], 1e-9), slicing.n_slices * params.sigma1))
+    ax3d.set_xlabel("x", fontsize=_LABEL_FONT, labelpad=-6)
+    ax3d.set_ylabel("y", fontsize=_LABEL_FONT, labelpad=-6)
+    ax3d.set_zlabel("z", fontsize=_LABEL_FONT, labelpad=-6)
+    ax3d.tick_params(labelsize=5, pad=-2)
+    ax3d.locator_params(nbins=4)
+    ax3d.view_init(elev=18, azim=-60)
+    ax3d.set_title("(a) aligned cloud (rotated by -α about y)", fontsize=_LABEL_FONT + 1)
+    ax3d.set_label("overview-3d")
+    # Side view x-z: the slicing planes are horizontal lines.
+    axside.scatter(pts[keep, 0], pts[keep, 2], c=face, s=1.0, linewidths=0)
+    for i in range(slicing.n_slices + 1):
+        axside.axhline(i * params.sigma1, color="0.4", linewidth=0.6)
+    for s in slicing.slices:
+        axside.text(
+            hi[0] * 1.02, (s.index + 0.5) * params.sigma1, f"S{s.index}",
+            fontsize=_TICK_FONT, va="center", ha="left", color=colours[s.index],
+        )
+    axside.set_xlim(-0.02 * hi[0], hi[0] * 1.12)
+    axside.set_aspect("equal", adjustable="box")
+    axside.set_xlabel("x (scaled units)", fontsize=_LABEL_FONT)
+    axside.set_ylabel("z", fontsize=_LABEL_FONT)
+    axside.set_title(f"side view: slices of σ1 = {params.sigma1:g} along z", fontsize=_LABEL_FONT + 1)
+    axside.set_label("overview-side")
+    _small(axside)
+    # The descriptor: each slice's vectorized PI, one row a slice.
+    desc = images.reshape(images.shape[0], -1)
+    axdesc.imshow(desc, aspect="auto", interpolation="nearest", cmap="magma")
+    axdesc.set_yticks(range(desc.shape[0]), [f"S{i}" for i in range(desc.shape[0])])
+    axdesc.set_xlabel(f"pixel of the {params.pi_shape[0]}×{params.pi_shape[1]} PI, flattened", fontsize=_LABEL_FONT)
+    more = f" (first {shown} drawn below)" if shown < slicing.n_slices else ""
+    axdesc.set_title(f"TOPS descriptor: {desc.shape[0]} stacked PI{'' if desc.shape[0] == 1 else 's'}{more}", fontsize=_LABEL_FONT + 1)
+    axdesc.set_label("overview-descriptor")
+    _small(axdesc)
+
+
+def _draw_slice_block(
+    sub: SubFigure,
+    slicing: TopsSlicing,
+    dgms: list[Float64Array],
+    images: Float64Array,
+    colours: list[Any],
+    params: TopsParams,
+    indices: range,
+    cols: int,
+    vmax: float,
+) -> None:
+    """One block of up to ``cols`` slices: rows are 2-D points, diagram, image."""
+    axes = sub.subplots(3, cols, squeeze=False)
+    hi = slicing.aligned.max(axis=0)
+    (b0, b1), (p0, p1) = params.pi_birth_range, params.pi_pers_range
+    pad_x, pad_y = 0.04 * max(hi[0], 1e-9), 0.06 * max(hi[1], 1e-9)
+    last_image = None
+    for c in range(cols):
+        ax_pts, ax_pd, ax_pi = axes[0, c], axes[1, c], axes[2, c]
+        if c >= len(indices):
+            for ax in (ax_pts, ax_pd, ax_pi):
+                ax.set_axis_off()
+            continue
+        i = indices[c]
+        s = slicing.slices[i]
+        colour = colours[i]
+        # Slice points, strip edges, origin (black) and termination (blue) points.
+        keep = _every(s.n_points, _MAX_DRAWN // 2)
+        ax_pts.scatter(s.points[keep, 0], s.points[keep, 1], s=1.5, color=colour, alpha=0.5, linewidths=0)
+        if s.strips.size:
+            edges = np.arange(s.strips.min(), s.strips.max() + 2) * params.sigma2
+            ax_pts.vlines(edges, -pad_y, hi[1] + pad_y, colors="0.85", linewidth=0.4, zorder=0)
+            ax_pts.vlines(s.origins[:, 0], s.origins[:, 1], s.terminations[:, 1], colors="0.5", linewidth=0.5)
+        ax_pts.scatter(s.origins[:, 0], s.origins[:, 1], s=6, color=_ORIGIN_COLOUR, label="origin o", zorder=3)
+        ax_pts.scatter(s.terminations[:, 0], s.terminations[:, 1], s=6, color=_TERMINATION_COLOUR, label="termination t", zorder=3)
+        if s.n_points == 0:
+            ax_pts.text(0.5, 0.5, "empty slice", transform=ax_pts.transAxes, ha="center", va="center", fontsize=_LABEL_FONT)
+        ax_pts.set_xlim(-pad_x, hi[0] + params.sigma2 + pad_x)
+        ax_pts.set_ylim(-pad_y, hi[1] + pad_y)
+        ax_pts.set_aspect("equal", adjustable="box")
+        ax_pts.set_title(
+            f"S{i}: {i * params.sigma1:.2f} ≤ z < {(i + 1) * params.sigma1:.2f}\n"
+            f"{s.n_points} pts, {s.strips.size} strips",
+            fontsize=_LABEL_FONT, color=colour,
+        )
+        ax_pts.set_label(f"slice{i}-points")
+        # Diagram in the PI's coordinates (birth, persistence), on the PI's grid.
+        d = dgms[i]
+        ax_pd.scatter(d[:, 0], d[:, 1] - d[:, 0], s=7, color=colour, edgecolors="black", linewidths=0.3)
+        ax_pd.set_xlim(b0, b1)
+        ax_pd.set_ylim(p0, p1)
+        ax_pd.set_aspect("equal", adjustable="box")
+        ax_pd.grid(True, linewidth=0.3, color="0.9")
+        ax_pd.set_title(f"diagram: {len(d)} pairs", fontsize=_LABEL_FONT)
+        ax_pd.set_label(f"slice{i}-diagram")
+        # Persistence image [birth, persistence] shown with birth across, persistence up.
+        last_image = ax_pi.imshow(
+            images[i].T, origin="lower", extent=(b0, b1, p0, p1), cmap="magma",
+            vmin=0.0, vmax=vmax, interpolation="nearest",
+        )
+        ax_pi.set_title(f"persistence image {params.pi_shape[0]}×{params.pi_shape[1]}", fontsize=_LABEL_FONT)
+        ax_pi.set_label(f"slice{i}-image")
+        for ax in (ax_pts, ax_pd, ax_pi):
+            _small(ax)
+        if c == 0:
+            ax_pts.set_ylabel("y", fontsize=_LABEL_FONT)
+            ax_pd.set_ylabel("persistence\n(strip length)", fontsize=_LABEL_FONT)
+            ax_pi.set_ylabel("persistence", fontsize=_LABEL_FONT)
+        ax_pts.set_xlabel("x", fontsize=_LABEL_FONT, labelpad=1)
+        ax_pd.set_xlabel("birth x′", fontsize=_LABEL_FONT, labelpad=1)
+        ax_pi.set_xlabel("birth", fontsize=_LABEL_FONT, labelpad=1)
+    if indices and indices[0] == 0:
+        handles, names = axes[0, 0].get_legend_handles_labels()
+        sub.legend(handles, names, loc="upper left", fontsize=_TICK_FONT, markerscale=1.2, frameon=False, ncols=2)
+    if last_image is not None:  # beside the block's last image: does not move the grid
+        holder = axes[2, len(indices) - 1]
+        bar = sub.colorbar(last_image, cax=holder.inset_axes((1.06, 0.0, 0.07, 1.0)))
+        bar.ax.tick_params(labelsize=_TICK_FONT)
+
+
+def describe_figure(
+    points: ArrayLike | NormalizedView,
+    params: TopsParams = TopsParams(),
+    *,
+    title: str | None = None,
+    normalized: bool = False,
+    max_slices: int | None = None,
+    cols: int = 7,
+) -> Figure:
+    """The TOPS descriptor of one cloud, drawn like the paper's Fig. 3.
+
+    ``points`` (n, 3) in scaled units (metres x ``params.sigma_s``), or a
+    :class:`~thor.normalize.NormalizedView`.  Unless ``normalized``, the cloud is first
+    view-normalized with :func:`~thor.normalize.normalize_view` (camera at the origin
+    looking along +z: a cloud in the camera frame).
+
+    The top row shows the aligned cloud (rotated by -alpha about y, first octant) in 3-D
+    and from the side (x-z), coloured by slice with the slice planes z = i·σ1 drawn, and
+    the stacked descriptor (one row per slice).  Below, per slice (``cols`` to a row of
+    blocks; the first ``max_slices`` if given): its (x, y) points with the strip edges
+    x = j·σ2, the origin (black) and termination (blue) point of every strip at
+    x' = (j+1)·σ2 joined by the strip's length; its persistence diagram in the
+    persistence image's (birth, persistence) coordinates on the image grid; and its
+    persistence image (shared colour scale).  The binding returns only the diagrams, so
+    the slices, strips, origin and termination points are recomputed in Python for the
+    picture (:func:`tops_slicing`); the diagrams and images are the descriptor's own.
+    At most a few thousand points per panel are drawn (every k-th), all are used.
+
+    Raises what the descriptor raises (e.g. :class:`~thor.errors.GridRangeError` for an
+    object too wide for the image grid) and :class:`InvalidParameterError` for bad
+    ``max_slices`` / ``cols``.  Returns a Figure with an Agg canvas attached.
+    """
+    for name, value in (("cols", cols), ("max_slices", max_slices)):
+        if value is not None and not (isinstance(value, (int, np.integer)) and value >= 1):
+            raise InvalidParameterError(f"{name} = {value!r}: must be a positive integer")
+    if isinstance(points, NormalizedView):
+        cloud = points.points
+    elif normalized:
+        cloud = as_points(points)
+    else:
+        cloud = normalize_view(as_points(points), name="describe_figure points").points
+    slicing = tops_slicing(cloud, params)
+    dgms = diagrams(cloud, params)
+    if len(dgms) != slicing.n_slices:  # the two slicings must agree, or the picture lies
+        raise RuntimeError(
+            f"Python slicing found {slicing.n_slices} slices but the core's diagrams have {len(dgms)}"
+        )
+    images = persistence_images(dgms, params)
+    n = slicing.n_slices
+    shown = n if max_slices is None else min(n, int(max_slices))
+    cols = min(int(cols), shown)
+    blocks = [range(start, min(start + cols, shown)) for start in range(0, shown, cols)]
+    colours = _slice_colours(n)
+    vmax = float(images[:shown].max()) if shown and images[:shown].max() > 0 else 1.0
+
+    width = max(11.0, 1.9 * cols + 0.9)
+    block_h = 5.4
+    fig = Figure(figsize=(width, 3.6 + block_h * len(blocks)), layout="constrained")
+    FigureCanvasAgg(fig)
+    subs = fig.subfigures(1 + len(blocks), 1, height_ratios=[3.6] + [block_h] * len(blocks), squeeze=False)[:, 0]
+    _draw_overview(subs[0], slicing, images, colours, params, shown)
+    for sub, idx in zip(subs[1:], blocks):
+        _draw_slice_block(sub, slicing, dgms, images, colours, params, idx, cols, vmax)
+        which = f"slice S{idx[0]}" if len(idx) == 1 else f"slices S{idx[0]}–S{idx[-1]}"
+        sub.suptitle(f"(b) {which}: points and strips, diagram, persistence image", fontsize=_LABEL_FONT + 1)
+    head = title or "TOPS descriptor"
+    fig.suptitle(
+        f"{head} — {cloud.shape[0]} points, {n} slice{'' if n == 1 else 's'}; σ1 = {params.sigma1:g}, σ2 = {params.sigma2:g}, "
+        f"α = {np.degrees(params.alpha):.0f}°",
+        fontsize=_LABEL_FONT + 3,
+    )
+    return fig
+
+
+def save_describe_figure(
+    points: ArrayLike | NormalizedView,
+    path: str | Path,
+    params: TopsParams = TopsParams(),
+    *,
+    title: str | None = None,
+    normalized: bool = False,
+    max_slices: int | None = None,
+    dpi: float = 130.0,
+) -> Path:
+    """:func:`describe_figure` written to ``path`` (format from the suffix, e.g. .png);
+    returns the path."""
+    fig = describe_figure(points, params, title=title, normalized=normalized, max_slices=max_slices)
+    out = Path(path)
+    fig.savefig(out, dpi=dpi)
+    return out
+
+
+# --------------------------------------------------------------------------- overlays
+
+#: Colours of instances that have no class: open-set rejection and failures.
+UNKNOWN_COLOUR: RGB = (190, 190, 190)
+FAILED_COLOUR: RGB = (230, 30, 30)
+
+
+def depth_to_rgb(depth: ArrayLike, depth_range: tuple[float, float] | None = None) -> NDArray[np.uint8]:
+    """A depth image (H, W), any unit, as grey RGB (H, W, 3) uint8: near is bright, far
+    dark, invalid (0, NaN, inf, outside ``depth_range``) black.  ``depth_range``
+    ``(near, far)`` in the depth's unit; default the valid depths' 1st-99th percentiles."""
+    d = np.asarray(depth)
+    if d.ndim != 2 or not (np.issubdtype(d.dtype, np.integer) or np.issubdtype(d.dtype, np.floating)):
+        raise FrameError(f"depth image must be a 2-D (H, W) numeric array, got {d.dtype} {d.shape}")
+    d = d.astype(np.float64)
+    valid = np.isfinite(d) & (d > 0)
+    if depth_range is not None:
+        lo, hi = float(depth_range[0]), float(depth_range[1])
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise InvalidParameterError(f"depth_range = {depth_range!r}: must be finite (near, far) with near < far")
+        valid &= (d >= lo) & (d <= hi)
+    elif valid.any():
+        lo, hi = (float(v) for v in np.percentile(d[valid], [1.0, 99.0]))
+    else:
+        lo, hi = 0.0, 1.0
+    span = hi - lo if hi > lo else 1.0
+    grey = np.zeros(d.shape, dtype=np.float64)
+    grey[valid] = 1.0 - np.clip((d[valid] - lo) / span, 0.0, 1.0)
+    # Keep valid pixels visibly above the black of invalid ones.
+    g = np.where(valid, 40.0 + 190.0 * grey, 0.0)
+    return np.repeat(np.round(g).astype(np.uint8)[:, :, None], 3, axis=2)
+
+
+#: tab10 without its red (failed) and grey (unknown).
+_CLASS_PALETTE = (0, 1, 2, 4, 5, 6, 8, 9)
+
+
+def _label_colour(label: str) -> RGB:
+    """A stable, saturated colour for a class name (the same in every run)."""
+    cmap = colormaps["tab10"]
+    r, g, b, _ = cmap(_CLASS_PALETTE[zlib.crc32(label.encode("utf-8")) % len(_CLASS_PALETTE)])
+    return (round(r * 255), round(g * 255), round(b * 255))
+
+
+def _instance_text(r: InstanceRecognition) -> str:
+    if r.status == "failed":
+        return "failed"
+    if r.status == "unknown" or r.label is None:
+        return "unknown"
+    return r.label if r.probability is None else f"{r.label} {r.probability:.2f}"
+
+
+def _instance_colour(r: InstanceRecognition, class_colors: Mapping[str, RGB] | None) -> RGB:
+    if r.status == "failed":
+        return FAILED_COLOUR
+    if r.status == "unknown" or r.label is None:
+        return UNKNOWN_COLOUR
+    if class_colors is not None and r.label in class_colors:
+        c = tuple(int(v) for v in class_colors[r.label])
+        if len(c) != 3 or not all(0 <= v <= 255 for v in c):
+            raise InvalidParameterError(f"class_colors[{r.label!r}] = {class_colors[r.label]!r}: must be an (r, g, b) of 0..255")
+        return (c[0], c[1], c[2])
+    return _label_colour(r.label)
+
+
+def _erode(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Pixels of ``mask`` whose 4-neighbours are all in it (image border counts as outside)."""
+    inner = mask.copy()
+    inner[1:, :] &= mask[:-1, :]
+    inner[:-1, :] &= mask[1:, :]
+    inner[:, 1:] &= mask[:, :-1]
+    inner[:, :-1] &= mask[:, 1:]
+    inner[0, :] = inner[-1, :] = False
+    inner[:, 0] = inner[:, -1] = False
+    return inner
+
+
+def _outline(mask: NDArray[np.bool_], width: int = 2) -> NDArray[np.bool_]:
+    """The inner band of ``mask`` ``width`` pixels wide (4-connected erosion)."""
+    inner = mask
+    for _ in range(width):
+        inner = _erode(inner)
+    return mask & ~inner
+
+
+def _free_spot(box: tuple[int, int, int, int], taken: list[tuple[int, int, int, int]], h: int) -> tuple[int, int, int, int]:
+    """Move a text box (x0, y0, x1, y1) down (then up) until it overlaps no earlier one."""
+    def clear(b: tuple[int, int, int, int]) -> bool:
+        return all(b[2] <= t[0] or t[2] <= b[0] or b[3] <= t[1] or t[3] <= b[1] for t in taken)
+
+    step = box[3] - box[1] + 1
+    for k in range(12):
+        for sign in (1, -1):
+            dy = sign * k * step
+            cand = (box[0], box[1] + dy, box[2], box[3] + dy)
+            if cand[1] >= 0 and cand[3] < h and clear(cand):
+                return cand
+    return box  # crowded: overlap rather than hide the label
+
+
+def _as_rgb(image: ArrayLike) -> NDArray[np.uint8]:
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise FrameError(
+            f"image dtype {img.dtype} must be uint8 (RGB 0..255); render a depth image with "
+            "depth_to_rgb(depth) first"
+        )
+    if img.ndim == 2:
+        return np.repeat(img[:, :, None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise FrameError(f"image shape {img.shape} must be (H, W, 3) RGB or (H, W) grey")
+    return img.copy()
+
+
+def overlay_labels(
+    image: ArrayLike,
+    labels: ArrayLike,
+    results: FrameRecognition | Sequence[InstanceRecognition],
+    class_colors: Mapping[str, RGB] | None = None,
+    *,
+    alpha: float = 0.4,
+    font_size: int | None = None,
+) -> NDArray[np.uint8]:
+    """Recognition results drawn over a frame: (H, W, 3) uint8, a new array.
+
+    ``image``: (H, W, 3) uint8 RGB or (H, W) uint8 grey (see :func:`depth_to_rgb`);
+    ``labels``: (H, W) integer label map whose values are the results' ``instance_id``.
+    Each instance's pixels are tinted with its colour (``alpha`` of the colour) and
+    outlined; its text -- ``"<label> <probability>"``, ``"unknown"`` or ``"failed"`` --
+    is written at the mask centroid on a dark box, in Pillow's default font
+    (``ImageFont.load_default()``; ``font_size`` asks it for that size).  Colours come from
+    ``class_colors`` (class name -> (r, g, b)) or a stable colour per class; unknown is
+    grey, failed red.  Instances without pixels in ``labels`` are skipped.
+    Raises :class:`FrameError` if the images' shapes or dtypes do not fit.
+    """
+    img = _as_rgb(image)
+    lab = np.asarray(labels)
+    if lab.ndim != 2 or not np.issubdtype(lab.dtype, np.integer):
+        raise FrameError(f"label map must be a 2-D (H, W) integer array, got {lab.dtype} {lab.shape}")
+    if lab.shape != img.shape[:2]:
+        raise FrameError(
+            f"label map shape {lab.shape} differs from image shape {img.shape[:2]} (H, W); "
+            "both must come from the same (registered) frame"
+        )
+    if not (0.0 <= alpha <= 1.0):
+        raise InvalidParameterError(f"alpha = {alpha!r}: must be an opacity in [0, 1]")
+    instances = results.instances if isinstance(results, FrameRecognition) else list(results)
+    for k, r in enumerate(instances):
+        if not isinstance(r, InstanceRecognition):
+            raise TypeError(f"results[{k}] is a {type(r).__name__}, expected thor.recognize.InstanceRecognition")
+
+    out = img.astype(np.float64)
+    placed: list[tuple[InstanceRecognition, RGB, float, float]] = []
+    for r in instances:
+        mask = lab == r.instance_id
+        if not mask.any():
+            continue
+        colour = _instance_colour(r, class_colors)
+        c = np.asarray(colour, dtype=np.float64)
+        out[mask] = (1.0 - alpha) * out[mask] + alpha * c
+        out[_outline(mask)] = c
+        rows, cols = np.nonzero(mask)
+        placed.append((r, colour, float(cols.mean()), float(rows.mean())))
+    canvas = Image.fromarray(np.round(out).astype(np.uint8))
+    draw = ImageDraw.Draw(canvas)
+    font = ImageFont.load_default() if font_size is None else ImageFont.load_default(size=font_size)
+    h, w = lab.shape
+    taken: list[tuple[int, int, int, int]] = []
+    for r, colour, cx, cy in placed:
+        text = _instance_text(r)
+        left, top, right, bottom = draw.textbbox((0, 0), text, font=font)
+        tw, th = right - left, bottom - top
+        x = int(round(min(max(cx - tw / 2, 2), max(w - tw - 2, 2))))
+        y = int(round(min(max(cy - th / 2, 2), max(h - th - 2, 2))))
+        box = _free_spot((x - 2, y - 2, x + tw + 2, y + th + 2), taken, h)
+        taken.append(box)
+        draw.rectangle(box, fill=(20, 20, 20), outline=colour)
+        draw.text((box[0] + 2 - left, box[1] + 2 - top), text, fill=(255, 255, 255), font=font)
+    return np.asarray(canvas, dtype=np.uint8).copy()
+
+
+def save_overlay(
+    image: ArrayLike,
+    labels: ArrayLike,
+    results: FrameRecognition | Sequence[InstanceRecognition],
+    path: str | Path,
+    class_colors: Mapping[str, RGB] | None = None,
+    *,
+    alpha: float = 0.4,
+    font_size: int | None = None,
+) -> Path:
+    """:func:`overlay_labels` written to ``path`` as a PNG; returns the path."""
+    arr = overlay_labels(image, labels, results, class_colors, alpha=alpha, font_size=font_size)
+    out = Path(path)
+    Image.fromarray(arr).save(out, format="PNG")
+    return out
