@@ -173,6 +173,10 @@ def _work(res: InstanceResult, use_heuristics: bool) -> InstanceRecognition:
     return _WORKER._instance(res, use_heuristics)
 
 
+def _ready(_: int) -> None:
+    time.sleep(0.05)  # long enough that each worker process takes one of these
+
+
 def _size(res: InstanceResult) -> int:
     return 0 if res.cloud is None else int(res.cloud.points.shape[0])
 
@@ -193,6 +197,21 @@ class Recognizer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def start(self) -> Recognizer:
+        """Start the worker pool now (it otherwise starts on the first frame, whose time
+        then includes loading the library in every worker); returns ``self``."""
+        if self.params.max_workers > 1:
+            pool = self._executor()
+            try:
+                list(pool.map(_ready, range(self.params.max_workers)))
+            except BrokenProcessPool as exc:
+                self._pool = None
+                raise WorkerError(
+                    f"a recognizer worker process could not load library {self.library.path} ({exc}); "
+                    "run with max_workers=1 to see the error in this process"
+                ) from exc
+        return self
 
     def close(self) -> None:
         """Stop the worker pool (if any); the recognizer can still be used (it restarts)."""
@@ -231,16 +250,20 @@ class Recognizer:
         *,
         instance_ids: Iterable[int] | None = None,
         use_heuristics: bool | None = None,
+        frame_params: FrameParams | None = None,
     ) -> FrameRecognition:
         """Recognize every instance (or ``instance_ids``) of a frame.
 
         ``depth`` (H, W) raw (metres = raw x ``params.frame.depth_unit``), ``labels`` (H, W)
-        integer instance ids, ``color`` optional (H, W, 3).  Mismatched images, or an id in
+        integer instance ids, ``color`` optional (H, W, 3).  ``frame_params`` overrides
+        ``params.frame`` for this frame (e.g. a dataset's depth unit and background ids).
+        Mismatched images, or an id in
         ``instance_ids`` that does not occur in ``labels``, raise
         :class:`~thor.errors.FrameError`; any per-instance problem is a ``"failed"`` result.
         """
         self._check()
         t0 = time.perf_counter()
+        fp = self.params.frame if frame_params is None else frame_params
         if instance_ids is not None:
             wanted = sorted({int(i) for i in instance_ids})
             present = set(np.unique(np.asarray(labels)).tolist()) if wanted else set()
@@ -248,13 +271,11 @@ class Recognizer:
             if missing:
                 raise FrameError(
                     f"instance ids {missing} do not occur in the label map (ids present: "
-                    f"{sorted(present - set(self.params.frame.background_ids))}); check the "
+                    f"{sorted(present - set(fp.background_ids))}); check the "
                     "ground truth against the labels image"
                 )
             instance_ids = wanted
-        instances = extract_instances(
-            depth, labels, intrinsics, color, params=self.params.frame, instance_ids=instance_ids
-        )
+        instances = extract_instances(depth, labels, intrinsics, color, params=fp, instance_ids=instance_ids)
         t_extract = (time.perf_counter() - t0) * 1e3
         heur = self.params.use_heuristics if use_heuristics is None else use_heuristics
         items = list(instances.values())
