@@ -1,0 +1,121 @@
+"""Evaluation runs: a :class:`~thor.recognize.Recognizer` over a dataset's frames (SPEC §6).
+
+``evaluate_dataset(recognizer, open_dataset("scenes/"))`` recognizes every frame of a
+:class:`~thor.datasets.Dataset` and returns one :class:`~thor.report.InstanceRecord` per
+ground-truth instance, with the frame's and the instance's attributes for the breakdowns;
+:func:`thor.report.summarize` and :func:`thor.report.write_report` turn them into numbers
+and a report folder.  Nothing is dropped: an instance the recognizer fails on, and every
+instance of a frame the recognizer refuses (a :class:`~thor.errors.FrameError`), is a
+failed record with its reason -- a wrong answer.  Problems with the dataset's files are
+:class:`~thor.errors.DatasetError` and stop the run.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from tqdm.auto import tqdm
+
+from thor.datasets import Dataset, DatasetFrame
+from thor.errors import FrameError
+from thor.recognize import FrameRecognition, Recognizer
+from thor.report import InstanceRecord, records_from_recognition
+
+__all__ = ["FrameOutcome", "evaluate_dataset", "evaluate_frame"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FrameOutcome:
+    """One evaluated frame: its records, and the recognition (``None`` if refused)."""
+
+    frame: DatasetFrame
+    records: list[InstanceRecord]
+    recognition: FrameRecognition | None
+
+
+def evaluate_frame(
+    recognizer: Recognizer,
+    frame: DatasetFrame,
+    *,
+    use_heuristics: bool | None = None,
+    fold_by: str | None = None,
+) -> FrameOutcome:
+    """Recognize the ground-truth instances of ``frame`` and make their records.
+
+    ``fold_by``: the frame attribute whose value is each record's fold (mean ± std is
+    taken over folds); ``None`` puts every record in one fold.
+    """
+    truth = {i: g.class_name for i, g in frame.instances.items()}
+    per_instance = {i: g.attributes for i, g in frame.instances.items()}
+    fold = frame.attributes.get(fold_by, "") if fold_by else ""
+    if not truth:
+        return FrameOutcome(frame, [], None)
+    params = frame.frame_params(
+        depth_range=recognizer.params.frame.depth_range,
+        occlusion_margin=recognizer.params.frame.occlusion_margin,
+    )
+    try:
+        result = recognizer.recognize_frame(
+            frame.depth,
+            frame.labels,
+            frame.intrinsics,
+            frame.color,
+            instance_ids=sorted(truth),
+            use_heuristics=use_heuristics,
+            frame_params=params,
+        )
+    except FrameError as exc:  # the frame is refused: each of its instances is a wrong answer
+        log.warning("frame %s refused: %s", frame.frame_id, exc)
+        records = [
+            InstanceRecord(
+                frame_id=frame.frame_id,
+                instance_id=i,
+                truth=c,
+                predicted=None,
+                status="failed",
+                probability=None,
+                reason=f"[frame] FrameError: {exc}",
+                attributes={**frame.attributes, **per_instance[i]},
+                fold=fold,
+            )
+            for i, c in sorted(truth.items())
+        ]
+        return FrameOutcome(frame, records, None)
+    records = records_from_recognition(
+        frame.frame_id,
+        result,
+        truth,
+        attributes=frame.attributes,
+        instance_attributes=per_instance,
+        fold=fold,
+    )
+    return FrameOutcome(frame, records, result)
+
+
+def evaluate_dataset(
+    recognizer: Recognizer,
+    dataset: Dataset | Iterable[DatasetFrame],
+    *,
+    use_heuristics: bool | None = None,
+    fold_by: str | None = None,
+    limit: int | None = None,
+    progress: bool = True,
+    desc: str = "recognize",
+) -> list[InstanceRecord]:
+    """Records of every ground-truth instance of the first ``limit`` frames (all by
+    default) of ``dataset``; see :func:`evaluate_frame`.  Shows a progress bar."""
+    total = len(dataset) if isinstance(dataset, Dataset) else None
+    if limit is not None and total is not None:
+        total = min(total, limit)
+    records: list[InstanceRecord] = []
+    bar = tqdm(dataset, total=total, desc=desc, unit="frame", disable=not progress, leave=False)
+    for k, frame in enumerate(bar):
+        if limit is not None and k >= limit:
+            break
+        records += evaluate_frame(recognizer, frame, use_heuristics=use_heuristics, fold_by=fold_by).records
+    bar.close()
+    return records
