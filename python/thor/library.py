@@ -46,6 +46,7 @@ from thor.trainset import (
 __all__ = [
     "BuildReport",
     "DEMO_CONFIG",
+    "DEMO_QUICK_CONFIG",
     "Library",
     "LibraryConfig",
     "LibraryCostWarning",
@@ -124,6 +125,12 @@ class LibraryConfig:
 DEMO_CONFIG = LibraryConfig(
     trainset=TrainsetConfig(view_step_deg=20.0, polar_min_deg=20.0, polar_max_deg=160.0),
     classifier=ClassifierConfig(hidden_layers=(256, 128), max_epochs=30, patience=5),
+)
+
+#: ``thor demo --quick``: 30° views and a small MLP, for a sub-minute run (CI).
+DEMO_QUICK_CONFIG = LibraryConfig(
+    trainset=TrainsetConfig(view_step_deg=30.0, polar_min_deg=30.0, polar_max_deg=150.0),
+    classifier=ClassifierConfig(hidden_layers=(64,), max_epochs=15, patience=4),
 )
 
 

@@ -1,0 +1,622 @@
+"""The ``thor`` command line: ``thor demo``, ``build-library``, ``inspect``, ``recognize``,
+``evaluate``, ``scenes`` and ``describe``.
+
+Every command has ``--help`` with units.  Exit codes: 0 ok, 1 failure (bad input files, a
+library or dataset that cannot be read: one line on stderr, no traceback), 2 usage (bad
+or missing arguments).  ``-v`` / ``-vv`` turn on logging; ``--json`` prints
+machine-readable output where a command has some.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import statistics
+import sys
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["main"]
+
+log = logging.getLogger("thor.cli")
+
+
+class UsageError(Exception):
+    """Arguments that do not make sense together (exit code 2)."""
+
+
+class CommandError(Exception):
+    """A command that cannot do its job; the message is the one line shown (exit code 1)."""
+
+
+# --------------------------------------------------------------------------- helpers
+def _read_image(path: Path, what: str) -> NDArray[Any]:
+    """A PNG/TIFF/... (Pillow) or .npy image as an array, named in errors."""
+    if not path.is_file():
+        raise CommandError(f"{what} {path}: no such file")
+    if path.suffix.lower() == ".npy":
+        try:
+            return np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise CommandError(f"{what} {path}: not a readable .npy array ({exc})") from exc
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            if im.mode == "P":  # indexed PNG (e.g. label maps): the indices are the ids
+                return np.asarray(im.getdata(), dtype=np.uint8).reshape(im.height, im.width)
+            return np.asarray(im)
+    except (OSError, UnidentifiedImageError) as exc:
+        raise CommandError(f"{what} {path}: not a readable image ({exc})") from exc
+
+
+def _read_cloud(path: Path) -> NDArray[np.float64]:
+    """(n, 3) points from .npy, .txt/.xyz/.csv (first three columns) or .ply/.pcd (Open3D)."""
+    if not path.is_file():
+        raise CommandError(f"cloud {path}: no such file")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".npy":
+            pts = np.load(path, allow_pickle=False)
+        elif suffix in (".txt", ".xyz", ".csv"):
+            pts = np.loadtxt(path, delimiter="," if suffix == ".csv" else None, ndmin=2)
+        elif suffix in (".ply", ".pcd"):
+            import open3d as o3d
+
+            pts = np.asarray(o3d.io.read_point_cloud(str(path)).points)
+        else:
+            raise CommandError(f"cloud {path}: unknown format {suffix!r}; use .npy, .txt/.xyz/.csv, .ply or .pcd")
+    except (OSError, ValueError) as exc:
+        raise CommandError(f"cloud {path}: cannot be read ({' '.join(str(exc).split())})") from exc
+    if pts.ndim != 2 or pts.shape[1] < 3 or pts.shape[0] == 0:
+        raise CommandError(f"cloud {path}: expected n x 3 coordinates (metres), got an array of shape {pts.shape}")
+    return np.ascontiguousarray(pts[:, :3], dtype=np.float64)
+
+
+def _load_library(path: Path) -> Any:
+    from thor.library import Library
+
+    if not path.exists():
+        raise CommandError(f"library {path}: no such folder; build one with `thor build-library MESHES -o {path}`")
+    return Library.load(path)
+
+
+def _ms_stats(values: Sequence[float]) -> str:
+    if not values:
+        return "n/a"
+    return f"median {statistics.median(values):.1f} ms, p95 {float(np.percentile(values, 95)):.1f} ms"
+
+
+def _print_json(doc: Any) -> None:
+    json.dump(doc, sys.stdout, indent=1, default=str)
+    sys.stdout.write("\n")
+
+
+def _mesh_source(args: argparse.Namespace) -> Any:
+    if args.procedural == (args.meshes is not None):
+        raise UsageError("give a MESHES folder or --procedural (the embedded objects), not both or neither")
+    if args.meshes is None:
+        return None
+    if not args.meshes.exists():
+        raise CommandError(f"meshes {args.meshes}: no such file or folder")
+    return args.meshes
+
+
+# --------------------------------------------------------------------------- build-library / inspect
+def _library_config(args: argparse.Namespace) -> Any:
+    from thor.classifiers import ClassifierConfig
+    from thor.library import LibraryConfig
+    from thor.trainset import TrainsetConfig
+
+    trainset = TrainsetConfig(view_step_deg=args.view_step)
+    hidden = tuple(int(h) for h in args.hidden.split(",")) if args.hidden else ClassifierConfig().hidden_layers
+    classifier = ClassifierConfig(kind=args.classifier, hidden_layers=hidden, max_epochs=args.epochs)
+    return LibraryConfig(trainset=trainset, classifier=classifier, n_jobs=args.jobs)
+
+
+def cmd_build_library(args: argparse.Namespace) -> int:
+    from thor.library import build_library, build_report_json
+
+    source = _mesh_source(args)
+    config = _library_config(args)
+    report = build_library(source, args.output, config, cache_dir=args.cache, overwrite=args.overwrite, progress=not args.json)
+    if args.json:
+        sys.stdout.write(build_report_json(report) + "\n")
+        return 0
+    accs = [m["heldout_accuracy"] for m in report.metrics.values() if m.get("heldout_accuracy") is not None]
+    print(f"library {report.path}: {len(report.n_samples)} classes, {sum(report.n_samples.values())} samples, "
+          f"{len(report.metrics)} models, built in {report.stage_seconds['total']:.1f} s "
+          f"(peak memory {report.peak_rss_mib:.0f} MiB)")
+    if accs:
+        print(f"held-out accuracy per model: mean {np.mean(accs):.3f}, min {np.min(accs):.3f}")
+    return 0
+
+
+def _inspect_doc(lib: Any) -> dict[str, Any]:
+    m = lib.manifest
+    return {
+        "path": str(lib.path),
+        "format": m.get("format"),
+        "format_version": m.get("format_version"),
+        "package_version": m.get("package_version"),
+        "created": m.get("created"),
+        "classes": lib.classes_,
+        "n_slices": lib.n_slices_,
+        "params": lib.params_.to_dict(),
+        "config": lib.config_.to_dict(),
+        "n_samples": m.get("n_samples", {}),
+        "metrics": m.get("metrics", {}),
+        "rule_codes": {k: sorted(v) for k, v in lib.rule_codes_.items()},
+    }
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from thor.render import GROUPS
+
+    lib = _load_library(args.library)
+    doc = _inspect_doc(lib)
+    if args.json:
+        _print_json(doc)
+        return 0
+    cfg = lib.config_
+    print(f"library {lib.path} (format {doc['format']} v{doc['format_version']}, thor {doc['package_version']}, "
+          f"created {doc['created']})")
+    print(f"classes ({len(lib.classes_)}): {', '.join(lib.classes_)}")
+    p = lib.params_
+    print(f"TOPS: sigma_s {p.sigma_s}, sigma1 {p.sigma1}, sigma2 {p.sigma2} (scaled units), "
+          f"{p.pi_size} persistence-image pixels per slice, Ns = {lib.n_slices_} slices")
+    t, c = cfg.trainset, cfg.classifier
+    print(f"training views: {t.view_step_deg}° steps, polar {t.polar_min_deg}-{t.polar_max_deg}°, "
+          f"voxel {t.voxel_size * 1000:.1f} mm, mirror {t.mirror}")
+    clf = f"MLP {c.hidden_layers}, <= {c.max_epochs} epochs" if c.kind == "mlp" else f"SVM C={c.svm_c}, gamma={c.svm_gamma}"
+    print(f"classifier: {clf}; held-out fraction {cfg.heldout_fraction}")
+    metrics = doc["metrics"]
+    print("held-out accuracy per model (group x slice count n):")
+    print(f"{'':<8}" + "".join(f"{'n=' + str(n):>8}" for n in range(1, lib.n_slices_ + 1)))
+    for g in GROUPS:
+        cells = []
+        for n in range(1, lib.n_slices_ + 1):
+            a = metrics.get(f"{g}/{n}", {}).get("heldout_accuracy")
+            cells.append(f"{a:>8.3f}" if a is not None else f"{'-':>8}")
+        print(f"{g:<8}" + "".join(cells))
+    return 0
+
+
+# --------------------------------------------------------------------------- recognize
+def cmd_recognize(args: argparse.Namespace) -> int:
+    from thor.camera import CameraIntrinsics
+    from thor.frames import FrameParams
+    from thor.recognize import Recognizer, RecognizerParams
+
+    lib = _load_library(args.library)
+    depth = _read_image(args.depth, "depth image")
+    labels = _read_image(args.labels, "label image")
+    rgb = _read_image(args.rgb, "colour image") if args.rgb is not None else None
+    if not args.intrinsics.is_file():
+        raise CommandError(f"intrinsics {args.intrinsics}: no such file (a JSON with fx, fy, cx, cy, width, height)")
+    intr = CameraIntrinsics.from_json(args.intrinsics)
+    if depth.ndim != 2:
+        raise CommandError(f"depth image {args.depth}: expected one channel (H, W), got shape {depth.shape}")
+    if labels.ndim != 2:
+        raise CommandError(f"label image {args.labels}: expected one channel of instance ids (H, W), got shape {labels.shape}")
+    if labels.shape != depth.shape:
+        raise CommandError(f"label image {args.labels} is {labels.shape[1]}x{labels.shape[0]} but depth image "
+                           f"{args.depth} is {depth.shape[1]}x{depth.shape[0]}; they must be the same size")
+    if rgb is not None and rgb.shape[:2] != depth.shape:
+        raise CommandError(f"colour image {args.rgb} is {rgb.shape[1]}x{rgb.shape[0]} but depth image "
+                           f"{args.depth} is {depth.shape[1]}x{depth.shape[0]}; they must be the same size")
+    if rgb is not None and (rgb.ndim != 3 or rgb.shape[2] < 3):
+        raise CommandError(f"colour image {args.rgb}: expected RGB (H, W, 3), got shape {rgb.shape}")
+    if rgb is not None:
+        rgb = np.ascontiguousarray(rgb[:, :, :3])
+    if (intr.height, intr.width) != depth.shape:
+        raise CommandError(f"intrinsics {args.intrinsics} are for {intr.width}x{intr.height} images but depth image "
+                           f"{args.depth} is {depth.shape[1]}x{depth.shape[0]}")
+    params = RecognizerParams(
+        use_heuristics=not args.no_heuristics,
+        reject_below=args.reject_below,
+        top_k=args.top_k,
+        frame=FrameParams(depth_unit=args.depth_unit, background_ids=tuple(args.background)),
+        max_workers=args.workers,
+    )
+    with Recognizer(lib, params) as rec:
+        result = rec.recognize_frame(depth, labels, intr, rgb)
+    sys.stdout.write(result.to_json() + "\n")
+    if args.overlay is not None:
+        from thor.figures import depth_to_rgb, save_overlay
+
+        base = rgb if rgb is not None else depth_to_rgb(depth)
+        save_overlay(base, labels, result, args.overlay)
+        log.info("overlay written to %s", args.overlay)
+    return 0
+
+
+# --------------------------------------------------------------------------- evaluate
+def _evaluate_runs(
+    lib: Any, datasets: Sequence[Any], modes: Sequence[bool], workers: int, fold_by: str | None, limit: int | None
+) -> dict[bool, list[Any]]:
+    from thor.evaluate import evaluate_dataset
+    from thor.recognize import Recognizer, RecognizerParams
+
+    out: dict[bool, list[Any]] = {}
+    with Recognizer(lib, RecognizerParams(max_workers=workers)).start() as rec:
+        for heur in modes:
+            records: list[Any] = []
+            for ds in datasets:
+                label = "heuristics" if heur else "no heuristics"
+                records += evaluate_dataset(rec, ds, use_heuristics=heur, fold_by=fold_by, limit=limit,
+                                            desc=f"recognize ({label})")
+            out[heur] = records
+    return out
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from thor.datasets import open_dataset
+    from thor.report import format_table, summarize, write_report
+
+    lib = _load_library(args.library)
+    ds = open_dataset(args.dataset, args.kind, classes=lib.classes_, class_map=args.class_map)
+    if len(ds) == 0:
+        raise CommandError(f"dataset {args.dataset}: no frames found")
+    if args.fold_by is not None and args.fold_by not in ds.attribute_names():
+        raise CommandError(f"dataset {args.dataset}: no attribute {args.fold_by!r} to fold by; it has "
+                           f"{ds.attribute_names()}")
+    modes = [True, False] if args.both else [not args.no_heuristics]
+    runs = _evaluate_runs(lib, [ds], modes, args.workers, args.fold_by, args.limit)
+    order = {"occlusion": ["none", "low", "high"]}
+    summaries = {h: summarize(r, lib.classes_, value_order=order) for h, r in runs.items() if r}
+    if not summaries:
+        raise CommandError(f"dataset {args.dataset}: {len(ds)} frames but no instance with ground truth of a library class")
+    main_mode = modes[0]
+    s = summaries[main_mode]
+    path = write_report(s, runs[main_mode], args.output, title=f"THOR evaluation of {args.dataset} with {lib.path}")
+    if args.json:
+        _print_json({("heuristics" if h else "no_heuristics"): v.to_dict() for h, v in summaries.items()})
+        return 0
+    print(format_table(s))
+    if len(summaries) > 1:
+        other = summaries[not main_mode]
+        print(f"without heuristics: mean per-class accuracy {100 * other.accuracy.mean:.1f} ± "
+              f"{100 * other.accuracy.std:.1f} %")
+    print(f"report: {path}")
+    return 0
+
+
+# --------------------------------------------------------------------------- scenes
+def cmd_scenes(args: argparse.Namespace) -> int:
+    from thor.scenes import SceneParams, generate_scenes
+
+    source = _mesh_source(args)
+    params = SceneParams(n_objects=tuple(args.objects), region_m=tuple(args.region))
+    paths = generate_scenes(source, args.output, n=args.n, seed=args.seed, params=params)
+    if args.json:
+        _print_json([str(p) for p in paths])
+    else:
+        print(f"{len(paths)} frames ({args.n} scenes x {len(params.cameras)} cameras) written to {args.output}")
+    return 0
+
+
+# --------------------------------------------------------------------------- describe
+def cmd_describe(args: argparse.Namespace) -> int:
+    from thor.descriptor import diagrams, tops_descriptor
+    from thor.figures import save_describe_figure
+    from thor.normalize import normalize_view
+    from thor.params import TopsParams
+    from thor.preprocess import PreprocessParams, preprocess_cloud
+
+    params = _load_library(args.library).params_ if args.library is not None else TopsParams()
+    pts = _read_cloud(args.cloud) * args.unit
+    pre = preprocess_cloud(
+        pts,
+        PreprocessParams(voxel_size=args.voxel if args.voxel > 0 else None, outlier_radius=None,
+                         outlier_min_neighbours=1, sigma_s=params.sigma_s),
+        name=str(args.cloud),
+    )
+    view = normalize_view(pre.points, name=str(args.cloud))
+    dgms = diagrams(view.points, params)
+    vec = tops_descriptor(view.points, params)
+    out = args.output if args.output is not None else Path(f"{args.cloud.stem}_tops.png")
+    save_describe_figure(view, out, params, title=f"TOPS of {args.cloud.name}", normalized=True)
+    if args.save_vector is not None:
+        np.save(args.save_vector, vec)
+    doc = {
+        "cloud": str(args.cloud),
+        "n_points": int(pts.shape[0]),
+        "n_points_after_voxel": int(view.points.shape[0]),
+        "extents_scaled": [float(e) for e in view.extents],
+        "n_slices": len(dgms),
+        "pairs_per_slice": [int(d.shape[0]) for d in dgms],
+        "descriptor_length": int(vec.shape[0]),
+        "figure": str(out),
+    }
+    if args.json:
+        doc["diagrams"] = [d.tolist() for d in dgms]
+        _print_json(doc)
+        return 0
+    e = doc["extents_scaled"]
+    print(f"{args.cloud}: {doc['n_points']} points, {doc['n_points_after_voxel']} after the voxel grid; "
+          f"normalized extents {e[0]:.3f} x {e[1]:.3f} x {e[2]:.3f} (scaled units, sigma_s {params.sigma_s})")
+    print(f"{doc['n_slices']} slices of {params.sigma1} (scaled units); persistence pairs per slice: "
+          f"{doc['pairs_per_slice']}; descriptor {doc['descriptor_length']} values")
+    print(f"figure: {out}")
+    return 0
+
+
+# --------------------------------------------------------------------------- demo
+def cmd_demo(args: argparse.Namespace) -> int:
+    from thor.datasets import open_dataset
+    from thor.evaluate import evaluate_frame
+    from thor.figures import depth_to_rgb, save_describe_figure, save_overlay
+    from thor.frames import extract_instances
+    from thor.library import DEMO_CONFIG, DEMO_QUICK_CONFIG, Library, build_library
+    from thor.normalize import normalize_view
+    from thor.preprocess import preprocess_cloud
+    from thor.recognize import Recognizer, RecognizerParams
+    from thor.report import format_table, summarize, write_report
+    from thor.scenes import SceneParams, generate_scenes
+
+    t_all = time.perf_counter()
+    out: Path = args.output
+    out.mkdir(parents=True, exist_ok=True)
+    config = DEMO_QUICK_CONFIG if args.quick else DEMO_CONFIG
+    seeds = [1000 + k for k in range(args.seeds if args.seeds is not None else (2 if args.quick else 3))]
+    n_scenes = args.scenes if args.scenes is not None else (2 if args.quick else 4)
+    print(f"thor demo{' --quick' if args.quick else ''}: 12 embedded procedural objects -> library -> "
+          f"{len(seeds)} x {n_scenes} cluttered scenes x 2 cameras -> recognition -> report in {out}")
+
+    t = time.perf_counter()
+    report = build_library(None, out / "library", replace(config, n_jobs=args.workers), overwrite=True)
+    t_build = time.perf_counter() - t
+    lib = Library.load(report.path)
+    heldout = [m["heldout_accuracy"] for m in report.metrics.values() if m.get("heldout_accuracy") is not None]
+    print(f"library: {len(lib.classes_)} classes, {len(report.metrics)} models, {sum(report.n_samples.values())} "
+          f"training views, built in {t_build:.1f} s; held-out view accuracy per model: mean {np.mean(heldout):.3f}")
+
+    t = time.perf_counter()
+    params = SceneParams(n_objects=(4, 6))
+    datasets = []
+    for seed in seeds:
+        folder = out / "scenes" / f"seed-{seed}"
+        generate_scenes(None, folder, n=n_scenes, seed=seed, params=params)
+        datasets.append(open_dataset(folder, "thor", classes=lib.classes_))
+    t_scenes = time.perf_counter() - t
+    n_frames = sum(len(d) for d in datasets)
+    print(f"scenes: {n_frames} frames (640x480, sensor noise on, seeds {seeds} unseen in training) in {t_scenes:.1f} s")
+
+    from tqdm.auto import tqdm
+
+    runs: dict[bool, list[Any]] = {True: [], False: []}
+    frame_ms: list[float] = []
+    inst_ms: list[float] = []
+    first: Any = None
+    with Recognizer(lib, RecognizerParams(max_workers=args.workers)).start() as rec:
+        for heur in (True, False):
+            bar = tqdm(total=n_frames, desc=f"recognize ({'heuristics' if heur else 'no heuristics'})", unit="frame", leave=False)
+            for ds in datasets:
+                for frame in ds:
+                    outcome = evaluate_frame(rec, frame, use_heuristics=heur, fold_by="seed")
+                    if heur and outcome.recognition is not None:
+                        frame_ms.append(outcome.recognition.total_ms)
+                        inst_ms += [sum(r.timings_ms.values()) for r in outcome.recognition.instances if r.status != "failed"]
+                        if first is None:
+                            first = outcome
+                    runs[heur] += outcome.records
+                    bar.update()
+            bar.close()
+    order = {"occlusion": ["none", "low", "high"]}
+    summary = summarize(runs[True], lib.classes_, value_order=order)
+    plain = summarize(runs[False], lib.classes_, value_order=order)
+    report_dir = out / "report"
+    md = write_report(summary, runs[True], report_dir, title="thor demo: procedural objects in synthetic clutter")
+    if first is not None and first.recognition is not None:
+        f = first.frame
+        save_overlay(depth_to_rgb(f.depth), f.labels, first.recognition, report_dir / "overlay.png")
+        clouds = [r for r in extract_instances(f.depth, f.labels, f.intrinsics, params=f.frame_params()).values()
+                  if r.cloud is not None]
+        inst = max(clouds, key=lambda r: r.cloud.points.shape[0]) if clouds else None  # the best-seen instance
+        if inst is not None and inst.cloud is not None:
+            from thor.recognize import RecognizerParams as _P
+
+            pre = preprocess_cloud(inst.cloud.points, _P().preprocess, inst.cloud.boundary)
+            view = normalize_view(pre.points, boundary=pre.boundary)
+            truth = f.instances[inst.instance_id].class_name
+            save_describe_figure(view, report_dir / "describe.png", lib.params_, normalized=True,
+                                 title=f"TOPS of instance {inst.instance_id} ({truth}) in frame {f.frame_id}")
+    print(format_table(summary))
+    print(f"without heuristics: mean per-class accuracy {100 * plain.accuracy.mean:.1f} ± {100 * plain.accuracy.std:.1f} % "
+          f"(with: {100 * summary.accuracy.mean:.1f} ± {100 * summary.accuracy.std:.1f} %, over {len(seeds)} seeds)")
+    print(f"timings: library {t_build:.1f} s; scenes {t_scenes:.1f} s; per frame {_ms_stats(frame_ms)}; "
+          f"per instance {_ms_stats(inst_ms)} ({args.workers} worker{'s' if args.workers > 1 else ''})")
+    print(f"report: {md} (confusion.png, overlay.png, describe.png, instances.csv); total {time.perf_counter() - t_all:.0f} s")
+    return 0
+
+
+# --------------------------------------------------------------------------- parser
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 1")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{v} must be a positive number")
+    return v
+
+
+def _probability(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 <= v <= 1:
+        raise argparse.ArgumentTypeError(f"{v} must be a probability in [0, 1]")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from thor import __version__
+
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    ap = argparse.ArgumentParser(
+        prog="thor",
+        description="THOR: topological (TOPS) recognition of occluded objects in cluttered RGB-D frames.",
+        epilog="Exit codes: 0 ok, 1 failure (one line on stderr), 2 usage.  Units: metres, degrees, milliseconds.",
+    )
+    ap.add_argument("--version", action="version", version=f"thor {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=0, help="log progress (-v) or details (-vv) to stderr")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("demo", parents=[common], formatter_class=fmt,
+                       help="build a library from the embedded objects, recognize synthetic clutter, report",
+                       description="Build a library from the 12 embedded procedural objects, generate cluttered "
+                                   "scenes (unseen seeds, both camera heights, sensor noise), recognize them with and "
+                                   "without heuristics, print per-class accuracy and timings, write a report folder.")
+    p.add_argument("-o", "--output", type=Path, default=Path("thor-demo"), help="output folder (library/, scenes/, report/)")
+    p.add_argument("--quick", action="store_true", help="coarse library and few scenes: under a minute")
+    p.add_argument("--seeds", type=_positive_int, default=None, help="scene seeds (folds) [3; --quick 2]")
+    p.add_argument("--scenes", type=_positive_int, default=None, help="scenes per seed, each seen by 2 cameras [4; --quick 2]")
+    p.add_argument("--workers", type=_positive_int, default=2, help="worker processes (library build and recognition)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("build-library", parents=[common], formatter_class=fmt,
+                       help="render training views of meshes and train the classifier library",
+                       description="Render views of every mesh (OBJ/PLY/STL/GLB in metres; class = file or folder "
+                                   "name), compute TOPS descriptors and train one classifier per view group and slice "
+                                   "count.  The library folder appears atomically and is verified on load.")
+    p.add_argument("meshes", type=Path, nargs="?", help="mesh folder or file (omit with --procedural)")
+    p.add_argument("--procedural", action="store_true", help="use the 12 embedded procedural objects")
+    p.add_argument("-o", "--output", type=Path, required=True, help="library folder to create")
+    p.add_argument("--view-step", type=_positive_float, default=5.0, help="view-sphere step (degrees; the paper's 5)")
+    p.add_argument("--classifier", choices=["mlp", "svm"], default="mlp", help="classifier kind")
+    p.add_argument("--hidden", default=None, help="MLP hidden layer sizes, comma separated [512,256,128,64]")
+    p.add_argument("--epochs", type=_positive_int, default=40, help="MLP maximum epochs")
+    p.add_argument("--jobs", type=_positive_int, default=2, help="worker processes for rendering")
+    p.add_argument("--cache", type=Path, default=None, help="per-object sample cache (resumes interrupted builds)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing thor library at --output")
+    p.add_argument("--json", action="store_true", help="print the build report as JSON")
+    p.set_defaults(func=cmd_build_library)
+
+    p = sub.add_parser("inspect", parents=[common], formatter_class=fmt, help="show a library's classes, parameters and per-model metrics",
+                       description="Verify and load a library; print its classes, TOPS parameters, training "
+                                   "configuration and held-out accuracy per model.")
+    p.add_argument("library", type=Path, help="library folder")
+    p.add_argument("--json", action="store_true", help="print as JSON")
+    p.set_defaults(func=cmd_inspect)
+
+    p = sub.add_parser("recognize", parents=[common], formatter_class=fmt, help="recognize the instances of one RGB-D frame (JSON to stdout)",
+                       description="Recognize every instance of a frame.  Prints JSON: per instance status, label, "
+                                   "probability, top-k, groups, slice count, per-stage times (ms); per frame the total.")
+    p.add_argument("library", type=Path, help="library folder")
+    p.add_argument("--depth", type=Path, required=True, help="depth image (PNG uint16 or .npy), raw units (see --depth-unit)")
+    p.add_argument("--labels", type=Path, required=True, help="instance label image (PNG or .npy), same size as depth")
+    p.add_argument("--intrinsics", type=Path, required=True, help="camera JSON: fx, fy, cx, cy (pixels), width, height")
+    p.add_argument("--rgb", type=Path, default=None, help="colour image, same size (used for the overlay)")
+    p.add_argument("--depth-unit", type=_positive_float, default=0.001, help="metres per raw depth unit (0.001: mm)")
+    p.add_argument("--background", type=int, nargs="+", default=[0], help="label values that are not objects")
+    p.add_argument("--no-heuristics", action="store_true", help="use all three model groups (no face/curvature rules)")
+    p.add_argument("--reject-below", type=_probability, default=None, help="answer 'unknown' below this probability")
+    p.add_argument("--top-k", type=_positive_int, default=3, help="(class, probability) pairs per instance")
+    p.add_argument("--workers", type=_positive_int, default=1, help="worker processes over instances")
+    p.add_argument("--overlay", type=Path, default=None, help="write a PNG with the labels drawn on the image")
+    p.set_defaults(func=cmd_recognize)
+
+    p = sub.add_parser("evaluate", parents=[common], formatter_class=fmt, help="evaluate a library on a dataset; write a report",
+                       description="Recognize every frame of a dataset (UW-IS Occluded, OCID or thor scenes; see "
+                                   "thor.datasets) and report mean per-class accuracy with breakdowns by every "
+                                   "attribute, mean ± std over folds, a confusion matrix, per-instance CSV.  Failed "
+                                   "instances count as wrong.")
+    p.add_argument("library", type=Path, help="library folder")
+    p.add_argument("dataset", type=Path, help="dataset folder")
+    p.add_argument("--kind", choices=["auto", "uwis", "ocid", "thor"], default="auto", help="dataset layout")
+    p.add_argument("--class-map", type=Path, default=None, help="OCID class map CSV (sequence,label,class)")
+    p.add_argument("-o", "--output", type=Path, default=Path("thor-evaluation"), help="report folder")
+    p.add_argument("--fold-by", default=None, help="frame attribute whose values are folds for mean ± std (e.g. seed)")
+    p.add_argument("--no-heuristics", action="store_true", help="use all three model groups")
+    p.add_argument("--both", action="store_true", help="run with and without heuristics (report: with)")
+    p.add_argument("--limit", type=_positive_int, default=None, help="only the first N frames")
+    p.add_argument("--workers", type=_positive_int, default=2, help="worker processes over instances")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("scenes", parents=[common], formatter_class=fmt, help="generate synthetic cluttered scenes with ground truth",
+                       description="Place meshes in stable poses on a table, render depth and instance labels from a "
+                                   "lower (0.45 m) and an upper (0.80 m) camera with sensor noise, and write them with "
+                                   "per-instance visible fraction and occlusion level (thor.scenes format).")
+    p.add_argument("meshes", type=Path, nargs="?", help="mesh folder or file (omit with --procedural)")
+    p.add_argument("--procedural", action="store_true", help="use the 12 embedded procedural objects")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    p.add_argument("-n", type=_positive_int, default=10, help="number of scenes")
+    p.add_argument("--seed", type=int, default=0, help="random seed (scene i depends only on seed and i)")
+    p.add_argument("--objects", type=_positive_int, nargs=2, default=(4, 6), metavar=("MIN", "MAX"), help="objects per scene")
+    p.add_argument("--region", type=_positive_float, nargs=2, default=(0.9, 0.6), metavar=("W", "D"), help="table region (m)")
+    p.add_argument("--json", action="store_true", help="print the written frame paths as JSON")
+    p.set_defaults(func=cmd_scenes)
+
+    p = sub.add_parser("describe", parents=[common], formatter_class=fmt, help="TOPS descriptor of a point cloud, with a figure",
+                       description="View-normalize an object's point cloud (camera frame) and compute its TOPS "
+                                   "descriptor; write a figure of the slices, their persistence diagrams and images.")
+    p.add_argument("cloud", type=Path, help="point cloud: .npy, .txt/.xyz/.csv (x y z), .ply or .pcd")
+    p.add_argument("-o", "--output", type=Path, default=None, help="figure PNG [<cloud>_tops.png]")
+    p.add_argument("--unit", type=_positive_float, default=1.0, help="metres per cloud unit (0.001 for mm)")
+    p.add_argument("--voxel", type=float, default=0.003, help="voxel grid before scaling (m; 0: none)")
+    p.add_argument("--library", type=Path, default=None, help="take the TOPS parameters from this library")
+    p.add_argument("--save-vector", type=Path, default=None, help="save the descriptor as .npy")
+    p.add_argument("--json", action="store_true", help="print the summary and diagrams as JSON")
+    p.set_defaults(func=cmd_describe)
+    return ap
+
+
+def _fail(prog: str, message: str, code: int) -> NoReturn:
+    sys.stderr.write(f"{prog}: error: {' '.join(message.split())}\n")
+    raise SystemExit(code)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``thor`` console script; returns the exit code."""
+    from thor.errors import ThorError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)  # usage errors exit 2 here
+    level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
+    logging.basicConfig(level=level, format="%(name)s: %(message)s", stream=sys.stderr)
+
+    def one_line_warning(message: Warning | str, category: type[Warning], *_: Any, **__: Any) -> str:
+        return f"thor: warning: {message}\n"
+
+    warnings.formatwarning = one_line_warning  # type: ignore[assignment]
+    prog = f"thor {args.command}"
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except UsageError as exc:
+        parser.print_usage(sys.stderr)
+        _fail(prog, str(exc), 2)
+    except (CommandError, ThorError, OSError) as exc:
+        if args.verbose >= 2:
+            log.exception("failed")
+        msg = str(exc) if isinstance(exc, (CommandError, ThorError)) else f"{exc.strerror or exc}: {exc.filename or ''}"
+        _fail(prog, msg, 1)
+    except KeyboardInterrupt:
+        _fail(prog, "interrupted", 130)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
