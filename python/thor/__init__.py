@@ -20,6 +20,11 @@ The pipeline, one module per stage:
 - :mod:`thor.library`    -- building, loading and querying classifier libraries
 - :mod:`thor.library_format` -- the verified, versioned library directory format
 - :mod:`thor.recognize`  -- test-time recognition of a frame's instances
+- :mod:`thor.datasets`   -- readers for UW-IS Occluded, OCID and thor's own scene folders
+- :mod:`thor.evaluate`   -- a recognizer over a dataset's frames -> per-instance records
+- :mod:`thor.report`     -- accuracy numbers, breakdowns, confusion matrix, report folder
+- :mod:`thor.figures`    -- the TOPS figure of a cloud, label overlays on frames
+- :mod:`thor.cli`        -- the ``thor`` command line (``thor demo``, ``thor --help``)
 - :mod:`thor.reference`  -- a NumPy TOPS closed form (test oracle, benchmark baseline)
 - :mod:`thor.errors`     -- the typed errors every stage raises
 
