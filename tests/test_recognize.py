@@ -184,3 +184,48 @@ def test_recognizer_params_are_validated() -> None:
     for kwargs in ({"executor": "fork"}, {"blas_threads": 0}, {"max_workers": 0}, {"top_k": 0}, {"reject_below": 1.5}):
         with pytest.raises(InvalidParameterError):
             RecognizerParams(**kwargs)  # type: ignore[arg-type]
+
+
+def _visible_box(ext: tuple[float, float, float], h: float = 0.01) -> NormalizedView:
+    """The three faces of the box [0, ext] (scaled units) seen by a camera below and
+    off the -x, -y corner, as a normalized view (no occlusion)."""
+    e = np.asarray(ext)
+    cam = 0.5 * e + 3.0 * np.array([-0.2, -0.15, -1.0])
+    parts = []
+    for a in range(3):
+        u, v = [k for k in range(3) if k != a]
+        gu, gv = np.meshgrid(np.linspace(0, e[u], int(round(e[u] / h)) + 1), np.linspace(0, e[v], int(round(e[v] / h)) + 1))
+        q = np.zeros((gu.size, 3))
+        q[:, u], q[:, v] = gu.ravel(), gv.ravel()
+        parts.append(q)  # the face at coordinate 0 of axis a: the one facing this camera
+    pts = np.unique(np.concatenate(parts), axis=0)
+    d = 0.5 * e - cam
+    return NormalizedView(points=pts, transform=np.eye(4), camera_position=cam,
+                          camera_direction=d / np.linalg.norm(d), extents=pts.max(axis=0),
+                          boundary=np.zeros(pts.shape[0], dtype=bool))
+
+
+@pytest.mark.parametrize(
+    ("ext", "rank", "expected"),
+    [
+        ((0.5, 0.4, 0.1), "max", ("front", "side")),  # primary (-z, 0.5 x 0.4) the largest face
+        ((0.2, 0.1, 0.5), "min", ("side", "top")),  # primary the smallest
+        ((0.3, 0.3, 0.3), "all", ("front",)),  # all faces similar
+        ((0.5, 0.1, 0.3), "mid", None),  # primary in the middle: the curvature flow decides
+    ],
+)
+def test_each_model_set_rule_on_constructed_boxes(library: Library, ext, rank, expected) -> None:  # type: ignore[no-untyped-def]
+    from thor.curvature import surface_flows
+    from thor.faces import analyze_faces, model_sets
+
+    view = _visible_box(ext)
+    analysis = analyze_faces(view)
+    assert analysis.primary_axis == 2
+    assert ("all" if analysis.relation.all_similar else analysis.relation.primary_rank) == rank
+    if expected is None:
+        expected = model_sets(analysis.relation, surface_flows(view, analysis))
+    rec = Recognizer(library)
+    r = rec.recognize_view(view)
+    assert r.status == "ok" and tuple(r.groups) == expected
+    assert set(r.predictions) == set(expected)
+    assert tuple(rec.recognize_view(view, use_heuristics=False).groups) == GROUPS
