@@ -100,6 +100,11 @@ def _print_json(doc: Any) -> None:
     sys.stdout.write("\n")
 
 
+def _progress() -> bool:
+    """Progress bars only on a terminal: piped or logged stderr stays the one error line."""
+    return sys.stderr.isatty()
+
+
 def _mesh_source(args: argparse.Namespace) -> Any:
     if args.procedural == (args.meshes is not None):
         raise UsageError("give a MESHES folder or --procedural (the embedded objects), not both or neither")
@@ -124,10 +129,19 @@ def _library_config(args: argparse.Namespace) -> Any:
 
 def cmd_build_library(args: argparse.Namespace) -> int:
     from thor.library import build_library, build_report_json
+    from thor.library_format import _is_thor_library
 
     source = _mesh_source(args)
     config = _library_config(args)
-    report = build_library(source, args.output, config, cache_dir=args.cache, overwrite=args.overwrite, progress=not args.json)
+    out: Path = args.output
+    if out.exists() or out.is_symlink():  # before the build, not after minutes of rendering and training
+        if not args.overwrite:
+            raise CommandError(f"library {out}: already exists; pass --overwrite to replace it, or choose another -o")
+        if not _is_thor_library(out):
+            raise CommandError(f"library {out}: exists and is not a thor library; refusing to replace it "
+                               "even with --overwrite")
+    report = build_library(source, out, config, cache_dir=args.cache, overwrite=args.overwrite,
+                           progress=not args.json and _progress())
     if args.json:
         sys.stdout.write(build_report_json(report) + "\n")
         return 0
@@ -253,7 +267,7 @@ def _evaluate_runs(
             for ds in datasets:
                 label = "heuristics" if heur else "no heuristics"
                 records += evaluate_dataset(rec, ds, use_heuristics=heur, fold_by=fold_by, limit=limit,
-                                            desc=f"recognize ({label})")
+                                            progress=_progress(), desc=f"recognize ({label})")
             out[heur] = records
     return out
 
@@ -373,7 +387,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
           f"{len(seeds)} x {n_scenes} cluttered scenes x 2 cameras -> recognition -> report in {out}")
 
     t = time.perf_counter()
-    report = build_library(None, out / "library", replace(config, n_jobs=args.workers), overwrite=True)
+    report = build_library(None, out / "library", replace(config, n_jobs=args.workers), overwrite=True,
+                           progress=_progress())
     t_build = time.perf_counter() - t
     lib = Library.load(report.path)
     heldout = [m["heldout_accuracy"] for m in report.metrics.values() if m.get("heldout_accuracy") is not None]
@@ -399,7 +414,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     first: Any = None
     with Recognizer(lib, RecognizerParams(max_workers=args.workers)).start() as rec:
         for heur in (True, False):
-            bar = tqdm(total=n_frames, desc=f"recognize ({'heuristics' if heur else 'no heuristics'})", unit="frame", leave=False)
+            bar = tqdm(total=n_frames, desc=f"recognize ({'heuristics' if heur else 'no heuristics'})", unit="frame",
+                       leave=False, disable=not _progress())
             for ds in datasets:
                 for frame in ds:
                     outcome = evaluate_frame(rec, frame, use_heuristics=heur, fold_by="seed")
