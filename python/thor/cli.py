@@ -129,7 +129,7 @@ def _library_config(args: argparse.Namespace) -> Any:
 
 def cmd_build_library(args: argparse.Namespace) -> int:
     from thor.library import build_library, build_report_json
-    from thor.library_format import _is_thor_library
+    from thor.library_format import is_thor_library
 
     source = _mesh_source(args)
     config = _library_config(args)
@@ -137,7 +137,7 @@ def cmd_build_library(args: argparse.Namespace) -> int:
     if out.exists() or out.is_symlink():  # before the build, not after minutes of rendering and training
         if not args.overwrite:
             raise CommandError(f"library {out}: already exists; pass --overwrite to replace it, or choose another -o")
-        if not _is_thor_library(out):
+        if not is_thor_library(out):
             raise CommandError(f"library {out}: exists and is not a thor library; refusing to replace it "
                                "even with --overwrite")
     report = build_library(source, out, config, cache_dir=args.cache, overwrite=args.overwrite,

@@ -66,6 +66,7 @@ from thor.errors import (
 __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "is_thor_library",
     "GROUPS",
     "MANIFEST_NAME",
     "MANIFEST_HASH_NAME",
@@ -387,7 +388,7 @@ def _validate_manifest(manifest: object, where: str) -> dict[str, Any]:
 # writing
 
 
-def _is_thor_library(path: Path) -> bool:
+def is_thor_library(path: Path) -> bool:
     """Whether ``path`` is a directory whose manifest names this format (any version)."""
     manifest_path = path / MANIFEST_NAME
     if not (path.is_dir() and not path.is_symlink() and manifest_path.is_file()):
@@ -454,7 +455,7 @@ def write_library(
             raise LibraryExistsError(
                 f"{target} already exists; choose another path, delete it, or pass overwrite=True"
             )
-        if not _is_thor_library(target):
+        if not is_thor_library(target):
             raise LibraryExistsError(
                 f"{target} exists and is not a thor library (no {MANIFEST_NAME} with format "
                 f"{FORMAT_NAME!r}); refusing to replace it even with overwrite=True"
@@ -519,7 +520,7 @@ def _move_into_place(tmp: Path, target: Path, *, replace: bool) -> None:
     there is moved aside first and deleted only after the new one is in place (moved back if
     the rename fails); without it, anything that appeared at ``target`` meanwhile is left alone."""
     if replace and (target.exists() or target.is_symlink()):
-        if not _is_thor_library(target):
+        if not is_thor_library(target):
             raise LibraryExistsError(
                 f"{target} changed while the library was being written and is no longer a thor "
                 "library; it was left untouched and nothing was written"
