@@ -382,7 +382,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     config = DEMO_QUICK_CONFIG if args.quick else DEMO_CONFIG
     seeds = [1000 + k for k in range(args.seeds if args.seeds is not None else (2 if args.quick else 3))]
-    n_scenes = args.scenes if args.scenes is not None else (2 if args.quick else 4)
+    n_scenes = args.scenes if args.scenes is not None else (2 if args.quick else 8)
     print(f"thor demo{' --quick' if args.quick else ''}: 12 embedded procedural objects -> library -> "
           f"{len(seeds)} x {n_scenes} cluttered scenes x 2 cameras -> recognition -> report in {out}")
 
@@ -396,7 +396,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
           f"training views, built in {t_build:.1f} s; held-out view accuracy per model: mean {np.mean(heldout):.3f}")
 
     t = time.perf_counter()
-    params = SceneParams(n_objects=(4, 6))
+    params = SceneParams(n_objects=(4, 6), region_m=(0.9, 0.6))  # the room 6 objects need on every seed tried
     datasets = []
     for seed in seeds:
         folder = out / "scenes" / f"seed-{seed}"
@@ -508,7 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, default=Path("thor-demo"), help="output folder (library/, scenes/, report/)")
     p.add_argument("--quick", action="store_true", help="coarse library and few scenes: under a minute")
     p.add_argument("--seeds", type=_positive_int, default=None, help="scene seeds (folds) [3; --quick 2]")
-    p.add_argument("--scenes", type=_positive_int, default=None, help="scenes per seed, each seen by 2 cameras [4; --quick 2]")
+    p.add_argument("--scenes", type=_positive_int, default=None, help="scenes per seed, each seen by 2 cameras [8; --quick 2]")
     p.add_argument("--workers", type=_positive_int, default=2, help="worker processes (library build and recognition)")
     p.set_defaults(func=cmd_demo)
 
