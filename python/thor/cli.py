@@ -439,9 +439,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
                   if r.cloud is not None]
         inst = max(clouds, key=lambda r: r.cloud.points.shape[0]) if clouds else None  # the best-seen instance
         if inst is not None and inst.cloud is not None:
-            from thor.recognize import RecognizerParams as _P
-
-            pre = preprocess_cloud(inst.cloud.points, _P().preprocess, inst.cloud.boundary)
+            pre = preprocess_cloud(inst.cloud.points, rec.params.preprocess, inst.cloud.boundary)
             view = normalize_view(pre.points, boundary=pre.boundary)
             truth = f.instances[inst.instance_id].class_name
             save_describe_figure(view, report_dir / "describe.png", lib.params_, normalized=True,

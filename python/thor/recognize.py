@@ -206,12 +206,16 @@ class Recognizer:
             try:
                 list(pool.map(_ready, range(self.params.max_workers)))
             except BrokenProcessPool as exc:
-                self._pool = None
-                raise WorkerError(
-                    f"a recognizer worker process could not load library {self.library.path} ({exc}); "
-                    "run with max_workers=1 to see the error in this process"
-                ) from exc
+                raise self._broken(exc) from exc
         return self
+
+    def _broken(self, exc: BrokenProcessPool) -> WorkerError:
+        """Forget a broken pool (the next frame starts a new one) and say what happened."""
+        self._pool = None
+        return WorkerError(
+            f"a recognizer worker process died or could not load library {self.library.path} ({exc}); "
+            "run with max_workers=1 to see the error in this process"
+        )
 
     def close(self) -> None:
         """Stop the worker pool (if any); the recognizer can still be used (it restarts)."""
@@ -290,13 +294,9 @@ class Recognizer:
                     done = list(pool.map(_work, todo, [heur] * len(todo)))
                 else:
                     done = list(pool.map(lambda r: self._instance(r, heur), todo))
-                results = [done[order.index(k)] for k in range(len(items))]
             except BrokenProcessPool as exc:
-                self._pool = None
-                raise WorkerError(
-                    f"a recognizer worker process died or could not load library {self.library.path} "
-                    f"({exc}); run with max_workers=1 to see the error in this process"
-                ) from exc
+                raise self._broken(exc) from exc
+            results = sorted(done, key=lambda r: r.instance_id)  # back in id order, as extracted
         else:
             results = [self._instance(r, heur) for r in items]
         return FrameRecognition(
