@@ -38,8 +38,12 @@ class CommandError(Exception):
 
 
 # --------------------------------------------------------------------------- helpers
-def _read_image(path: Path, what: str) -> NDArray[Any]:
-    """A PNG/TIFF/... (Pillow) or .npy image as an array, named in errors."""
+def _read_image(path: Path, kind: str) -> NDArray[Any]:
+    """A ``kind`` ("depth", "label" or "colour") image from a PNG (thor.datasets' checked
+    readers) or a .npy array, named in errors."""
+    from thor.datasets import read_color_image, read_depth_image, read_label_image
+
+    what = {"depth": "depth image", "label": "label image", "colour": "colour image"}[kind]
     if not path.is_file():
         raise CommandError(f"{what} {path}: no such file")
     if path.suffix.lower() == ".npy":
@@ -47,15 +51,8 @@ def _read_image(path: Path, what: str) -> NDArray[Any]:
             return np.load(path, allow_pickle=False)
         except (OSError, ValueError) as exc:
             raise CommandError(f"{what} {path}: not a readable .npy array ({exc})") from exc
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as im:
-            if im.mode == "P":  # indexed PNG (e.g. label maps): the indices are the ids
-                return np.asarray(im.getdata(), dtype=np.uint8).reshape(im.height, im.width)
-            return np.asarray(im)
-    except (OSError, UnidentifiedImageError) as exc:
-        raise CommandError(f"{what} {path}: not a readable image ({exc})") from exc
+    read = {"depth": read_depth_image, "label": read_label_image, "colour": read_color_image}[kind]
+    return read(path)
 
 
 def _read_cloud(path: Path) -> NDArray[np.float64]:
@@ -211,9 +208,9 @@ def cmd_recognize(args: argparse.Namespace) -> int:
     from thor.recognize import Recognizer, RecognizerParams
 
     lib = _load_library(args.library)
-    depth = _read_image(args.depth, "depth image")
-    labels = _read_image(args.labels, "label image")
-    rgb = _read_image(args.rgb, "colour image") if args.rgb is not None else None
+    depth = _read_image(args.depth, "depth")
+    labels = _read_image(args.labels, "label")
+    rgb = _read_image(args.rgb, "colour") if args.rgb is not None else None
     if not args.intrinsics.is_file():
         raise CommandError(f"intrinsics {args.intrinsics}: no such file (a JSON with fx, fy, cx, cy, width, height)")
     intr = CameraIntrinsics.from_json(args.intrinsics)

@@ -117,6 +117,9 @@ __all__ = [
     "detect_layout",
     "fit_intrinsics",
     "open_dataset",
+    "read_color_image",
+    "read_depth_image",
+    "read_label_image",
     "read_pcd",
     "uwis_video_attributes",
 ]
@@ -241,7 +244,7 @@ def _open_image(path: Path, what: str) -> Image.Image:
     return im
 
 
-def _read_depth(path: Path) -> NDArray[np.uint16]:
+def read_depth_image(path: Path) -> NDArray[np.uint16]:
     """Depth PNG -> (H, W) uint16 raw units."""
     with _open_image(path, "depth") as im:
         arr = np.asarray(im)
@@ -260,7 +263,7 @@ def _read_depth(path: Path) -> NDArray[np.uint16]:
     return arr
 
 
-def _read_labels(path: Path) -> NDArray[np.integer[Any]]:
+def read_label_image(path: Path) -> NDArray[np.integer[Any]]:
     """Label PNG -> (H, W) integer instance ids (palette indices for indexed PNGs)."""
     with _open_image(path, "labels") as im:
         mode = im.mode
@@ -273,7 +276,7 @@ def _read_labels(path: Path) -> NDArray[np.integer[Any]]:
     return arr
 
 
-def _read_color(path: Path) -> NDArray[np.uint8]:
+def read_color_image(path: Path) -> NDArray[np.uint8]:
     """Colour image -> (H, W, 3) uint8."""
     with _open_image(path, "colour") as im:
         if im.mode not in ("RGB", "RGBA", "P", "L"):
@@ -480,12 +483,12 @@ class UwisDataset(Dataset):
     def _read(self, frame_id: str, record: Any) -> DatasetFrame:
         rec: _UwisRecord = record
         f = rec.files
-        depth = _read_depth(f["depth"])
-        labels = _read_labels(f["labels"])
+        depth = read_depth_image(f["depth"])
+        labels = read_label_image(f["labels"])
         shapes = [(f["depth"], depth.shape), (f["labels"], labels.shape)]
         color = None
         if "rgb" in f:
-            color = _read_color(f["rgb"])
+            color = read_color_image(f["rgb"])
             shapes.append((f["rgb"], color.shape))
         _check_shapes(shapes)
         _check_intrinsics(f["depth"], depth.shape, self.intrinsics, "UW-IS")
@@ -889,12 +892,12 @@ class OcidDataset(Dataset):
     def _read(self, frame_id: str, record: Any) -> DatasetFrame:
         rec: _OcidRecord = record
         f = rec.files
-        depth = _read_depth(f["depth"])
-        labels = _read_labels(f["label"])
+        depth = read_depth_image(f["depth"])
+        labels = read_label_image(f["label"])
         shapes = [(f["depth"], depth.shape), (f["label"], labels.shape)]
         color = None
         if "rgb" in f:
-            color = _read_color(f["rgb"])
+            color = read_color_image(f["rgb"])
             shapes.append((f["rgb"], color.shape))
         _check_shapes(shapes)
         intr = self.sequence_intrinsics(rec.sequence)
