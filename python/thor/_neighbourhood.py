@@ -6,9 +6,10 @@ its gradient), so the neighbourhood statistics are computed once per cloud.
 - **Neighbourhood** of point i: every point within Euclidean distance ``radius`` (closed
   ball, the point itself included) -- SPEC §5.5's kd-tree ball.  The pairs come from one
   dual-tree ``cKDTree.query_pairs`` call (about 3x faster than a k-nearest query per point
-  on a 3k-point view) and are stored as a sparse symmetric adjacency matrix, so every
-  per-point sum over neighbours is one sparse-times-dense product: no per-point Python
-  loop, no padding to a fixed neighbour count.
+  on a 3k-point view) and are kept as they come, each unordered pair once; every
+  per-point sum over neighbours is two sparse COO-times-dense products (i <- j and
+  j <- i), which need no sort of the pairs -- 25-45 % faster than building a CSR matrix
+  -- and no per-point Python loop or padding to a fixed neighbour count.
 - **Covariance**: the (biased, 1/count) covariance of the neighbourhood, from neighbour
   sums of ``p`` and ``p p^T`` taken about the cloud's centroid.
 - **Eigenvalues**: closed form for symmetric 3x3 matrices (Smith 1961, trigonometric),
@@ -37,7 +38,8 @@ __all__ = [
     "COLLINEAR_TOL",
     "COV_ENTRIES",
     "LocalGeometry",
-    "adjacency",
+    "pair_sums",
+    "radius_pairs",
     "local_geometry",
     "moment_weights",
     "neighbour_sums",
@@ -64,7 +66,7 @@ class LocalGeometry:
 
     - ``radius``: the ball radius (cloud units); ``centre`` (3,): the cloud's centroid;
       ``centred`` (n, 3): the points minus ``centre`` (moments are taken in this frame).
-    - ``adjacency`` (n, n) CSR: 1 for every neighbour pair within ``radius`` (no diagonal).
+    - ``pairs`` (P, 2) int: every unordered pair of distinct points within ``radius``, once.
     - ``counts`` (n,) int: points in each ball, the point itself included.
     - ``eigenvalues`` (n, 3): covariance eigenvalues, ascending (cloud units squared).
     - ``normals`` (n, 3): unit normals towards the camera; NaN rows where not ``valid``.
@@ -74,14 +76,14 @@ class LocalGeometry:
     radius: float
     centre: Float64Array
     centred: Float64Array
-    adjacency: sp.csr_array
+    pairs: NDArray[np.intp]
     counts: NDArray[np.int64]
     eigenvalues: Float64Array
     normals: Float64Array
     valid: NDArray[np.bool_]
 
     def __post_init__(self) -> None:
-        for name in ("centre", "centred", "counts", "eigenvalues", "normals", "valid"):
+        for name in ("centre", "centred", "pairs", "counts", "eigenvalues", "normals", "valid"):
             getattr(self, name).setflags(write=False)
 
     @property
@@ -168,28 +170,25 @@ def tangent_basis(normals: Float64Array) -> tuple[Float64Array, Float64Array]:
     return t1, t2
 
 
-def adjacency(points: Float64Array, radius: float) -> sp.csr_array:
-    """Symmetric 0/1 neighbour matrix (n, n) CSR of the pairs within ``radius`` (no diagonal).
+def radius_pairs(points: Float64Array, radius: float) -> NDArray[np.intp]:
+    """(P, 2) index pairs of distinct points within ``radius`` (closed ball), each once."""
+    return cKDTree(points).query_pairs(radius, output_type="ndarray")
 
-    Rows are built by a stable counting-style sort of the pair sources (radix sort on
-    uint16 keys for clouds of <= 65,536 points); column order inside a row is unspecified.
-    """
-    n = points.shape[0]
-    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
-    src = np.concatenate([pairs[:, 0], pairs[:, 1]])
-    dst = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    key = src.astype(np.uint16) if n <= 65536 else src
-    order = np.argsort(key, kind="stable")
-    indptr = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
-    return sp.csr_array(
-        (np.ones(src.shape[0]), dst[order].astype(np.int32), indptr), shape=(n, n)
-    )
+
+def pair_sums(pairs: NDArray[np.intp], weights: Float64Array) -> Float64Array:
+    """Sums (n, k) over each point's neighbours (itself excluded) of ``weights`` (n, k),
+    for the symmetric neighbour relation given by ``pairs`` (P, 2), each pair once."""
+    n = weights.shape[0]
+    ones = np.ones(pairs.shape[0])
+    i, j = pairs[:, 0], pairs[:, 1]
+    forward = sp.coo_array((ones, (i, j)), shape=(n, n))
+    backward = sp.coo_array((ones, (j, i)), shape=(n, n))
+    return np.asarray(forward @ weights) + np.asarray(backward @ weights)
 
 
 def neighbour_sums(geo: LocalGeometry, weights: Float64Array) -> Float64Array:
     """Sums (n, k) over each point's neighbours (itself excluded) of per-point ``weights`` (n, k)."""
-    return np.asarray(geo.adjacency @ weights)
+    return pair_sums(geo.pairs, weights)
 
 
 def second_moments(
@@ -228,15 +227,15 @@ def local_geometry(
 
     ``radius`` in the points' unit; ``camera_position`` (3,) orients the normals:
     ``normal . (camera - p) >= 0``.  Moments are neighbour sums of per-point products
-    (sparse matrix times dense), taken about the cloud's centroid: the cancellation costs
+    (sparse COO times dense), taken about the cloud's centroid: the cancellation costs
     ~(cloud size / radius)^2 in relative precision, ~1e-13 for an object at radius 1 cm.
     """
-    adj = adjacency(points, radius)
+    pairs = radius_pairs(points, radius)
     centre = points.mean(axis=0)
     centred = points - centre
-    degree = np.diff(adj.indptr).astype(np.float64)
+    degree = np.bincount(pairs.reshape(-1), minlength=points.shape[0]).astype(np.float64)
     counts = degree + 1.0
-    first, m2 = second_moments(centred, adj @ moment_weights(centred), degree)
+    first, m2 = second_moments(centred, pair_sums(pairs, moment_weights(centred)), degree)
     mean = first / counts[:, None]
     cov6 = m2 / counts[:, None]
     for k, (a, b) in enumerate(COV_ENTRIES):
@@ -253,7 +252,7 @@ def local_geometry(
         radius=float(radius),
         centre=centre,
         centred=centred,
-        adjacency=adj,
+        pairs=pairs,
         counts=counts.astype(np.int64),
         eigenvalues=lam,
         normals=normals,
