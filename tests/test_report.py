@@ -444,3 +444,17 @@ def test_property_bounds_and_permutation_invariance(records: list[InstanceRecord
     rnd.shuffle(shuffled)
     assert summarize(shuffled).to_dict() == s.to_dict()
     assert mean_per_class_accuracy(shuffled) == mean_per_class_accuracy(records)
+
+
+def test_write_report_shows_extra_figures(tmp_path: Path) -> None:
+    from PIL import Image
+
+    records = tiny()
+    s = summarize(records)
+    Image.new("RGB", (8, 8), (200, 10, 10)).save(tmp_path / "overlay.png")
+    md = write_report(s, records, tmp_path, figures={"Labels on a frame": "overlay.png"})
+    assert "## Labels on a frame" in md.read_text() and "![Labels on a frame](overlay.png)" in md.read_text()
+    assert "<img src='overlay.png' alt='Labels on a frame'>" in (tmp_path / "summary.html").read_text()
+    for bad in ("missing.png", "../overlay.png"):
+        with pytest.raises(InvalidParameterError, match="must be the name of a file in"):
+            write_report(s, records, tmp_path, figures={"x": bad})

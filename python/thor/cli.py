@@ -428,10 +428,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     summary = summarize(runs[True], lib.classes_, value_order=order)
     plain = summarize(runs[False], lib.classes_, value_order=order)
     report_dir = out / "report"
-    md = write_report(summary, runs[True], report_dir, title="thor demo: procedural objects in synthetic clutter")
+    report_dir.mkdir(parents=True, exist_ok=True)
+    figures: dict[str, str] = {}
     if first is not None and first.recognition is not None:
         f = first.frame
         save_overlay(depth_to_rgb(f.depth), f.labels, first.recognition, report_dir / "overlay.png")
+        figures[f"Labels on frame {f.frame_id} (depth shown as grey)"] = "overlay.png"
         clouds = [r for r in extract_instances(f.depth, f.labels, f.intrinsics, params=f.frame_params()).values()
                   if r.cloud is not None]
         inst = max(clouds, key=lambda r: r.cloud.points.shape[0]) if clouds else None  # the best-seen instance
@@ -441,6 +443,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
             truth = f.instances[inst.instance_id].class_name
             save_describe_figure(view, report_dir / "describe.png", lib.params_, normalized=True,
                                  title=f"TOPS of instance {inst.instance_id} ({truth}) in frame {f.frame_id}")
+            figures[f"TOPS descriptor of instance {inst.instance_id} ({truth})"] = "describe.png"
+    md = write_report(summary, runs[True], report_dir, title="thor demo: procedural objects in synthetic clutter",
+                      figures=figures)
     print(format_table(summary))
     print(f"without heuristics: mean per-class accuracy {100 * plain.accuracy.mean:.1f} ± {100 * plain.accuracy.std:.1f} % "
           f"(with: {100 * summary.accuracy.mean:.1f} ± {100 * summary.accuracy.std:.1f} %, over {len(seeds)} seeds)")

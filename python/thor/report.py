@@ -615,8 +615,8 @@ def _failure_rows(s: EvaluationSummary) -> list[list[str]]:
 _FAIL_HEAD = ["fold", "frame", "instance", "truth", "reason"]
 
 
-def _markdown(s: EvaluationSummary, title: str, images: Mapping[str, str]) -> str:
-    """``images`` maps each breakdown key to its chart's file name."""
+def _markdown(s: EvaluationSummary, title: str, images: Mapping[str, str], figures: Mapping[str, str]) -> str:
+    """``images`` maps each breakdown key to its chart's file name; ``figures`` caption -> file."""
     out = [f"# {_md_cell(title)}", "", *(f"- {line}" for line in _headline(s)), ""]
     out += ["Files: [instances.csv](instances.csv), [summary.json](summary.json), [summary.html](summary.html)", ""]
     out += ["## Confusion matrix", "", f"![confusion matrix]({CONFUSION_PNG})", ""]
@@ -628,6 +628,8 @@ def _markdown(s: EvaluationSummary, title: str, images: Mapping[str, str]) -> st
         out += [_md_table(_VALUE_HEAD, _value_rows(rows)), "", f"![accuracy by {_md_cell(key)}]({images[key]})", ""]
     out += [f"## Failed instances ({len(s.failures)})", ""]
     out += [_md_table(_FAIL_HEAD, _failure_rows(s)) if s.failures else "None.", ""]
+    for caption, name in figures.items():
+        out += [f"## {_md_cell(caption)}", "", f"![{_md_cell(caption)}]({name})", ""]
     return "\n".join(out)
 
 
@@ -648,7 +650,7 @@ _CSS = (
 )
 
 
-def _html(s: EvaluationSummary, title: str, images: Mapping[str, str]) -> str:
+def _html(s: EvaluationSummary, title: str, images: Mapping[str, str], figures: Mapping[str, str]) -> str:
     e = html.escape
     out = [
         f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{e(title)}</title><style>{_CSS}</style></head><body>",
@@ -669,6 +671,8 @@ def _html(s: EvaluationSummary, title: str, images: Mapping[str, str]) -> str:
         out.append(_html_table(_FAIL_HEAD, _failure_rows(s), [False, False, True, False, False]))
     else:
         out.append("<p>None.</p>")
+    for caption, name in figures.items():
+        out.append(f"<h2>{e(caption)}</h2><img src='{e(name)}' alt='{e(caption)}'>")
     out.append("</body></html>\n")
     return "\n".join(out)
 
@@ -848,13 +852,16 @@ def write_report(
     out_dir: str | Path,
     *,
     title: str = "THOR evaluation",
+    figures: Mapping[str, str] | None = None,
 ) -> Path:
     """Write the report folder ``out_dir`` and return the path of its ``summary.md``.
 
     Files (overwritten if present): ``confusion.png``, ``accuracy_by_<attribute>.png`` per
     breakdown attribute (stale ``accuracy_by_*.png`` of earlier reports are removed),
     ``instances.csv``, ``summary.json``, ``summary.md``, ``summary.html``.  ``records``
-    must be the ones ``summary`` was made from (their count is checked).
+    must be the ones ``summary`` was made from (their count is checked).  ``figures``:
+    caption -> file name of more images already in ``out_dir`` (e.g. a label overlay),
+    shown at the end of the summaries; a name that is not a file there is an error.
     """
     records = list(records)
     _check_records(records)
@@ -867,6 +874,12 @@ def write_report(
     if out.exists() and not out.is_dir():
         raise InvalidParameterError(f"report folder {out} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
+    extra = dict(figures or {})
+    for caption, name in extra.items():
+        if Path(name).name != name or not (out / name).is_file():
+            raise InvalidParameterError(
+                f"write_report: figure {caption!r} = {name!r} must be the name of a file in {out}"
+            )
     images = {k: f"accuracy_by_{k}.png" for k in summary.breakdowns}
     for old in out.glob("accuracy_by_*.png"):
         if old.name not in images.values():
@@ -876,7 +889,7 @@ def write_report(
         _plot_attribute(key, rows, summary.accuracy, out / images[key], title)
     _write_csv(records, out / "instances.csv")
     (out / "summary.json").write_text(summary.to_json() + "\n", encoding="utf-8")
-    (out / "summary.html").write_text(_html(summary, title, images), encoding="utf-8")
+    (out / "summary.html").write_text(_html(summary, title, images, extra), encoding="utf-8")
     md = out / "summary.md"
-    md.write_text(_markdown(summary, title, images), encoding="utf-8")
+    md.write_text(_markdown(summary, title, images, extra), encoding="utf-8")
     return md
