@@ -298,6 +298,21 @@ def _check_shapes(images: Sequence[tuple[Path, tuple[int, ...]]]) -> None:
             )
 
 
+def _read_frame_images(
+    depth_path: Path, labels_path: Path, rgb_path: Path | None
+) -> tuple[NDArray[np.uint16], NDArray[np.integer[Any]], NDArray[np.uint8] | None]:
+    """A frame's depth, labels and optional colour images, checked to share one size."""
+    depth = read_depth_image(depth_path)
+    labels = read_label_image(labels_path)
+    shapes = [(depth_path, depth.shape), (labels_path, labels.shape)]
+    color = None
+    if rgb_path is not None:
+        color = read_color_image(rgb_path)
+        shapes.append((rgb_path, color.shape))
+    _check_shapes(shapes)
+    return depth, labels, color
+
+
 def _check_intrinsics(path: Path, shape: tuple[int, ...], intr: CameraIntrinsics, what: str) -> None:
     if tuple(shape[:2]) != intr.shape:
         raise DatasetError(
@@ -483,14 +498,7 @@ class UwisDataset(Dataset):
     def _read(self, frame_id: str, record: Any) -> DatasetFrame:
         rec: _UwisRecord = record
         f = rec.files
-        depth = read_depth_image(f["depth"])
-        labels = read_label_image(f["labels"])
-        shapes = [(f["depth"], depth.shape), (f["labels"], labels.shape)]
-        color = None
-        if "rgb" in f:
-            color = read_color_image(f["rgb"])
-            shapes.append((f["rgb"], color.shape))
-        _check_shapes(shapes)
+        depth, labels, color = _read_frame_images(f["depth"], f["labels"], f.get("rgb"))
         _check_intrinsics(f["depth"], depth.shape, self.intrinsics, "UW-IS")
         poses = self._poses(f["poses"])
         attrs = uwis_video_attributes(rec.video)
@@ -892,14 +900,7 @@ class OcidDataset(Dataset):
     def _read(self, frame_id: str, record: Any) -> DatasetFrame:
         rec: _OcidRecord = record
         f = rec.files
-        depth = read_depth_image(f["depth"])
-        labels = read_label_image(f["label"])
-        shapes = [(f["depth"], depth.shape), (f["label"], labels.shape)]
-        color = None
-        if "rgb" in f:
-            color = read_color_image(f["rgb"])
-            shapes.append((f["rgb"], color.shape))
-        _check_shapes(shapes)
+        depth, labels, color = _read_frame_images(f["depth"], f["label"], f.get("rgb"))
         intr = self.sequence_intrinsics(rec.sequence)
         source = "given" if self._override is not None else f"fitted ({self._pcds[rec.sequence][0]})"
         _check_intrinsics(f["depth"], depth.shape, intr, source)
