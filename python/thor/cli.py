@@ -476,6 +476,12 @@ _positive_float = _checked(float, lambda v: bool(np.isfinite(v) and v > 0), "a p
 _probability = _checked(float, lambda v: 0 <= v <= 1, "a probability in [0, 1]")
 
 
+def _add_mesh_source(p: argparse.ArgumentParser) -> None:
+    """MESHES or --procedural, exactly one (checked by :func:`_mesh_source`)."""
+    p.add_argument("meshes", type=Path, nargs="?", help="mesh folder or file (omit with --procedural)")
+    p.add_argument("--procedural", action="store_true", help="use the 12 embedded procedural objects")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from thor import __version__
 
@@ -507,8 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Render views of every mesh (OBJ/PLY/STL/GLB in metres; class = file or folder "
                                    "name), compute TOPS descriptors and train one classifier per view group and slice "
                                    "count.  The library folder appears atomically and is verified on load.")
-    p.add_argument("meshes", type=Path, nargs="?", help="mesh folder or file (omit with --procedural)")
-    p.add_argument("--procedural", action="store_true", help="use the 12 embedded procedural objects")
+    _add_mesh_source(p)
     p.add_argument("-o", "--output", type=Path, required=True, help="library folder to create")
     p.add_argument("--view-step", type=_positive_float, default=5.0, help="view-sphere step (degrees; the paper's 5)")
     p.add_argument("--classifier", choices=["mlp", "svm"], default="mlp", help="classifier kind")
@@ -566,8 +571,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Place meshes in stable poses on a table, render depth and instance labels from a "
                                    "lower (0.45 m) and an upper (0.80 m) camera with sensor noise, and write them with "
                                    "per-instance visible fraction and occlusion level (thor.scenes format).")
-    p.add_argument("meshes", type=Path, nargs="?", help="mesh folder or file (omit with --procedural)")
-    p.add_argument("--procedural", action="store_true", help="use the 12 embedded procedural objects")
+    _add_mesh_source(p)
     p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     p.add_argument("-n", type=_positive_int, default=10, help="number of scenes")
     p.add_argument("--seed", type=int, default=0, help="random seed (scene i depends only on seed and i)")
