@@ -14,7 +14,8 @@ up as a gap between them:
   60°), 1280x720 at f = 920 px (UW-IS's camera), a noisier sensor (2 mm base noise, a
   steeper depth term, 3x the holes, more edge dropout).
 
-Printed per configuration, with and without heuristics, as mean ± std over seeds
+Printed per configuration, with and without heuristics and without the size check
+(``RecognizerParams.size_check``; a library without view extents has none), as mean ± std over seeds
 (thor.evaluation): mean per-class accuracy overall, by occlusion level (none/low/high), by
 visible-fraction band (>= 0.9, 0.7-0.9, 0.5-0.7, < 0.5) and by camera, and the five largest
 confusions.  Then one row per real dataset (``--real``; default: the YCB-Video frames in
@@ -48,7 +49,12 @@ from thor.synthetic.views import DEFAULT_INTRINSICS
 
 LEVELS = ("none", "low", "high")
 BANDS = (">=0.9", "0.7-0.9", "0.5-0.7", "<0.5")
-MODES = {"heuristics": True, "no heuristics": False}
+#: Recognizer settings compared on the same frames (mode name -> RecognizerParams fields).
+MODES: dict[str, dict[str, bool]] = {
+    "heuristics": {"use_heuristics": True},
+    "no heuristics": {"use_heuristics": False},
+    "no size check": {"use_heuristics": True, "size_check": False},
+}
 
 CONFIGS = {
     "robot": SceneParams(intrinsics=DEFAULT_INTRINSICS),
@@ -80,8 +86,8 @@ def synthetic_records(
         with tempfile.TemporaryDirectory() as tmp:
             paths = generate_scenes(meshes, tmp, n=args.scenes, seed=seed, params=params)  # type: ignore[arg-type]
             frames = [read_frame(p) for p in paths]
-        for mode, heur in MODES.items():
-            with Recognizer(lib, RecognizerParams(use_heuristics=heur, max_workers=args.workers)) as rec:
+        for mode, fields in MODES.items():
+            with Recognizer(lib, RecognizerParams(max_workers=args.workers, **fields)) as rec:  # type: ignore[arg-type]
                 for f in frames:
                     result = rec.recognize_frame(f.depth, f.labels, f.intrinsics)
                     records[mode] += records_from_recognition(
@@ -166,8 +172,8 @@ def main() -> None:
     for path in real:
         ds = open_dataset(path, classes=lib.classes_)
         row = []
-        for mode, heur in MODES.items():
-            with Recognizer(lib, RecognizerParams(use_heuristics=heur)) as rec:
+        for mode, fields in MODES.items():
+            with Recognizer(lib, RecognizerParams(**fields)) as rec:  # type: ignore[arg-type]
                 recs = evaluate_dataset(rec, ds, progress=False)
             s = summarize(recs, lib.classes_)
             row.append(

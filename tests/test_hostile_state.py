@@ -556,6 +556,36 @@ def test_malformed_rule_codes_are_refused(good_lib: Path, rule_codes: object) ->
         Library.load(good_lib)
 
 
+def test_a_library_without_view_extents_loads_without_the_size_check(good_lib: Path) -> None:
+    assert Library.load(good_lib).view_extents_ is None  # built before thor recorded them
+
+
+@pytest.mark.parametrize(
+    "extents",
+    [
+        [],
+        {c: [[30, 20, 10]] for c in CLASSES[:-1]},
+        {c: [] for c in CLASSES},
+        {c: [[10, 20, 30]] for c in CLASSES},  # not largest first
+        {c: [[30, 20, 0]] for c in CLASSES},
+        {c: [[30.5, 20, 10]] for c in CLASSES},
+        {c: [[True, 1, 1]] for c in CLASSES},
+        {c: [[30, 20]] for c in CLASSES},
+        {c: "30x20x10" for c in CLASSES},
+    ],
+)
+def test_malformed_view_extents_are_refused(good_lib: Path, extents: object) -> None:
+    _edit(good_lib, view_extents_mm=extents)
+    with pytest.raises(LibraryFormatError, match="view_extents_mm"):
+        Library.load(good_lib)
+
+
+def test_well_formed_view_extents_load(good_lib: Path) -> None:
+    _edit(good_lib, view_extents_mm={c: [[300, 200, 100], [90, 90, 5]] for c in CLASSES})
+    ext = Library.load(good_lib).view_extents_
+    assert ext is not None and ext.extents.shape == (2 * len(CLASSES), 3) and ext.extents.max() == 0.3
+
+
 def test_relabelled_classes_are_refused(good_lib: Path) -> None:
     m = json.loads((good_lib / "manifest.json").read_text())
     m["metrics"]["side/1"]["classes_trained"] = ["mug", "can", "bowl"]

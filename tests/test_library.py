@@ -145,6 +145,43 @@ def test_cached_samples_of_another_mesh_are_refused(
         build_library(changed, root / "lib4", SMALL, cache_dir=root / "cache", progress=False)
 
 
+def test_view_extents_are_recorded_for_the_size_check(built: tuple[Path, Path, object]) -> None:
+    from thor.library.build import view_extents_mm
+    from thor.library.trainset import load_samples
+
+    root, path, _ = built
+    lib = Library.load(path)
+    samples, _ = load_samples(root / "cache" / "plate.npz")
+    assert samples.extents.shape == (samples.n_samples, 3) and (np.diff(samples.extents, axis=1) <= 0).all()
+    for v in np.unique(samples.view):  # mirror copies of a view share its box
+        assert (samples.extents[samples.view == v] == samples.extents[samples.view == v][0]).all()
+    rows = lib.manifest["view_extents_mm"]["plate"]
+    assert rows == view_extents_mm(samples.extents) and len(rows) <= np.unique(samples.view).size
+    assert lib.view_extents_ is not None
+    mine = lib.view_extents_.extents[lib.view_extents_.owner == lib.classes_.index("plate")]
+    np.testing.assert_allclose(mine, np.array(rows) / 1000.0)
+    # a plate is about as wide as the mesh's largest extent in every view that sees it whole
+    assert abs(mine[:, 0].max() - make_object("plate").extents.max()) < 0.02
+
+
+def test_sample_caches_of_an_older_thor_are_refused_with_the_fix(
+    built: tuple[Path, Path, object], tmp_path: Path
+) -> None:
+    from thor.library.trainset import load_samples
+
+    root, _, _ = built
+    with np.load(root / "cache" / "plate.npz") as z:
+        arrays = {k: z[k] for k in z.files if k != "extents"}
+    old = tmp_path / "plate.npz"
+    np.savez_compressed(old, **arrays)
+    with pytest.raises(CacheMismatchError, match=r"older thor, without view extents; delete .*plate.npz"):
+        load_samples(old)
+    arrays["extents"] = np.full((arrays["images"].shape[0], 3), np.nan, dtype=np.float32)
+    np.savez_compressed(old, **arrays)
+    with pytest.raises(CacheMismatchError, match="extents hold negative, NaN"):
+        load_samples(old)
+
+
 def test_tampered_library_is_refused(built: tuple[Path, Path, object], tmp_path: Path) -> None:
     _, path, _ = built
     copy = tmp_path / "lib"

@@ -7,6 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from thor.errors import FrameError, InvalidParameterError, WorkerError
 from thor.library import Library, LibraryConfig, build_library
@@ -111,6 +114,64 @@ def test_open_set_rejection(library: Library) -> None:
         RecognizerParams(reject_below=1.5)
 
 
+def test_size_check_excludes_classes_no_training_view_fits(library: Library) -> None:
+    ext = library.view_extents_
+    assert ext is not None and ext.extents.shape[1] == 3 and set(ext.owner.tolist()) == set(range(len(CLASSES)))
+    assert (np.diff(ext.extents, axis=1) <= 0).all()  # largest first
+    on = Recognizer(library, RecognizerParams(max_workers=1, use_heuristics=False))
+    off = Recognizer(library, RecognizerParams(max_workers=1, use_heuristics=False, size_check=False))
+    smallest = int(np.argmin(ext.extents[:, 0]))
+    tiny = box_view(None, size=tuple(float(v) * library.params_.sigma_s for v in ext.extents[smallest]))
+    fits = ext.plausible(tiny.extents / library.params_.sigma_s, False, 0.15, 0.005)
+    assert fits[ext.owner[smallest]]
+    r = on.recognize_view(tiny)
+    assert r.size_excluded == len(CLASSES) - int(fits.sum()) and fits[library.classes_.index(r.label)]
+    assert off.recognize_view(tiny).size_excluded is None
+    # a view larger than every object: no class fits, so none is excluded and the answer is the unchecked one
+    giant = box_view(None, size=(0.5, 0.45, 0.4))  # 20 x 18 x 16 cm
+    assert not ext.plausible(giant.extents / library.params_.sigma_s, False, 0.15, 0.005).any()
+    g_on, g_off = on.recognize_view(giant), off.recognize_view(giant)
+    assert g_on.size_excluded is None and (g_on.label, g_on.probability) == (g_off.label, g_off.probability)
+
+
+def test_view_extents_plausibility_rules() -> None:
+    from thor.library.load import ViewExtents
+
+    ve = ViewExtents(np.array([[0.20, 0.10, 0.05], [0.10, 0.08, 0.02]]), np.array([0, 1]), 3)
+    # exactly a training view: plausible for its class only; class 2 has no view at all
+    np.testing.assert_array_equal(ve.plausible(np.array([0.05, 0.2, 0.1]), False, 0.0, 0.0), [True, False, False])
+    # longer than the diagonal of every view of a class is implausible even when occluded
+    np.testing.assert_array_equal(ve.plausible(np.array([0.15, 0.09, 0.03]), True, 0.0, 0.0), [True, False, False])
+    # but a part may have a longer box than the whole view, up to its diagonal
+    np.testing.assert_array_equal(ve.plausible(np.array([0.125, 0.01, 0.01]), True, 0.0, 0.0), [True, True, False])
+    # smaller than a view: plausible only when occluded (a part of the object)
+    np.testing.assert_array_equal(ve.plausible(np.array([0.06, 0.05, 0.01]), True, 0.0, 0.0), [True, True, False])
+    np.testing.assert_array_equal(ve.plausible(np.array([0.06, 0.05, 0.01]), False, 0.0, 0.0), [False, False, False])
+    # 10 % + 1 cm of slack admits a view 5 % larger than a training view, of that class only
+    np.testing.assert_array_equal(ve.plausible(np.array([0.21, 0.1, 0.05]), False, 0.1, 0.01), [True, False, False])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    views=arrays(np.float64, (6, 3), elements=st.floats(0.005, 0.5)),
+    obs=arrays(np.float64, 3, elements=st.floats(0.001, 0.6)),
+    tol=st.floats(0.0, 0.5),
+    margin=st.floats(0.0, 0.02),
+    shrink=st.floats(0.0, 1.0),
+)
+def test_view_extents_plausibility_properties(views, obs, tol, margin, shrink) -> None:  # type: ignore[no-untyped-def]
+    from thor.library.load import ViewExtents
+
+    v = -np.sort(-views, axis=1)
+    ve = ViewExtents(v, np.array([0, 0, 1, 1, 2, 2]), 3)
+    free, occ = ve.plausible(obs, False, tol, margin), ve.plausible(obs, True, tol, margin)
+    assert (occ | ~free).all()  # occlusion only ever admits more classes
+    assert (ve.plausible(obs, True, tol + 0.1, margin + 0.01) | ~occ).all()  # more slack admits more
+    assert ve.plausible(v[3], False, 0.0, 0.0)[1]  # every training view fits its own class
+    assert ve.plausible(v[3] * shrink, True, 0.0, 0.0)[1]  # and so does any part of it, when occluded
+    assert (ve.plausible(obs[::-1], True, tol, margin) == occ).all()  # the axis order does not matter
+
+
 def test_frame_recognition_reports_every_instance(library: Library, tmp_path: Path) -> None:
     meshes = {n: make_object(n) for n in CLASSES}
     (path,) = generate_scenes(
@@ -207,6 +268,11 @@ def test_recognizer_params_are_validated() -> None:
         {"top_k": 0},
         {"reject_below": 1.5},
         {"decision": "vote"},
+        {"size_check": 1},
+        {"use_heuristics": "yes"},
+        {"size_tolerance": 1.0},
+        {"size_tolerance": -0.1},
+        {"size_margin_m": float("nan")},
     ):
         with pytest.raises(InvalidParameterError):
             RecognizerParams(**kwargs)  # type: ignore[arg-type]

@@ -29,7 +29,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from thor.errors import InvalidCloudError, InvalidParameterError, ThorValueError
 
-__all__ = ["as_cloud", "as_vector3", "check_choice", "check_fields", "check_int", "check_number", "check_pair"]
+__all__ = [
+    "as_cloud",
+    "as_vector3",
+    "check_bool",
+    "check_choice",
+    "check_fields",
+    "check_int",
+    "check_number",
+    "check_pair",
+]
 
 
 def _fail(error: type[ThorValueError], owner: str, name: str, value: object, requirement: str) -> ThorValueError:
@@ -98,6 +107,13 @@ def check_int(
     if (lo is not None and v < lo) or (hi is not None and v > hi):
         raise _fail(error, owner, name, value, requirement)
     return v
+
+
+def check_bool(owner: str, name: str, value: Any, *, error: type[ThorValueError] = InvalidParameterError) -> bool:
+    """``value`` if it is a bool (NumPy's included; not 0/1), else ``error``."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise _fail(error, owner, name, value, "True or False")
+    return bool(value)
 
 
 def check_choice(

@@ -29,6 +29,7 @@ through every step, and per-point boundary flags keep their order.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -46,6 +47,7 @@ __all__ = [
     "mirror",
     "min_area_rectangle",
     "MIN_POINTS",
+    "occluded_end_is_low",
 ]
 
 #: A 3-D box needs at least four non-coplanar points.
@@ -321,3 +323,14 @@ def mirror(view: NormalizedView, axis: Literal["x", "y", "xy"]) -> NormalizedVie
         extents=view.extents.copy(),
         boundary=view.boundary.copy(),
     )
+
+
+def occluded_end_is_low(view: NormalizedView, end_bin: float = 0.01, end_bins: int = 5) -> bool:
+    """True if the low-x end of ``view`` holds more occlusion-boundary points than the
+    high-x end: x is binned by ``end_bin`` and each end is its ``end_bins`` outer bins."""
+    x = view.points[view.boundary, 0]
+    if x.size == 0:
+        return False
+    top = math.floor(float(view.extents[0]) / end_bin)
+    b = np.floor(x / end_bin)
+    return int(np.count_nonzero(b < end_bins)) > int(np.count_nonzero(b > top - end_bins))

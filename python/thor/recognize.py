@@ -15,7 +15,6 @@ and NumPy under the GIL, so threads do not scale.  Use the recognizer as a conte
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing
 import os
 import time
@@ -30,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController, threadpool_limits
 
-from thor._validate import check_choice, check_int, check_number
+from thor._validate import check_bool, check_choice, check_int, check_number
 from thor._workers import exit_with_parent
 from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
@@ -39,7 +38,7 @@ from thor.errors import FrameError, InvalidParameterError, WorkerError
 from thor.faces import FaceParams, analyze_faces, model_sets
 from thor.frames import FrameParams, InstanceResult, extract_instances
 from thor.library import Library
-from thor.normalize import NormalizedView, mirror, normalize_view
+from thor.normalize import NormalizedView, mirror, normalize_view, occluded_end_is_low
 from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud
 from thor.synthetic.views import GROUPS
 
@@ -81,6 +80,15 @@ class RecognizerParams:
             selected groups (each group an independent view of the same object), after
             the same rule-code filter; the reported probability is the renormalized
             product.
+        size_check: exclude the classes that no training view of the library could have
+            produced at the instance's physical size (see :meth:`thor.library.load.ViewExtents.plausible`):
+            a visible part is never larger than the object, and an unoccluded view is
+            about as large as some training view of it.  Needs a library whose manifest
+            records its view extents (``view_extents_mm``); libraries built before that
+            have no size check.  When no class is plausible, none is excluded.
+        size_tolerance: relative slack of the size check (0.15 = 15 %: segmentation
+            bleed, sensor noise and voxelization make real views larger or smaller).
+        size_margin_m: absolute slack of the size check (metres, 0.005).
     """
 
     use_heuristics: bool = True
@@ -95,6 +103,9 @@ class RecognizerParams:
     executor: Literal["process", "thread"] = "process"
     blas_threads: int | None = 1
     decision: Literal["max", "product"] = "max"
+    size_check: bool = True
+    size_tolerance: float = 0.15
+    size_margin_m: float = 0.005
 
     def __post_init__(self) -> None:
         owner = "RecognizerParams"
@@ -106,6 +117,10 @@ class RecognizerParams:
         check_int(owner, "max_workers", self.max_workers, lo=1)
         check_choice(owner, "executor", self.executor, ("process", "thread"))
         check_choice(owner, "decision", self.decision, ("max", "product"))
+        for name in ("use_heuristics", "size_check"):
+            check_bool(owner, name, getattr(self, name))
+        check_number(owner, "size_tolerance", self.size_tolerance, lo=0, hi=1, hi_open=True, unit="a fraction")
+        check_number(owner, "size_margin_m", self.size_margin_m, lo=0, hi=1, unit="metres")
         if self.blas_threads is not None:
             check_int(owner, "blas_threads", self.blas_threads, lo=1, what="or None")
 
@@ -127,6 +142,7 @@ class InstanceRecognition:
     flipped: bool | None = None
     relation: int | None = None
     predictions: dict[str, tuple[str, float]] = field(default_factory=dict)
+    size_excluded: int | None = None
     reason: str | None = None
     stage: str | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
@@ -145,15 +161,13 @@ class FrameRecognition:
         return json.dumps(asdict(self), indent=1)
 
 
-def occluded_end_is_low(view: NormalizedView, end_bin: float = 0.01, end_bins: int = 5) -> bool:
-    """True if the low-x end of ``view`` holds more occlusion-boundary points than the
-    high-x end: x is binned by ``end_bin`` and each end is its ``end_bins`` outer bins."""
-    x = view.points[view.boundary, 0]
-    if x.size == 0:
-        return False
-    top = math.floor(float(view.extents[0]) / end_bin)
-    b = np.floor(x / end_bin)
-    return int(np.count_nonzero(b < end_bins)) > int(np.count_nonzero(b > top - end_bins))
+def _restrict(proba: NDArray[np.float64], allowed: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``proba`` with the classes not ``allowed`` set to 0, not renormalized: a model that
+    put its mass on excluded classes keeps only its (low) confidence in the others, so it
+    cannot outvote a model that was confident in a plausible class.  Unchanged if the
+    model gives the allowed classes no mass at all (it has nothing to say about them)."""
+    kept = np.where(allowed, proba, 0.0)
+    return kept if float(kept.sum()) > 0 else proba
 
 
 _WORKER: Recognizer | None = None
@@ -384,6 +398,14 @@ class Recognizer:
             else:
                 with _blas().limit(limits=p.blas_threads, user_api="blas"):
                     probas = {g: lib.predict_proba(g, n, x.reshape(1, -1))[0] for g in groups}
+            excluded = None
+            if p.size_check and lib.view_extents_ is not None:
+                fits = lib.view_extents_.plausible(
+                    view.extents / lib.params_.sigma_s, occluded, p.size_tolerance, p.size_margin_m
+                )
+                if fits.any():
+                    excluded = int(np.count_nonzero(~fits))
+                    probas = {g: _restrict(pr, fits) for g, pr in probas.items()}
         best = {g: int(np.argmax(pr)) for g, pr in probas.items()}
         candidates = list(groups)
         if len({best[g] for g in groups}) > 1:
@@ -416,5 +438,6 @@ class Recognizer:
             flipped=flipped,
             relation=relation.code,
             predictions={g: (lib.classes_[best[g]], float(probas[g][best[g]])) for g in groups},
+            size_excluded=excluded,
             timings_ms=timings,
         )

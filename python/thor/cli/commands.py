@@ -122,6 +122,16 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         f"training views: {t.view_step_deg}° steps, polar {t.polar_min_deg}-{t.polar_max_deg}°, "
         f"voxel {t.voxel_size * 1000:.1f} mm, mirror {t.mirror}"
     )
+    ext = lib.view_extents_
+    print(
+        "size check: "
+        + (
+            f"{ext.extents.shape[0]} distinct view extents, {ext.extents.min() * 1000:.0f}-"
+            f"{ext.extents.max() * 1000:.0f} mm"
+            if ext is not None
+            else "off (the library records no view extents: built by an older thor)"
+        )
+    )
     clf = (
         f"MLP {c.hidden_layers}, <= {c.max_epochs} epochs"
         if c.kind == "mlp"
@@ -187,6 +197,7 @@ def cmd_recognize(args: argparse.Namespace) -> int:
         )
     params = RecognizerParams(
         use_heuristics=not args.no_heuristics,
+        size_check=not args.no_size_check,
         reject_below=args.reject_below,
         top_k=args.top_k,
         frame=FrameParams(depth_unit=depth_unit, background_ids=tuple(args.background)),
@@ -206,13 +217,19 @@ def cmd_recognize(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- evaluate
 def _evaluate_runs(
-    lib: Any, datasets: Sequence[Any], modes: Sequence[bool], workers: int, fold_by: str | None, limit: int | None
+    lib: Any,
+    datasets: Sequence[Any],
+    modes: Sequence[bool],
+    workers: int,
+    fold_by: str | None,
+    limit: int | None,
+    size_check: bool = True,
 ) -> dict[bool, list[Any]]:
     from thor.evaluation.run import evaluate_dataset
     from thor.recognize import Recognizer, RecognizerParams
 
     out: dict[bool, list[Any]] = {}
-    with Recognizer(lib, RecognizerParams(max_workers=workers)).start() as rec:
+    with Recognizer(lib, RecognizerParams(max_workers=workers, size_check=size_check)).start() as rec:
         for heur in modes:
             records: list[Any] = []
             for ds in datasets:
@@ -245,7 +262,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             f"dataset {args.dataset}: no attribute {args.fold_by!r} to fold by; it has {ds.attribute_names()}"
         )
     modes = [True, False] if args.both else [not args.no_heuristics]
-    runs = _evaluate_runs(lib, [ds], modes, args.workers, args.fold_by, args.limit)
+    runs = _evaluate_runs(lib, [ds], modes, args.workers, args.fold_by, args.limit, not args.no_size_check)
     order = {"occlusion": ["none", "low", "high"]}
     summaries = {h: summarize(r, lib.classes_, value_order=order) for h, r in runs.items() if r}
     if not summaries:

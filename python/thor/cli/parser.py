@@ -175,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--background", type=int, nargs="+", default=[0], help="label values that are not objects")
     p.add_argument("--no-heuristics", action="store_true", help="use all three model groups (no face/curvature rules)")
+    p.add_argument(
+        "--no-size-check", action="store_true", help="keep classes no training view fits in size (see RecognizerParams)"
+    )
     p.add_argument("--reject-below", type=_probability, default=None, help="answer 'unknown' below this probability")
     p.add_argument("--top-k", type=_positive_int, default=3, help="(class, probability) pairs per instance")
     p.add_argument("--workers", type=_positive_int, default=1, help="worker processes over instances")
@@ -198,6 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, default=Path("thor-evaluation"), help="report folder")
     p.add_argument("--fold-by", default=None, help="frame attribute whose values are folds for mean ± std (e.g. seed)")
     p.add_argument("--no-heuristics", action="store_true", help="use all three model groups")
+    p.add_argument(
+        "--no-size-check", action="store_true", help="keep classes no training view fits in size (see RecognizerParams)"
+    )
     p.add_argument("--both", action="store_true", help="run with and without heuristics (report: with)")
     p.add_argument("--limit", type=_positive_int, default=None, help="only the first N frames")
     p.add_argument("--workers", type=_positive_int, default=2, help="worker processes over instances")

@@ -161,6 +161,14 @@ def _samples_task(
         return object_samples(mesh, views, config, relation=lambda v: analyze_faces(v, fp).relation.code)
 
 
+def view_extents_mm(extents: NDArray[np.floating]) -> list[list[int]]:
+    """The distinct sorted view extents of one class in whole millimetres (>= 1), as the
+    manifest stores them for the recognizer's size check: mirror copies and neighbouring
+    views collapse, so the list stays short (~2.8k rows for 21 YCB objects at 20°)."""
+    mm = np.maximum(np.rint(np.asarray(extents, dtype=np.float64) * 1000.0), 1).astype(np.int64)
+    return [[int(v) for v in row] for row in np.unique(mm, axis=0)]
+
+
 def heldout_masks(samples: Mapping[str, ObjectSamples], config: LibraryConfig) -> dict[str, NDArray[np.bool_]]:
     """Per class (in sorted order), the held-out mask over its samples: a seeded choice of
     ``heldout_fraction`` of its views, all mirror images of a view together."""
@@ -370,6 +378,7 @@ def build_library(
             "groups": list(GROUPS),
             "metrics": metrics,
             "rule_codes": {n: sorted({int(c) for c in np.unique(samples[n].relation) if c >= 0}) for n in names},
+            "view_extents_mm": {n: view_extents_mm(samples[n].extents) for n in names},
             "n_samples": {n: samples[n].n_samples for n in names},
             "skipped_views": {n: {str(k): v for k, v in samples[n].skipped.items()} for n in names},
         }

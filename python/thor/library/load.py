@@ -14,6 +14,7 @@ fail every instance or, worse, answer confidently with the wrong labels.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,7 @@ from thor.library.format import MANIFEST_NAME, load_library
 from thor.params import TopsParams
 from thor.synthetic.views import GROUPS
 
-__all__ = ["Library"]
+__all__ = ["Library", "ViewExtents"]
 
 _REBUILD = "rebuild the library"
 
@@ -56,6 +57,9 @@ class Library:
         except ThorValueError as exc:
             raise LibraryFormatError(f"{where}: 'config': {exc}; rebuild the library") from None
         self.rule_codes_: dict[str, frozenset[int]] = _rule_codes(manifest["rule_codes"], self.classes_, where)
+        self.view_extents_: ViewExtents | None = (
+            _view_extents(manifest["view_extents_mm"], self.classes_, where) if "view_extents_mm" in manifest else None
+        )
         _check_metrics(manifest["metrics"], where)
         if self.params_ != self.config_.trainset.tops:
             raise LibraryFormatError(
@@ -142,6 +146,80 @@ class Library:
         out = np.zeros((x.shape[0], len(self.classes_)))
         out[:, model.classes_.astype(int)] = proba
         return out
+
+
+@dataclass(frozen=True)
+class ViewExtents:
+    """The sorted box extents (metres, largest first) of every distinct training view of
+    every class: ``extents`` (k, 3) and ``owner`` (k,) class indices, sorted by owner."""
+
+    extents: NDArray[np.float64]
+    owner: NDArray[np.intp]
+    n_classes: int
+    #: per class, the longest box diagonal of its views (metres; computed)
+    diagonal: NDArray[np.float64] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        diagonal = np.zeros(self.n_classes)
+        np.maximum.at(diagonal, self.owner, np.linalg.norm(self.extents, axis=1))
+        object.__setattr__(self, "diagonal", diagonal)
+
+    def plausible(
+        self, observed: NDArray[np.float64], occluded: bool, tolerance: float, margin_m: float
+    ) -> NDArray[np.bool_]:
+        """Per class, whether an instance whose normalized box has extents ``observed``
+        (metres, any order) can be that class, with ``tolerance`` (relative) plus
+        ``margin_m`` of slack on every comparison:
+
+        - unoccluded: some training view of the class has about the same sorted extents
+          (none larger or smaller by more than the slack);
+        - ``occluded``: the largest extent is at most the class's largest view diagonal.
+          A visible part can have a *longer* box than the whole view (a box cut on the
+          diagonal gets a box along the cut), but never one longer than the object's
+          diameter, which the largest view diagonal bounds.
+        """
+        obs = np.sort(np.asarray(observed, dtype=np.float64))[::-1]
+        if occluded:
+            within: NDArray[np.bool_] = obs[0] <= self.diagonal * (1.0 + tolerance) + margin_m
+            return within
+        # |obs - E| <= tolerance E + margin on every axis, for some view E of the class
+        fits = (np.abs(obs - self.extents) <= self.extents * tolerance + margin_m).all(axis=1)
+        return np.bincount(self.owner[fits], minlength=self.n_classes) > 0
+
+
+#: Most distinct views one class may list in ``view_extents_mm`` (a 1° sphere has ~41k views).
+MAX_VIEW_EXTENTS = 100_000
+
+
+def _view_extents(doc: object, classes: list[str], where: str) -> ViewExtents:
+    """The manifest's ``view_extents_mm``: class name -> list of [a, b, c] integer
+    millimetres, a >= b >= c > 0, at most :data:`MAX_VIEW_EXTENTS` per class."""
+    fix = "rebuild the library"
+    if not isinstance(doc, dict) or set(doc) != set(classes):
+        raise LibraryFormatError(
+            f"{where}: 'view_extents_mm' = {brief(doc)} must map every one of the library's class names to a "
+            f"list of [a, b, c] extents in millimetres; {fix}"
+        )
+    parts, owner = [], []
+    for i, name in enumerate(classes):
+        rows = doc[name]
+        ok = isinstance(rows, list) and 0 < len(rows) <= MAX_VIEW_EXTENTS
+        if ok:
+            ok = all(
+                isinstance(r, list)
+                and len(r) == 3
+                and all(isinstance(v, int) and not isinstance(v, bool) and 0 < v <= 10**6 for v in r)
+                and r[0] >= r[1] >= r[2]
+                for r in rows
+            )
+        if not ok:
+            raise LibraryFormatError(
+                f"{where}: view_extents_mm[{brief(name)}] = {brief(rows)} must be 1..{MAX_VIEW_EXTENTS} lists "
+                f"[a, b, c] of integer millimetres with 10**6 >= a >= b >= c > 0; {fix}"
+            )
+        parts.append(np.asarray(rows, dtype=np.float64) / 1000.0)
+        owner.append(np.full(len(rows), i, dtype=np.intp))
+    return ViewExtents(extents=np.concatenate(parts), owner=np.concatenate(owner), n_classes=len(classes))
 
 
 def _rule_codes(doc: object, classes: list[str], where: str) -> dict[str, frozenset[int]]:

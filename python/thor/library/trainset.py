@@ -60,6 +60,8 @@ class ObjectSamples:
     - ``groups`` (m, 3) bool: membership in front/side/top (:data:`thor.synthetic.render.GROUPS`).
     - ``view`` (m,) int32 view index on the sphere, ``mirror`` (m,) int8 (see :data:`MIRRORS`).
     - ``relation`` (m,) int16: the face-area relation code of the sample (-1 if unknown).
+    - ``extents`` (m, 3) float32: the view's normalized box extents in metres, largest
+      first (what the recognizer's size check compares an instance with).
     - ``skipped``: {view index: reason} for views that gave no usable cloud.
     """
 
@@ -69,6 +71,7 @@ class ObjectSamples:
     view: NDArray[np.int32]
     mirror: NDArray[np.int8]
     relation: NDArray[np.int16]
+    extents: NDArray[np.float32]
     skipped: dict[int, str]
 
     @property
@@ -95,6 +98,7 @@ class ObjectSamples:
             view=np.concatenate([p.view for p in parts]),
             mirror=np.concatenate([p.mirror for p in parts]),
             relation=np.concatenate([p.relation for p in parts]),
+            extents=np.concatenate([p.extents for p in parts]).reshape(-1, 3),
             skipped=skipped,
         )
 
@@ -119,6 +123,7 @@ def object_samples(
     mirrors = MIRRORS if config.mirror else MIRRORS[:1]
     clouds: list[NDArray[np.float64]] = []
     meta: list[tuple[int, int, NDArray[np.bool_], int]] = []
+    extents: list[NDArray[np.float64]] = []
     skipped: dict[int, str] = {}
     for v in views:
         rng = config.view_rng(int(v))
@@ -149,9 +154,11 @@ def object_samples(
             continue
         code = relation(nv) if relation is not None else -1
         groups = np.array([g in rv.groups for g in GROUPS])
+        size = np.sort(nv.extents)[::-1] / pre.sigma_s  # mirroring keeps the box
         for m, axis in enumerate(mirrors):
             clouds.append((mirror(nv, axis) if axis else nv).points)
             meta.append((int(v), m, groups, code))
+            extents.append(size)
     dgms = diagrams_batch(clouds, tops) if clouds else []
     s = max((len(d) for d in dgms), default=1)
     images = np.zeros((len(dgms), s, tops.pi_size), dtype=np.float32)
@@ -164,6 +171,7 @@ def object_samples(
         view=np.array([m[0] for m in meta], dtype=np.int32),
         mirror=np.array([m[1] for m in meta], dtype=np.int8),
         relation=np.array([m[3] for m in meta], dtype=np.int16),
+        extents=np.array(extents, dtype=np.float32).reshape(-1, 3),
         skipped=skipped,
     )
 
@@ -195,13 +203,14 @@ def save_samples(path: Path, samples: ObjectSamples, meta: dict[str, Any]) -> No
                 view=samples.view,
                 mirror=samples.mirror,
                 relation=samples.relation,
+                extents=samples.extents,
                 meta=np.frombuffer(json.dumps({**meta, "skipped": samples.skipped}).encode(), dtype=np.uint8),
             )
 
     atomic_write(path, write)
 
 
-_SAMPLE_ARRAYS = ("images", "n_slices", "groups", "view", "mirror", "relation", "meta")
+_SAMPLE_ARRAYS = ("images", "n_slices", "groups", "view", "mirror", "relation", "extents", "meta")
 
 
 def load_samples(path: Path) -> tuple[ObjectSamples, dict[str, Any]]:
@@ -214,9 +223,12 @@ def load_samples(path: Path) -> tuple[ObjectSamples, dict[str, Any]]:
         with zipfile.ZipFile(path) as archive:
             check_zip(archive, path.stat().st_size, where + hint, error=CacheMismatchError)
         with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in _SAMPLE_ARRAYS}
+            older = "images" in z.files and "extents" not in z.files
+            arrays = {} if older else {k: z[k] for k in _SAMPLE_ARRAYS}
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         raise CacheMismatchError(f"{where}: not a readable sample cache ({brief(str(exc))}){hint}") from None
+    if older:
+        raise CacheMismatchError(f"{where}: made by an older thor, without view extents{hint}")
     try:
         meta = json.loads(arrays.pop("meta").tobytes().decode("utf-8"))
         skipped = {int(k): str(v) for k, v in meta.pop("skipped").items()}
@@ -230,17 +242,26 @@ def load_samples(path: Path) -> tuple[ObjectSamples, dict[str, Any]]:
     elif not np.isfinite(images).all():
         problem = "images hold NaN or infinite values"
     else:
-        shapes = {"n_slices": (m,), "groups": (m, len(GROUPS)), "view": (m,), "mirror": (m,), "relation": (m,)}
+        shapes = {
+            "n_slices": (m,),
+            "groups": (m, len(GROUPS)),
+            "view": (m,),
+            "mirror": (m,),
+            "relation": (m,),
+            "extents": (m, 3),
+        }
         for name, shape in shapes.items():
             a = arrays[name]
-            kind = "b" if name == "groups" else "iu"
+            kind = {"groups": "b", "extents": "f"}.get(name, "iu")
             if a.shape != shape or a.dtype.kind not in kind:
                 problem = f"{name} of dtype {a.dtype} and shape {a.shape}, expected {shape}"
                 break
         else:
-            ns = arrays["n_slices"]
+            ns, ext = arrays["n_slices"], arrays["extents"]
             if ns.min() < 1 or ns.max() > images.shape[1]:
                 problem = f"n_slices outside 1..{images.shape[1]}"
+            elif not (np.isfinite(ext).all() and (ext >= 0).all()):
+                problem = "extents hold negative, NaN or infinite values"
     if problem is not None:
         raise CacheMismatchError(f"{where}: {problem}{hint}")
     samples = ObjectSamples(skipped=skipped, **arrays)
