@@ -544,6 +544,11 @@ def test_installed_script(tmp_path: Path) -> None:
             "thor build-library",
             ["--view-step", "positive"],
         ),
+        (
+            ("build-library", "--procedural", "-o", "lib", "--occluded-copies", "-1"),
+            "thor build-library",
+            ["--occluded-copies", ">= 0"],
+        ),
         (("scenes", "--procedural", "-o", "out", "-n", "0"), "thor scenes", ["-n", ">= 1"]),
         (("evaluate", "lib", "data", "--kind", "kitti"), "thor evaluate", ["--kind", "invalid choice"]),
     ],
@@ -555,6 +560,7 @@ def test_installed_script(tmp_path: Path) -> None:
         "missing-argument",
         "reject-below-2",
         "negative-view-step",
+        "negative-occluded-copies",
         "zero-scenes",
         "bad-kind",
     ],
@@ -610,6 +616,8 @@ def test_inspect_text(cli: Inputs) -> None:
     assert f"library {cli.lib}" in r.out
     assert f"classes (3): {', '.join(sorted(CLASSES))}" in r.out
     assert f"Ns = {lib.n_slices_} slices" in r.out and "45.0° steps" in r.out and "MLP (32,)" in r.out
+    assert lib.view_extents_ is not None and "0 occluded copies per view" in r.out
+    assert f"size check: {lib.view_extents_.extents.shape[0]} distinct view extents" in r.out
     header = "".join(f"{'n=' + str(n):>8}" for n in range(1, lib.n_slices_ + 1))
     assert header in r.out
     rows = [line for line in r.out.splitlines() if line.split()[:1] in ([g] for g in GROUPS)]

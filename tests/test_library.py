@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import thor.library.build as library_mod
 from thor.errors import CacheMismatchError, LibraryInputError, LibraryIntegrityError, MeshError
@@ -265,11 +267,97 @@ def test_noisy_samples_are_seeded_per_view(meshes: dict[str, trimesh.Trimesh]) -
     assert not np.array_equal(other_seed.images[:4], whole.images[:4])
 
 
+def test_occluded_copies_are_cut_flagged_and_flipped_as_at_test_time(meshes: dict[str, trimesh.Trimesh]) -> None:
+    from thor.normalize import occluded_end_is_low
+
+    cfg = replace(NOISY, occluded_copies=2, visible_range=(0.5, 0.8))
+    s = object_samples(meshes["cracker_box"], range(cfg.n_views), cfg)
+    whole = object_samples(meshes["cracker_box"], range(cfg.n_views), replace(cfg, occluded_copies=0))
+    # whole views are unchanged by adding copies (their draws are independent)
+    assert np.array_equal(s.images[~s.occluded][:, : whole.images.shape[1]], whole.images[:, : s.images.shape[1]])
+    assert np.array_equal(s.view[~s.occluded], whole.view)
+    occ = s.occluded
+    assert occ.any() and occ.sum() <= 2 * 2 * cfg.n_views  # two copies, two mirrors each
+    assert set(np.unique(s.mirror[occ]).tolist()) <= {0, 2}  # never a mirror that moves the occluded end first
+    assert (s.relation[occ] == -1).all()  # rule codes come from whole views only
+    # a copy is part of its view: its box is never longer than the view's diagonal (noise aside),
+    # although it can be longer than the view's box (a box cut on the diagonal)
+    for v in np.unique(s.view[occ]):
+        diagonal = float(np.linalg.norm(s.extents[~occ & (s.view == v)][0]))
+        assert (s.extents[occ & (s.view == v), 0] <= diagonal * 1.05 + 0.003).all()
+    # and the recognizer would not flip it again: its occluded end is already the high-x end
+    from thor.library.trainset import _occluded_copy
+
+    pre = cfg.preprocess()
+    from thor.synthetic.render import MeshRaycaster, render_view
+
+    rv = render_view(
+        MeshRaycaster(meshes["cracker_box"]), 0, cfg.sphere(), cfg.intrinsics, nthreads=1, distance_m=0.8, noise=None
+    )
+    ov = _occluded_copy(rv.points, rv.pixels, cfg, pre, 0, 0)
+    assert ov is not None and ov.boundary.any() and not occluded_end_is_low(ov)
+
+
+def test_model_n_learns_whole_views_and_the_occluded_copies_of_n_slices(
+    meshes: dict[str, trimesh.Trimesh], tmp_path: Path
+) -> None:
+    from thor.library.build import heldout_masks
+    from thor.library.trainset import load_samples
+
+    cfg = replace(SMALL, trainset=replace(NOISY, occluded_copies=1), heldout_fraction=0.25)
+    build_library(meshes, tmp_path / "lib", cfg, cache_dir=tmp_path / "cache", progress=False)
+    lib = Library.load(tmp_path / "lib")
+    samples = {n: load_samples(tmp_path / "cache" / f"{n}.npz")[0] for n in CLASSES}
+    held = heldout_masks(samples, cfg)
+    assert any(s.occluded.any() for s in samples.values())
+    for gi, g in enumerate(("front", "side", "top")):
+        for n in range(1, lib.n_slices_ + 1):
+            m = lib.manifest["metrics"][f"{g}/{n}"]
+            train = sum(
+                int(np.sum(s.groups[:, gi] & ~held[c] & (~s.occluded | (s.n_slices == n)))) for c, s in samples.items()
+            )
+            whole = sum(int(np.sum(s.groups[:, gi] & held[c] & ~s.occluded)) for c, s in samples.items())
+            occ = sum(
+                int(np.sum(s.groups[:, gi] & held[c] & s.occluded & (s.n_slices == n))) for c, s in samples.items()
+            )
+            assert (m["n_train"], m["n_heldout"], m["n_heldout_occluded"]) == (train, whole, occ)
+    # the manifest's view extents come from whole views only
+    for c, s in samples.items():
+        assert len(lib.manifest["view_extents_mm"][c]) <= np.unique(s.view[~s.occluded]).size
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    side=st.integers(3, 40),
+    seed=st.integers(0, 2**32 - 1),
+    lo=st.floats(0.05, 1.0),
+    span=st.floats(0.0, 1.0),
+)
+def test_occluder_cut_keeps_the_asked_fraction_and_flags_the_cut(side: int, seed: int, lo: float, span: float) -> None:
+    from thor.library.trainset import occluder_cut
+
+    hi = min(1.0, lo + span)
+    rows, cols = np.mgrid[5 : 5 + side, 7 : 7 + side]
+    pixels = (rows * 640 + cols).ravel()
+    kept, edge = occluder_cut(pixels, 640, np.random.default_rng(seed), (lo, hi))
+    n = pixels.size
+    assert lo * n - side - 1 <= kept.sum() <= hi * n + side + 1  # within one edge line of the drawn fraction
+    assert not (edge & ~kept).any()
+    grid = np.zeros((side, side), dtype=bool)
+    grid[rows.ravel() - 5, cols.ravel() - 7] = kept
+    covered = ~grid
+    pad = np.pad(covered, 1)
+    near = pad[:-2, 1:-1] | pad[2:, 1:-1] | pad[1:-1, :-2] | pad[1:-1, 2:]
+    np.testing.assert_array_equal(edge, (grid & near).ravel())  # exactly the kept pixels next to the occluder
+    if kept.sum() < n:
+        assert edge.any()
+
+
 def test_trainset_config_round_trip_and_old_manifests() -> None:
     assert TrainsetConfig.from_dict(NOISY.to_dict()) == NOISY
     assert TrainsetConfig.from_dict(TrainsetConfig().to_dict()) == TrainsetConfig()
     old = PAPER_TRAINSET.to_dict()
-    for name in ("noise", "distance_range_m", "outlier_removal", "random_state"):
+    for name in ("noise", "distance_range_m", "outlier_removal", "random_state", "occluded_copies", "visible_range"):
         del old[name]  # a manifest written before these fields existed: built the paper's way
     assert TrainsetConfig.from_dict(old) == PAPER_TRAINSET
     # and a cache stamp of then keeps its digest: the added fields count only when they differ
@@ -288,6 +376,13 @@ def test_trainset_config_round_trip_and_old_manifests() -> None:
         ({"distance_range_m": "far"}, "distance_range_m"),
         ({"outlier_removal": "yes"}, "outlier_removal"),
         ({"random_state": -1}, "random_state"),
+        ({"occluded_copies": -1}, "occluded_copies"),
+        ({"occluded_copies": 17}, "occluded_copies"),
+        ({"occluded_copies": 1.0}, "occluded_copies"),
+        ({"visible_range": (0.0, 0.5)}, "visible_range"),
+        ({"visible_range": (0.5, 1.5)}, "visible_range"),
+        ({"visible_range": (0.9, 0.4)}, "visible_range"),
+        ({"visible_range": 0.5}, "visible_range"),
     ],
 )
 def test_trainset_config_bad_values(kwargs: dict[str, object], field: str) -> None:

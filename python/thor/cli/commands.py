@@ -37,7 +37,8 @@ def _library_config(args: argparse.Namespace) -> Any:
     from thor.library.config import PAPER_TRAINSET, TrainsetConfig
 
     base = PAPER_TRAINSET if args.paper else TrainsetConfig()
-    trainset = replace(base, view_step_deg=args.view_step)
+    copies = base.occluded_copies if args.occluded_copies is None else args.occluded_copies
+    trainset = replace(base, view_step_deg=args.view_step, occluded_copies=copies)
     hidden = args.hidden if args.hidden else ClassifierConfig().hidden_layers
     classifier = ClassifierConfig(kind=args.classifier, hidden_layers=hidden, max_epochs=args.epochs)
     return LibraryConfig(trainset=trainset, classifier=classifier, n_jobs=args.jobs)
@@ -120,7 +121,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     t, c = cfg.trainset, cfg.classifier
     print(
         f"training views: {t.view_step_deg}° steps, polar {t.polar_min_deg}-{t.polar_max_deg}°, "
-        f"voxel {t.voxel_size * 1000:.1f} mm, mirror {t.mirror}"
+        f"voxel {t.voxel_size * 1000:.1f} mm, mirror {t.mirror}, "
+        f"{t.occluded_copies} occluded copies per view (visible {t.visible_range[0]:g}-{t.visible_range[1]:g})"
     )
     ext = lib.view_extents_
     print(

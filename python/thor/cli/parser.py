@@ -44,6 +44,7 @@ _positive_int = _checked(int, lambda v: v >= 1, ">= 1")
 _positive_float = _checked(float, lambda v: bool(np.isfinite(v) and v > 0), "a positive number")
 _probability = _checked(float, lambda v: 0 <= v <= 1, "a probability in [0, 1]")
 _seed = _checked(int, lambda v: 0 <= v < 2**63, "a seed in [0, 2^63)")
+_non_negative_int = _checked(int, lambda v: v >= 0, ">= 0")
 
 
 def _layer_sizes(text: str) -> tuple[int, ...]:
@@ -128,6 +129,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="training views as the paper makes them (ideal depth, one distance, 4 mm voxels, no outlier "
         "removal) instead of through the sensor model and the test-time preprocessing",
+    )
+    p.add_argument(
+        "--occluded-copies",
+        type=_non_negative_int,
+        default=None,
+        help="occluded copies of every training view (an occluder edge at a random angle keeping 40-90 %% of "
+        "the view, boundary-flagged) [TrainsetConfig's default; 0 with --paper]",
     )
     p.add_argument("--classifier", choices=["mlp", "svm"], default="mlp", help="classifier kind")
     p.add_argument(

@@ -270,7 +270,18 @@ def _train_models(
     samples: Mapping[str, ObjectSamples], config: LibraryConfig, progress: bool
 ) -> tuple[dict[tuple[str, int], Pipeline], dict[str, dict[str, Any]], int]:
     """One classifier per (group, n) for n = 1 .. Ns on the non-held-out samples of the
-    group: (models, per-model metrics, Ns)."""
+    group: (models, per-model metrics, Ns).
+
+    Model n learns the first n slices of every whole view and the occluded copies with
+    exactly n slices: the recognizer sends an occluded instance of k slices to model k
+    (and every unoccluded instance to model Ns), so that is what each model meets.
+    Measured on 21 YCB-Video classes at 20° with one occluded copy per view
+    (``benches/bench_accuracy.py``, 3 seeds x 6 scenes, heuristics), giving every copy to
+    every model instead scored 90.7 +- 2.0 / 75.1 +- 4.1 % on the robot / handheld clutter
+    configurations (this rule: 90.8 +- 0.8 / 81.5 +- 2.4; no copies: 89.0 +- 1.3 /
+    84.4 +- 3.6) and 19/21 real YCB-Video instances (this rule 14/21, no copies 16/21):
+    unoccluded handheld objects lost 10 points to the copies of larger objects that look like
+    them.  Neither is better than no copies everywhere, hence ``occluded_copies = 0`` by default."""
     names = sorted(samples)
     tops = config.trainset.tops
     ns = int(max(int(s.n_slices.max()) for s in samples.values()))
@@ -279,6 +290,7 @@ def _train_models(
     heldout = np.concatenate([held[n] for n in names])
     groups = np.concatenate([samples[n].groups for n in names])
     n_sl = np.concatenate([samples[n].n_slices for n in names])
+    occluded = np.concatenate([samples[n].occluded for n in names])
     s_max = max(s.images.shape[1] for s in samples.values())
     images = np.zeros((labels.size, s_max, tops.pi_size), dtype=np.float32)
     k = 0
@@ -298,24 +310,29 @@ def _train_models(
                 f"group {g!r} has training views of {present.size} class(es) only; use a finer view_step_deg"
             )
         for n in range(1, ns + 1):
+            mine = ~occluded | (n_sl == n)
+            trn, te_whole, te_occ = tr & mine, te & ~occluded, te & occluded & (n_sl == n)
             x = stack_slices(images, n_sl, n, tops.pad_value).astype(config.classifier.dtype, copy=False)
             clf = make_classifier(config.classifier, config.random_state)
             if config.classifier.kind == "mlp":  # small groups: a batch cannot exceed the data
-                fit_part = int(tr.sum() * (1 - config.classifier.validation_fraction)) - 1
+                fit_part = int(trn.sum() * (1 - config.classifier.validation_fraction)) - 1
                 clf.set_params(mlp__batch_size=max(1, min(config.classifier.batch_size, fit_part)))
             t_fit = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", ConvergenceWarning)
-                clf.fit(x[tr], labels[tr])
+                clf.fit(x[trn], labels[trn])
             notes = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
             fit_s = time.perf_counter() - t_fit
-            acc = float(np.mean(clf.predict(x[te]) == labels[te])) if te.any() else None
+            acc = float(np.mean(clf.predict(x[te_whole]) == labels[te_whole])) if te_whole.any() else None
+            acc_occ = float(np.mean(clf.predict(x[te_occ]) == labels[te_occ])) if te_occ.any() else None
             key = f"{g}/{n}"
             metrics[key] = {
                 "heldout_accuracy": acc,
-                "n_train": int(tr.sum()),
-                "n_heldout": int(te.sum()),
-                "classes_trained": [names[i] for i in present],
+                "heldout_accuracy_occluded": acc_occ,
+                "n_train": int(trn.sum()),
+                "n_heldout": int(te_whole.sum()),
+                "n_heldout_occluded": int(te_occ.sum()),
+                "classes_trained": [names[i] for i in np.unique(labels[trn])],
                 "fit_seconds": round(fit_s, 3),
                 "converged": not notes,
             }
@@ -326,8 +343,8 @@ def _train_models(
                 "model %s: held-out accuracy %s on %d views (trained on %d, %.1f s%s)",
                 key,
                 "n/a" if acc is None else f"{acc:.4f}",
-                int(te.sum()),
-                int(tr.sum()),
+                int(te_whole.sum()),
+                int(trn.sum()),
                 fit_s,
                 "" if not notes else ", did not converge",
             )
@@ -378,7 +395,7 @@ def build_library(
             "groups": list(GROUPS),
             "metrics": metrics,
             "rule_codes": {n: sorted({int(c) for c in np.unique(samples[n].relation) if c >= 0}) for n in names},
-            "view_extents_mm": {n: view_extents_mm(samples[n].extents) for n in names},
+            "view_extents_mm": {n: view_extents_mm(samples[n].extents[~samples[n].occluded]) for n in names},
             "n_samples": {n: samples[n].n_samples for n in names},
             "skipped_views": {n: {str(k): v for k, v in samples[n].skipped.items()} for n in names},
         }

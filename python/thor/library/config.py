@@ -54,6 +54,14 @@ class TrainsetConfig:
             training view too.
         random_state: seeds the noise and distance of view ``v`` as ``(random_state, v)``,
             so samples do not depend on how views are split over workers.
+        occluded_copies: per view, this many occluded copies are added as training samples
+            (0: none, the paper's way): the view cut by a straight occluder edge at a random
+            angle in the image, keeping a random ``visible_range`` fraction of its pixels;
+            the pixels along the cut carry occlusion-boundary flags, and the copy is
+            flipped and sliced exactly as an occluded test instance is (paper Sec. IV-D3).
+            Seeded by ``(random_state, v, 1 + copy)``.
+        visible_range: (low, high) fraction of a view's pixels an occluded copy keeps
+            (0 < low <= high <= 1; 0.4 .. 0.9).
     """
 
     view_step_deg: float = 5.0
@@ -77,6 +85,12 @@ class TrainsetConfig:
     distance_range_m: tuple[float, float] | None = (0.5, 1.6)
     outlier_removal: bool = True
     random_state: int = 0
+    # Occlusion in training (issue 12): off by default because, measured on the same 21
+    # classes at 20° (benches/bench_accuracy.py, 3 seeds x 6 scenes, heuristics), one copy per
+    # view gave robot clutter 90.8 +- 0.8 % (default 89.0 +- 1.3), handheld clutter 81.5 +- 2.4
+    # (84.4 +- 3.6), real YCB-Video frames 14/21 (16/21), and a build 1.1-1.8x as long.
+    occluded_copies: int = 0
+    visible_range: tuple[float, float] = (0.4, 0.9)
 
     def __post_init__(self) -> None:
         check_number("TrainsetConfig", "view_step_deg", self.view_step_deg, lo=0, hi=180, lo_open=True, unit="degrees")
@@ -88,6 +102,16 @@ class TrainsetConfig:
         if not isinstance(self.outlier_removal, bool):
             raise InvalidParameterError(f"TrainsetConfig.outlier_removal = {self.outlier_removal!r}: must be a bool")
         check_int("TrainsetConfig", "random_state", self.random_state, lo=0)
+        check_int("TrainsetConfig", "occluded_copies", self.occluded_copies, lo=0, hi=16)
+        visible = check_pair(
+            "TrainsetConfig", "visible_range", self.visible_range, lo=0.0, strict=False, unit="fractions"
+        )
+        if visible[0] <= 0 or visible[1] > 1:
+            raise InvalidParameterError(
+                f"TrainsetConfig.visible_range = {self.visible_range!r}: "
+                "need 0 < low <= high <= 1 (fractions of a view)"
+            )
+        object.__setattr__(self, "visible_range", visible)
         self.sphere()  # validates the polar range
 
     def sphere(self) -> ViewSphere:
@@ -116,6 +140,11 @@ class TrainsetConfig:
             return None
         return np.random.default_rng([self.random_state, int(view)])
 
+    def occlusion_rng(self, view: int, copy: int) -> np.random.Generator:
+        """The generator of occluded copy ``copy`` of view ``view`` (independent of the view's
+        noise and distance draws, so adding copies leaves the whole views unchanged)."""
+        return np.random.default_rng([self.random_state, int(view), 1 + int(copy)])
+
     @property
     def n_views(self) -> int:
         """Views per object."""
@@ -128,6 +157,7 @@ class TrainsetConfig:
         d["tops"] = self.tops.to_dict()
         d["noise"] = None if self.noise is None else self.noise.to_dict()
         d["distance_range_m"] = None if self.distance_range_m is None else list(self.distance_range_m)
+        d["visible_range"] = list(self.visible_range)
         return d
 
     @classmethod
@@ -140,6 +170,7 @@ class TrainsetConfig:
             d["noise"] = SensorNoise.from_dict(d["noise"])
         if d.get("distance_range_m") is not None:
             d["distance_range_m"] = tuple(d["distance_range_m"])
+        d["visible_range"] = tuple(d["visible_range"])
         return cls(**d)
 
     def digest(self) -> str:
@@ -155,9 +186,16 @@ class TrainsetConfig:
 
 #: Fields added to TrainsetConfig after libraries of format version 1 were first written,
 #: with the values every build had before them (ideal depth, the sphere's one distance, no
-#: outlier removal): a manifest or cache stamp without them means these values, whatever
+#: outlier removal, no occluded copies): a manifest or cache stamp without them means these values, whatever
 #: the defaults are now.
-_BEFORE_ADDED: dict[str, Any] = {"noise": None, "distance_range_m": None, "outlier_removal": False, "random_state": 0}
+_BEFORE_ADDED: dict[str, Any] = {
+    "noise": None,
+    "distance_range_m": None,
+    "outlier_removal": False,
+    "random_state": 0,
+    "occluded_copies": 0,
+    "visible_range": [0.4, 0.9],
+}
 
 
 @dataclass(frozen=True)

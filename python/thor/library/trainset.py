@@ -30,8 +30,8 @@ from thor._io import atomic_write, atomic_write_text
 from thor.descriptor import diagrams_batch, persistence_images
 from thor.errors import CacheMismatchError, MeshError, ThorValueError
 from thor.library.config import TrainsetConfig
-from thor.normalize import NormalizedView, mirror, normalize_view
-from thor.preprocess import preprocess_cloud
+from thor.normalize import NormalizedView, mirror, normalize_view, occluded_end_is_low
+from thor.preprocess import PreprocessParams, preprocess_cloud
 from thor.synthetic.render import MeshRaycaster, render_view
 from thor.synthetic.views import GROUPS
 
@@ -40,6 +40,7 @@ __all__ = [
     "load_cached_samples",
     "load_samples",
     "object_samples",
+    "occluder_cut",
     "save_samples",
     "store_samples",
     "require_views",
@@ -62,6 +63,8 @@ class ObjectSamples:
     - ``relation`` (m,) int16: the face-area relation code of the sample (-1 if unknown).
     - ``extents`` (m, 3) float32: the view's normalized box extents in metres, largest
       first (what the recognizer's size check compares an instance with).
+    - ``occluded`` (m,) bool: an occluded copy of the view
+      (:attr:`TrainsetConfig.occluded_copies`), not the whole view.
     - ``skipped``: {view index: reason} for views that gave no usable cloud.
     """
 
@@ -72,6 +75,7 @@ class ObjectSamples:
     mirror: NDArray[np.int8]
     relation: NDArray[np.int16]
     extents: NDArray[np.float32]
+    occluded: NDArray[np.bool_]
     skipped: dict[int, str]
 
     @property
@@ -99,11 +103,33 @@ class ObjectSamples:
             mirror=np.concatenate([p.mirror for p in parts]),
             relation=np.concatenate([p.relation for p in parts]),
             extents=np.concatenate([p.extents for p in parts]).reshape(-1, 3),
+            occluded=np.concatenate([p.occluded for p in parts]),
             skipped=skipped,
         )
 
 
 RelationFn = Callable[[NormalizedView], int]
+
+
+def occluder_cut(
+    pixels: NDArray[np.intp], width: int, rng: np.random.Generator, visible_range: tuple[float, float]
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """An occluder with a straight edge over a view's ``pixels`` (flat row-major indices in
+    an image ``width`` wide): (kept, boundary) masks over ``pixels``.  The edge's normal is
+    at a uniform angle in the image and its offset keeps a uniform ``visible_range``
+    fraction of the pixels; ``boundary`` marks the kept pixels with a 4-neighbour the
+    occluder covers -- what :func:`thor.frames.occlusion_boundary` flags in a real frame."""
+    rows, cols = np.divmod(pixels.astype(np.int64), int(width))
+    theta = rng.uniform(0.0, 2.0 * np.pi)
+    along = cols * np.cos(theta) + rows * np.sin(theta)
+    keep_fraction = rng.uniform(*visible_range)
+    kept = along >= np.quantile(along, 1.0 - keep_fraction)
+    r0, c0 = rows.min(), cols.min()
+    covered = np.zeros((int(rows.max() - r0) + 3, int(cols.max() - c0) + 3), dtype=bool)
+    covered[rows[~kept] - r0 + 1, cols[~kept] - c0 + 1] = True
+    r, c = rows - r0 + 1, cols - c0 + 1
+    near = covered[r - 1, c] | covered[r + 1, c] | covered[r, c - 1] | covered[r, c + 1]
+    return kept, kept & near
 
 
 def object_samples(
@@ -124,6 +150,7 @@ def object_samples(
     clouds: list[NDArray[np.float64]] = []
     meta: list[tuple[int, int, NDArray[np.bool_], int]] = []
     extents: list[NDArray[np.float64]] = []
+    occluded: list[bool] = []
     skipped: dict[int, str] = {}
     for v in views:
         rng = config.view_rng(int(v))
@@ -159,6 +186,19 @@ def object_samples(
             clouds.append((mirror(nv, axis) if axis else nv).points)
             meta.append((int(v), m, groups, code))
             extents.append(size)
+            occluded.append(False)
+        for copy in range(config.occluded_copies):
+            ov = _occluded_copy(rv.points, rv.pixels, config, pre, int(v), copy)
+            if ov is None:
+                continue
+            size = np.sort(ov.extents)[::-1] / pre.sigma_s
+            # only mirrors that keep the occluded end last (in y): as the recognizer sees it
+            for m, axis in enumerate(mirrors):
+                if axis in (None, "y"):
+                    clouds.append((mirror(ov, axis) if axis else ov).points)
+                    meta.append((int(v), m, groups, -1))  # the rule codes stay those of whole views
+                    extents.append(size)
+                    occluded.append(True)
     dgms = diagrams_batch(clouds, tops) if clouds else []
     s = max((len(d) for d in dgms), default=1)
     images = np.zeros((len(dgms), s, tops.pi_size), dtype=np.float32)
@@ -172,8 +212,33 @@ def object_samples(
         mirror=np.array([m[1] for m in meta], dtype=np.int8),
         relation=np.array([m[3] for m in meta], dtype=np.int16),
         extents=np.array(extents, dtype=np.float32).reshape(-1, 3),
+        occluded=np.array(occluded, dtype=bool),
         skipped=skipped,
     )
+
+
+def _occluded_copy(
+    points: NDArray[np.float64],
+    pixels: NDArray[np.intp],
+    config: TrainsetConfig,
+    pre: PreprocessParams,
+    view: int,
+    copy: int,
+) -> NormalizedView | None:
+    """Occluded copy ``copy`` of a rendered view, normalized, boundary-flagged and flipped
+    as the recognizer flips an occluded instance; ``None`` if too little of it survives
+    preprocessing or no boundary point does (then it is not an occluded view)."""
+    kept, edge = occluder_cut(pixels, config.intrinsics.width, config.occlusion_rng(view, copy), config.visible_range)
+    try:
+        cloud = preprocess_cloud(points[kept], pre, edge[kept], name=f"view {view}, occluded copy {copy}")
+        if cloud.points.shape[0] < config.min_points:
+            return None
+        ov = normalize_view(cloud.points, boundary=cloud.boundary, name=f"view {view}, occluded copy {copy}")
+    except ThorValueError:  # emptied or degenerate: this copy is not made (the whole view was)
+        return None
+    if not ov.boundary.any():
+        return None
+    return mirror(ov, "xy") if occluded_end_is_low(ov) else ov
 
 
 def view_chunks(n_views: int, n_chunks: int) -> list[range]:
@@ -204,13 +269,14 @@ def save_samples(path: Path, samples: ObjectSamples, meta: dict[str, Any]) -> No
                 mirror=samples.mirror,
                 relation=samples.relation,
                 extents=samples.extents,
+                occluded=samples.occluded,
                 meta=np.frombuffer(json.dumps({**meta, "skipped": samples.skipped}).encode(), dtype=np.uint8),
             )
 
     atomic_write(path, write)
 
 
-_SAMPLE_ARRAYS = ("images", "n_slices", "groups", "view", "mirror", "relation", "extents", "meta")
+_SAMPLE_ARRAYS = ("images", "n_slices", "groups", "view", "mirror", "relation", "extents", "occluded", "meta")
 
 
 def load_samples(path: Path) -> tuple[ObjectSamples, dict[str, Any]]:
@@ -223,7 +289,7 @@ def load_samples(path: Path) -> tuple[ObjectSamples, dict[str, Any]]:
         with zipfile.ZipFile(path) as archive:
             check_zip(archive, path.stat().st_size, where + hint, error=CacheMismatchError)
         with np.load(path, allow_pickle=False) as z:
-            older = "images" in z.files and "extents" not in z.files
+            older = "images" in z.files and not {"extents", "occluded"} <= set(z.files)
             arrays = {} if older else {k: z[k] for k in _SAMPLE_ARRAYS}
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         raise CacheMismatchError(f"{where}: not a readable sample cache ({brief(str(exc))}){hint}") from None
@@ -249,10 +315,11 @@ def load_samples(path: Path) -> tuple[ObjectSamples, dict[str, Any]]:
             "mirror": (m,),
             "relation": (m,),
             "extents": (m, 3),
+            "occluded": (m,),
         }
         for name, shape in shapes.items():
             a = arrays[name]
-            kind = {"groups": "b", "extents": "f"}.get(name, "iu")
+            kind = {"groups": "b", "occluded": "b", "extents": "f"}.get(name, "iu")
             if a.shape != shape or a.dtype.kind not in kind:
                 problem = f"{name} of dtype {a.dtype} and shape {a.shape}, expected {shape}"
                 break
