@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Install thor and what it needs on a fresh Debian/Ubuntu machine: the system libraries
-# Open3D loads (libusb-1.0, libgomp, libGL), then the package itself (the Rust extension
-# is built by maturin through pip).  Usage: bash scripts/install.sh [pip extras, e.g. test]
+# Open3D loads (libusb-1.0, libgomp, libGL), then the package itself with every extra
+# (`[all]`: training, rendering, reports; the Rust extension is built by maturin through
+# pip).  Usage: bash scripts/install.sh [more pip extras, e.g. test]
+# A robot that only recognizes needs the base install: pip install thor-tops (no Open3D).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,5 +22,5 @@ if ((${#missing[@]})); then
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
-extras=${1:+[$1]}
+extras="[all${1:+,$1}]"
 python3 -m pip install --quiet --disable-pip-version-check -e ".${extras}"

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from thor._extras import requires
 from thor._files import brief, read_json
 from thor._io import atomic_write_text
 from thor._validate import check_fields
@@ -218,7 +219,8 @@ class CameraIntrinsics:
 
     def to_open3d(self) -> o3d.camera.PinholeCameraIntrinsic:
         """Return an Open3D ``PinholeCameraIntrinsic`` with the same values."""
-        import open3d as o3d
+        with requires("train", "CameraIntrinsics.to_open3d"):
+            import open3d as o3d
 
         return o3d.camera.PinholeCameraIntrinsic(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
 

@@ -34,6 +34,7 @@ __all__ = [
     "DatasetError",
     "InputFileError",
     "WorkerError",
+    "MissingExtraError",
     "UsageError",
     "CommandError",
     "OutputPathError",
@@ -152,6 +153,12 @@ class InputFileError(ThorValueError):
 class WorkerError(ThorError, RuntimeError):
     """A worker process of a parallel recognizer could not start or died; the message
     carries the worker's own error."""
+
+
+class MissingExtraError(ThorError, ImportError):
+    """A feature whose optional dependencies are not installed (rendering and library building
+    need ``thor-tops[train]``, figures ``thor-tops[report]``); the message names the extra to
+    install.  An ``ImportError`` too, so code that probes for optional features still works."""
 
 
 class UsageError(ThorError):

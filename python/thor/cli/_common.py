@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from thor._extras import requires
 from thor._files import check_mesh_header, read_npy, read_text
 from thor.errors import CommandError, InputFileError, UsageError
 
@@ -54,7 +55,8 @@ def _read_cloud(path: Path) -> NDArray[np.float64]:
                 io.StringIO(read_text(path, "cloud")), delimiter="," if suffix == ".csv" else None, ndmin=2
             )
         elif suffix in (".ply", ".pcd"):
-            import open3d as o3d
+            with requires("train", f"reading cloud {path} ({suffix})"):
+                import open3d as o3d
 
             check_mesh_header(path, "cloud")  # declared counts vs file size, before Open3D allocates
 

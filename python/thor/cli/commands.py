@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from thor._extras import check_extra
 from thor._io import check_output_path
 from thor.cli._common import (
     _load_library,
@@ -48,6 +49,7 @@ def cmd_build_library(args: argparse.Namespace) -> int:
     from thor.library import build_library
     from thor.library.format import is_thor_library
 
+    check_extra("train", "thor build-library")
     source = _mesh_source(args)
     config = _library_config(args)
     out: Path = args.output
@@ -235,6 +237,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from thor.evaluation.report import format_table, write_report
     from thor.evaluation.summary import summarize
 
+    check_extra("report", "thor evaluate (the report's figures)")
     check_output_path(args.output, "report folder")
     lib = _load_library(args.library)
     ds = open_dataset(args.dataset, args.kind, classes=lib.classes_, class_map=args.class_map)
@@ -271,6 +274,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- scenes
 def cmd_scenes(args: argparse.Namespace) -> int:
+    check_extra("train", "thor scenes")
     from thor.synthetic.meshes import load_mesh_set
     from thor.synthetic.procedural import default_objects
     from thor.synthetic.scenes import SceneParams, generate_scenes
@@ -299,6 +303,7 @@ def cmd_describe(args: argparse.Namespace) -> int:
     from thor.params import TopsParams
     from thor.preprocess import PreprocessParams, preprocess_cloud
 
+    check_extra("report", "thor describe (the TOPS figure)")
     out = args.output if args.output is not None else Path(f"{args.cloud.stem}_tops.png")
     check_output_path(out, "figure", kind="file")
     if args.save_vector is not None:
@@ -350,6 +355,8 @@ def cmd_describe(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- demo
 def cmd_demo(args: argparse.Namespace) -> int:
+    check_extra("train", "thor demo")
+    check_extra("report", "thor demo")
     from thor.datasets import open_dataset
     from thor.evaluation.report import format_table, write_report
     from thor.evaluation.run import evaluate_frame

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from thor._extras import requires
 from thor.errors import InvalidParameterError
 from thor.evaluation.records import InstanceRecord, check_records, write_instances_csv
 from thor.evaluation.summary import AttributeValueAccuracy, EvaluationSummary, FoldStat
@@ -183,8 +184,9 @@ def _html(s: EvaluationSummary, title: str, images: Mapping[str, str], figures: 
 
 
 def _new_figure(w_in: float, h_in: float, dpi: int = 110) -> Figure:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    with requires("report", "the report's figures (thor.evaluation.report)"):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
 
     fig = Figure(figsize=(w_in, h_in), dpi=dpi)
     FigureCanvasAgg(fig)
@@ -247,7 +249,8 @@ def _plot_confusion(s: EvaluationSummary, path: Path, title: str) -> None:
 
 
 def _diag_box(i: int) -> Any:
-    from matplotlib.patches import Rectangle
+    with requires("report", "the report's figures (thor.evaluation.report)"):
+        from matplotlib.patches import Rectangle
 
     return Rectangle((i - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="#e08000", linewidth=0.9)
 

@@ -14,18 +14,21 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib import colormaps
-from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure, SubFigure
 from numpy.typing import ArrayLike, NDArray
 
 from thor._arrays import Float64Array
+from thor._extras import requires
 from thor._validate import as_cloud
 from thor.descriptor import diagrams, persistence_images, strip_table
 from thor.errors import InvalidParameterError
 from thor.normalize import NormalizedView, normalize_view
 from thor.params import TopsParams
+
+with requires("report", "the TOPS figure (thor.figures.describe)"):
+    from matplotlib import colormaps
+    from matplotlib.axes import Axes
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure, SubFigure
 
 __all__ = ["SliceStrips", "TopsSlicing", "describe_figure", "save_describe_figure", "tops_slicing"]
 

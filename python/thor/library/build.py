@@ -25,14 +25,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import trimesh
-from joblib import Parallel, delayed
 from numpy.typing import NDArray
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.pipeline import Pipeline
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
+from thor._extras import requires
 from thor._workers import exit_with_parent
 from thor.errors import LibraryCostWarning, LibraryInputError
 from thor.library.classifiers import make_classifier
@@ -48,6 +47,10 @@ from thor.library.trainset import (
 )
 from thor.synthetic.meshes import load_mesh_set
 from thor.synthetic.views import GROUPS
+
+with requires("train", "building a library (thor.library.build)"):
+    import trimesh
+    from joblib import Parallel, delayed
 
 __all__ = [
     "BuildReport",

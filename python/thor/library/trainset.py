@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import trimesh
 from numpy.typing import NDArray
 
+from thor._extras import requires
 from thor._files import brief, check_zip, read_json
 from thor._io import atomic_write, atomic_write_text
 from thor.descriptor import diagrams_batch, persistence_images
@@ -34,6 +34,9 @@ from thor.normalize import NormalizedView, mirror, normalize_view
 from thor.preprocess import preprocess_cloud
 from thor.synthetic.render import MeshRaycaster, render_view
 from thor.synthetic.views import GROUPS
+
+with requires("train", "building a library (thor.library.trainset)"):
+    import trimesh
 
 __all__ = [
     "ObjectSamples",

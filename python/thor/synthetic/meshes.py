@@ -22,10 +22,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import trimesh
 
+from thor._extras import requires
 from thor._files import check_mesh_header
 from thor.errors import MeshError, MeshScaleWarning
+
+with requires("train", "reading meshes (thor.synthetic.meshes)"):
+    import trimesh
 
 __all__ = [
     "MESH_SUFFIXES",

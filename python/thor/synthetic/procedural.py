@@ -15,13 +15,16 @@ from collections.abc import Callable
 from typing import cast
 
 import numpy as np
-import trimesh
-from trimesh.creation import box as _box
-from trimesh.creation import cylinder as _cylinder
-from trimesh.creation import icosphere as _icosphere
-from trimesh.creation import revolve as _revolve
 
+from thor._extras import requires
 from thor.errors import MeshError
+
+with requires("train", "the procedural objects (thor.synthetic.procedural)"):
+    import trimesh
+    from trimesh.creation import box as _box
+    from trimesh.creation import cylinder as _cylinder
+    from trimesh.creation import icosphere as _icosphere
+    from trimesh.creation import revolve as _revolve
 
 __all__ = ["CLASS_NAMES", "default_objects", "make_object"]
 

@@ -31,10 +31,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import open3d as o3d
-import trimesh
 from numpy.typing import NDArray
 
+from thor._extras import requires
 from thor._validate import check_number
 from thor.camera import CameraIntrinsics, pixels_to_points
 from thor.errors import InvalidParameterError, MeshError
@@ -47,6 +46,10 @@ from thor.synthetic.views import (
     sphere_angles,
     view_groups,
 )
+
+with requires("train", "rendering views (thor.synthetic.render)"):
+    import open3d as o3d
+    import trimesh
 
 __all__ = [
     "MeshRaycaster",
@@ -368,7 +371,8 @@ def render_views(
         with ThreadPoolExecutor(max_workers=n_jobs) as ex:
             parts = list(ex.map(work, chunks))
     elif backend == "processes":
-        from joblib import Parallel, delayed
+        with requires("train", "rendering views in processes (thor.synthetic.render)"):
+            from joblib import Parallel, delayed
 
         parts = Parallel(n_jobs=n_jobs, backend="loky")(
             delayed(_render_chunk)(mesh, sphere, intrinsics, c, depth_unit, 1) for c in chunks

@@ -23,10 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import open3d as o3d
-import trimesh
 from numpy.typing import NDArray
 
+from thor._extras import requires
 from thor._io import StagedOutput, recover_output
 from thor._validate import check_int, check_number, check_pair
 from thor.camera import CameraIntrinsics
@@ -36,6 +35,10 @@ from thor.synthetic.render import _RayGrid, _roi, cast_depth, quantize_depth
 from thor.synthetic.scene_format import InstanceInfo, SceneFrame, occlusion_level, write_frame
 from thor.synthetic.sensor import SensorNoise, apply_sensor_noise
 from thor.synthetic.views import DEFAULT_INTRINSICS, look_at_pose
+
+with requires("train", "generating scenes (thor.synthetic.scenes)"):
+    import open3d as o3d
+    import trimesh
 
 __all__ = [
     "CameraRig",

@@ -1,0 +1,191 @@
+"""The base install: recognition without the ``train`` and ``report`` extras.
+
+A robot installs ``thor-tops`` without Open3D, trimesh or matplotlib (``thor._extras``).  The
+test below runs the whole recognition path -- library load, one frame, a small dataset
+evaluated and summarized, ``thor recognize`` -- in a fresh interpreter whose import system
+refuses those modules, and checks that the commands that need an extra fail in one line
+naming it.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from thor._extras import EXTRAS, check_extra, requires
+from thor.errors import MissingExtraError
+from thor.library import LibraryConfig, build_library
+from thor.library.classifiers import ClassifierConfig
+from thor.library.config import TrainsetConfig
+from thor.synthetic.procedural import make_object
+from thor.synthetic.scene_format import read_frame
+from thor.synthetic.scenes import SceneParams, generate_scenes
+
+CLASSES = ("cracker_box", "soup_can", "bottle")
+CONFIG = LibraryConfig(
+    trainset=TrainsetConfig(view_step_deg=30.0, polar_min_deg=30.0, polar_max_deg=150.0),
+    classifier=ClassifierConfig(hidden_layers=(64,), max_epochs=60, patience=8),
+    heldout_fraction=0.0,
+    n_jobs=1,
+)
+
+#: Modules the base install does not have; the blocker refuses each, and its submodules.
+BLOCKED = sorted(EXTRAS["train"] - {"joblib"} | EXTRAS["report"])  # joblib: a scikit-learn dependency
+
+BLOCKER = f"""
+import importlib.abc, sys
+
+class _Blocked(importlib.abc.MetaPathFinder):
+    refused = []
+
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in {BLOCKED!r}:
+            self.refused.append(name)
+            raise ModuleNotFoundError(f"No module named {{name!r}} (blocked by the test)", name=name)
+        return None
+
+BLOCKER = _Blocked()
+sys.meta_path.insert(0, BLOCKER)
+"""
+
+
+def _run(code: str, *args: str) -> subprocess.CompletedProcess[str]:
+    script = BLOCKER + textwrap.dedent(code)
+    return subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, timeout=240)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A small library and a 2-frame scene folder (built with the extras, in this process)."""
+    root = tmp_path_factory.mktemp("runtime")
+    meshes = {n: make_object(n) for n in CLASSES}
+    build_library(meshes, root / "lib", CONFIG, progress=False)
+    generate_scenes(
+        meshes, root / "scenes", n=1, seed=5, params=SceneParams(n_objects=(3, 3), cameras=SceneParams().cameras)
+    )
+    return root / "lib", root / "scenes"
+
+
+def test_recognition_path_runs_without_the_extras(built: tuple[Path, Path]) -> None:
+    lib, scenes = built
+    out = _run(
+        """
+        import json, sys
+        from thor import Library, Recognizer, open_dataset, evaluate_dataset, summarize
+        from thor.evaluation import records_from_recognition
+
+        lib = Library.load(sys.argv[1])
+        ds = open_dataset(sys.argv[2], "thor", classes=lib.classes_)
+        frame = next(iter(ds))
+        rec = Recognizer(lib)
+        result = rec.recognize_frame(frame.depth, frame.labels, frame.intrinsics)
+        records = evaluate_dataset(rec, ds, fold_by="seed")
+        summary = summarize(records, lib.classes_)
+        heavy = sorted(m for m in sys.modules if m.partition(".")[0] in ("open3d", "trimesh", "matplotlib"))
+        print(json.dumps({
+            "statuses": [r.status for r in result.instances],
+            "frames": len(ds),
+            "records": len(records),
+            "accuracy": summary.accuracy.mean,
+            "refused": BLOCKER.refused,
+            "heavy": heavy,
+        }))
+        """,
+        str(lib),
+        str(scenes),
+    )
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert doc["refused"] == [] and doc["heavy"] == []  # never even tried
+    assert doc["frames"] == 2 and doc["records"] >= 6
+    assert doc["statuses"] and "ok" in doc["statuses"]
+    assert 0.0 <= doc["accuracy"] <= 1.0
+
+
+def test_thor_recognize_runs_without_the_extras(built: tuple[Path, Path], tmp_path: Path) -> None:
+    lib, scenes = built
+    frame = read_frame(sorted(scenes.glob("*.json"))[0])
+    np.save(tmp_path / "depth.npy", frame.depth)
+    np.save(tmp_path / "labels.npy", frame.labels)
+    frame.intrinsics.save(tmp_path / "camera.json")
+    out = _run(
+        """
+        import sys
+        from thor.cli import main
+        sys.exit(main(sys.argv[1:]))
+        """,
+        "recognize",
+        str(lib),
+        "--depth",
+        str(tmp_path / "depth.npy"),
+        "--labels",
+        str(tmp_path / "labels.npy"),
+        "--intrinsics",
+        str(tmp_path / "camera.json"),
+    )
+    assert out.returncode == 0, out.stderr
+    assert len(json.loads(out.stdout)["instances"]) == 3
+
+
+@pytest.mark.parametrize(
+    ("args", "extra"),
+    [
+        (["build-library", "--procedural", "-o", "{tmp}/lib"], "train"),
+        (["scenes", "--procedural", "-o", "{tmp}/scenes"], "train"),
+        (["demo", "-o", "{tmp}/demo"], "train"),
+        (["describe", "{tmp}/cloud.npy"], "report"),
+        (["evaluate", "{tmp}/lib", "{tmp}/scenes", "-o", "{tmp}/report"], "report"),
+    ],
+)
+def test_a_command_needing_a_missing_extra_fails_in_one_line(args: list[str], extra: str, tmp_path: Path) -> None:
+    out = _run(
+        """
+        import sys
+        from thor.cli import main
+        sys.exit(main(sys.argv[1:]))
+        """,
+        *[a.format(tmp=tmp_path) for a in args],
+    )
+    assert out.returncode == 1
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert f"thor-tops[{extra}]" in lines[0] and "not installed" in lines[0]
+    assert list(tmp_path.iterdir()) == []  # refused before any work
+
+
+def test_an_import_of_a_missing_extra_module_is_a_missing_extra_error() -> None:
+    out = _run(
+        """
+        from thor.errors import MissingExtraError
+        try:
+            import thor.library.build
+        except MissingExtraError as exc:
+            print(type(exc.__cause__).__name__, "|", exc)
+        """
+    )
+    assert out.returncode == 0, out.stderr
+    cause, message = out.stdout.strip().split(" | ")
+    assert cause == "ModuleNotFoundError"
+    assert "needs open3d" in message and "thor-tops[train]" in message
+
+
+def test_requires_translates_only_the_extras_own_modules() -> None:
+    with pytest.raises(MissingExtraError, match=r"figures needs matplotlib.*thor-tops\[report\]") as info:
+        with requires("report", "figures"):
+            raise ModuleNotFoundError("No module named 'matplotlib.pyplot'", name="matplotlib.pyplot")
+    assert isinstance(info.value, ImportError)
+    with pytest.raises(ModuleNotFoundError, match="no_such_module") as other:
+        with requires("report", "figures"):
+            import no_such_module  # type: ignore[import-not-found]  # noqa: F401
+    assert not isinstance(other.value, MissingExtraError)
+
+
+def test_check_extra_passes_when_installed() -> None:
+    check_extra("train", "this test")
+    check_extra("report", "this test")
