@@ -35,6 +35,15 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _forget_watch() -> None:
+    """In a forked child: the watchdog thread did not survive the fork, so none runs yet."""
+    global _WATCHING
+    _WATCHING = None
+
+
+os.register_at_fork(after_in_child=_forget_watch)
+
+
 def exit_with_parent(owner_pid: int, poll_s: float = 0.5) -> None:
     """Start (once per process) a daemon thread that ends this process with exit code 70
     as soon as ``owner_pid`` -- the pool's owner, passed from there so that an owner that

@@ -6,22 +6,21 @@ analysis, model-set selection, and the decision by face-area relation then proba
 instances included, with their reason, never dropped.
 
 Parallelism: ``RecognizerParams(max_workers=2)`` spreads a frame's instances over a bounded
-pool.  The default executor is processes (spawned once per :class:`Recognizer`, each loading
+pool.  The default executor is processes (started once per :class:`Recognizer`, each loading
 the library itself and pinned to ``blas_threads``): the per-instance work is mostly Python
-and NumPy under the GIL, so threads do not scale.  Use the recognizer as a context manager
-(or call :meth:`Recognizer.close`) to stop the workers.
+and NumPy under the GIL, so threads do not scale.  The processes are :mod:`thor._pool`
+workers, which import only thor's runtime and never re-run the caller's script, so a plain
+script without an ``if __name__ == "__main__":`` guard starts them safely.  Use the
+recognizer as a context manager (or call :meth:`Recognizer.close`) to stop the workers.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import multiprocessing
-import os
 import time
-from collections.abc import Iterable, Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
@@ -30,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController, threadpool_limits
 
+from thor._pool import WorkerPool
 from thor._validate import check_choice, check_int, check_number
 from thor._workers import exit_with_parent
 from thor.camera import CameraIntrinsics
@@ -156,6 +156,9 @@ def occluded_end_is_low(view: NormalizedView, end_bin: float = 0.01, end_bins: i
     return int(np.count_nonzero(b < end_bins)) > int(np.count_nonzero(b > top - end_bins))
 
 
+#: Environment variables that set the BLAS / OpenMP thread counts of a worker process.
+_BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
 _WORKER: Recognizer | None = None
 _BLAS: ThreadpoolController | None = None
 
@@ -178,23 +181,23 @@ def _blas() -> ThreadpoolController:
     return _BLAS
 
 
-def _start_worker(library_path: str, params: RecognizerParams, owner_pid: int | None = None) -> None:
-    """Process-pool initializer: end with the owner, load the library once per worker, pin BLAS threads."""
+def _start_worker(
+    library_path: str, params: RecognizerParams, owner_pid: int | None = None
+) -> Callable[[InstanceResult, bool], InstanceRecognition]:
+    """Worker set-up (:class:`thor._pool.WorkerPool`): end with the owner, load the library
+    once per worker, pin BLAS threads; returns the task function."""
     global _WORKER
     if owner_pid is not None:
         exit_with_parent(owner_pid)
     if params.blas_threads is not None:
         threadpool_limits(params.blas_threads)  # this worker process only
     _WORKER = Recognizer(Library.load(library_path), replace(params, max_workers=1))
+    return _work
 
 
 def _work(res: InstanceResult, use_heuristics: bool) -> InstanceRecognition:
-    assert _WORKER is not None, "worker process without a library (initializer not run)"
+    assert _WORKER is not None, "worker process without a library (set-up not run)"
     return _WORKER._instance(res, use_heuristics)
-
-
-def _ready(_: int) -> None:
-    time.sleep(0.05)  # long enough that each worker process takes one of these
 
 
 def _size(res: InstanceResult) -> int:
@@ -210,7 +213,7 @@ class Recognizer:
     def __init__(self, library: Library, params: RecognizerParams = RecognizerParams()) -> None:
         self.library = library
         self.params = params
-        self._pool: Executor | None = None
+        self._pool: WorkerPool | ThreadPoolExecutor | None = None
 
     def __enter__(self) -> Recognizer:
         return self
@@ -223,38 +226,41 @@ class Recognizer:
         then includes loading the library in every worker); returns ``self``."""
         if self.params.max_workers > 1:
             pool = self._executor()
-            try:
-                list(pool.map(_ready, range(self.params.max_workers)))
-            except BrokenProcessPool as exc:
-                raise self._broken(exc) from exc
+            if isinstance(pool, WorkerPool):
+                self._start(pool)
         return self
 
-    def _broken(self, exc: BrokenProcessPool) -> WorkerError:
+    def _start(self, pool: WorkerPool) -> None:
+        try:
+            pool.start()
+        except WorkerError as exc:
+            raise self._broken(exc) from exc
+
+    def _broken(self, exc: WorkerError) -> WorkerError:
         """Forget a broken pool (the next frame starts a new one) and say what happened."""
         self._pool = None
         return WorkerError(
-            f"a recognizer worker process died or could not load library {self.library.path} ({exc}); "
-            "run with max_workers=1 to see the error in this process"
+            f"library {self.library.path}: {exc}; run with max_workers=1 to see the error in this process"
         )
 
     def close(self) -> None:
         """Stop the worker pool (if any); the recognizer can still be used (it restarts)."""
-        if self._pool is not None:
+        if isinstance(self._pool, ThreadPoolExecutor):
             self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        elif self._pool is not None:
+            self._pool.close()
+        self._pool = None
 
-    def _executor(self) -> Executor:
+    def _executor(self) -> WorkerPool | ThreadPoolExecutor:
         if self._pool is None:
             p = self.params
             if p.executor == "thread":
                 self._pool = ThreadPoolExecutor(max_workers=p.max_workers)
             else:
-                self._pool = ProcessPoolExecutor(
-                    max_workers=p.max_workers,
-                    mp_context=multiprocessing.get_context("spawn"),  # no fork of Open3D/BLAS state
-                    initializer=_start_worker,
-                    initargs=(str(self.library.path), p, os.getpid()),
-                )
+                # The pool watches for the owner's death in each worker itself (after its fork);
+                # BLAS is pinned through the environment so that no BLAS thread exists at the fork.
+                blas = {} if p.blas_threads is None else {v: str(p.blas_threads) for v in _BLAS_THREAD_VARS}
+                self._pool = WorkerPool(p.max_workers, _start_worker, (str(self.library.path), p), env=blas)
         return self._pool
 
     def _check(self) -> None:
@@ -309,13 +315,14 @@ class Recognizer:
             # ones must not start last.
             order = sorted(range(len(items)), key=lambda k: -_size(items[k]))
             todo = [items[k] for k in order]
-            try:
-                if isinstance(pool, ProcessPoolExecutor):
-                    done = list(pool.map(_work, todo, [heur] * len(todo)))
-                else:
-                    done = list(pool.map(lambda r: self._instance(r, heur), todo))
-            except BrokenProcessPool as exc:
-                raise self._broken(exc) from exc
+            if isinstance(pool, WorkerPool):
+                self._start(pool)
+                try:
+                    done = pool.map([(r, heur) for r in todo])
+                except WorkerError as exc:
+                    raise self._broken(exc) from exc
+            else:
+                done = list(pool.map(lambda r: self._instance(r, heur), todo))
             results = sorted(done, key=lambda r: r.instance_id)  # back in id order, as extracted
         else:
             results = [self._instance(r, heur) for r in items]
