@@ -25,10 +25,9 @@ from thor.cli._common import (
     _print_json,
     _progress,
     _read_cloud,
-    _read_image,
     log,
 )
-from thor.errors import CommandError
+from thor.errors import CommandError, UsageError
 
 
 # --------------------------------------------------------------------------- build-library / inspect
@@ -143,65 +142,70 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- recognize
+def _recognize_jobs(args: argparse.Namespace, lib: Any) -> list[Any]:
+    """The frames of ``thor recognize``: ``--folder``, or the ``--depth/--labels`` pairs."""
+    from thor.cli.serve import file_job, folder_jobs, read_intrinsics
+
+    if args.folder is not None:
+        if args.depth or args.labels or args.rgb or args.intrinsics is not None:
+            raise UsageError(
+                "--folder reads each frame's own images and camera; do not add --depth/--labels/--rgb/--intrinsics"
+            )
+        if not args.folder.is_dir():
+            raise CommandError(f"folder {args.folder}: no such folder")
+        return list(folder_jobs(args.folder, args.kind, lib.classes_))
+    if len(args.depth) != len(args.labels):
+        raise UsageError(f"{len(args.depth)} --depth but {len(args.labels)} --labels; give them in pairs")
+    if not args.depth:
+        raise UsageError("give --depth and --labels (repeat the pair for several frames), or --folder")
+    if args.rgb and len(args.rgb) != len(args.depth):
+        raise UsageError(f"{len(args.rgb)} --rgb for {len(args.depth)} frames; give one per frame or none")
+    if args.intrinsics is None:
+        raise UsageError("--intrinsics is required with --depth/--labels")
+    intr, stated = read_intrinsics(args.intrinsics)
+    depth_unit = args.depth_unit
+    if depth_unit is None:  # a camera file that states its depth scale is believed
+        depth_unit = 0.001 if stated is None else stated
+    log.info("depth unit %g m per raw unit", depth_unit)
+    rgbs = args.rgb or [None] * len(args.depth)
+    return [
+        file_job(d, lab, c, intr, str(args.intrinsics), depth_unit, args.background)
+        for d, lab, c in zip(args.depth, args.labels, rgbs, strict=True)
+    ]
+
+
 def cmd_recognize(args: argparse.Namespace) -> int:
-    from thor.camera import CameraIntrinsics, read_depth_unit
-    from thor.frames import FrameParams
+    import json
+
+    from thor.cli.serve import recognize_job, result_doc
     from thor.recognize import Recognizer, RecognizerParams
 
     if args.overlay is not None:
         check_output_path(args.overlay, "overlay", kind="file")
     lib = _load_library(args.library)
-    depth = _read_image(args.depth, "depth")
-    labels = _read_image(args.labels, "label")
-    rgb = _read_image(args.rgb, "colour") if args.rgb is not None else None
-    if not args.intrinsics.is_file():
-        raise CommandError(f"intrinsics {args.intrinsics}: no such file (a JSON with fx, fy, cx, cy, width, height)")
-    intr = CameraIntrinsics.read(args.intrinsics)
-    depth_unit = args.depth_unit
-    if depth_unit is None:  # a camera file that states its depth scale is believed
-        stated = read_depth_unit(args.intrinsics)
-        depth_unit = 0.001 if stated is None else stated
-    log.info("depth unit %g m per raw unit", depth_unit)
-    if depth.ndim != 2:
-        raise CommandError(f"depth image {args.depth}: expected one channel (H, W), got shape {depth.shape}")
-    if labels.ndim != 2:
-        raise CommandError(
-            f"label image {args.labels}: expected one channel of instance ids (H, W), got shape {labels.shape}"
-        )
-    if labels.shape != depth.shape:
-        raise CommandError(
-            f"label image {args.labels} is {labels.shape[1]}x{labels.shape[0]} but depth image "
-            f"{args.depth} is {depth.shape[1]}x{depth.shape[0]}; they must be the same size"
-        )
-    if rgb is not None and rgb.shape[:2] != depth.shape:
-        raise CommandError(
-            f"colour image {args.rgb} is {rgb.shape[1]}x{rgb.shape[0]} but depth image "
-            f"{args.depth} is {depth.shape[1]}x{depth.shape[0]}; they must be the same size"
-        )
-    if rgb is not None and (rgb.ndim != 3 or rgb.shape[2] < 3):
-        raise CommandError(f"colour image {args.rgb}: expected RGB (H, W, 3), got shape {rgb.shape}")
-    if rgb is not None:
-        rgb = np.ascontiguousarray(rgb[:, :, :3])
-    if (intr.height, intr.width) != depth.shape:
-        raise CommandError(
-            f"intrinsics {args.intrinsics} are for {intr.width}x{intr.height} images but depth image "
-            f"{args.depth} is {depth.shape[1]}x{depth.shape[0]}"
-        )
+    jobs = _recognize_jobs(args, lib)
+    if args.overlay is not None and len(jobs) != 1:
+        raise UsageError(f"--overlay draws one frame; {len(jobs)} frames were given")
     params = RecognizerParams(
         use_heuristics=not args.no_heuristics,
         reject_below=args.reject_below,
         top_k=args.top_k,
-        frame=FrameParams(depth_unit=depth_unit, background_ids=tuple(args.background)),
         max_workers=args.workers,
     )
     with Recognizer(lib, params) as rec:
-        result = rec.recognize_frame(depth, labels, intr, rgb)
-    sys.stdout.write(result.to_json() + "\n")
+        if len(jobs) == 1:  # one frame: one JSON document, as before
+            (job,) = jobs
+            result = recognize_job(rec, job)
+            sys.stdout.write(result.to_json() + "\n")
+        else:  # several: JSON Lines, one frame per line, as soon as each is done
+            for job in jobs:
+                sys.stdout.write(json.dumps(result_doc(recognize_job(rec, job), job.frame)) + "\n")
+                sys.stdout.flush()
     if args.overlay is not None:
         from thor.figures import depth_to_rgb, save_overlay
 
-        base = rgb if rgb is not None else depth_to_rgb(depth)
-        save_overlay(base, labels, result, args.overlay)
+        base = job.rgb if job.rgb is not None else depth_to_rgb(job.depth)
+        save_overlay(base, job.labels, result, args.overlay)
         log.info("overlay written to %s", args.overlay)
     return 0
 

@@ -18,6 +18,7 @@ from thor.cli.commands import (
     cmd_recognize,
     cmd_scenes,
 )
+from thor.cli.serve import cmd_serve
 
 __all__ = ["build_parser"]
 
@@ -73,6 +74,21 @@ def _add_mesh_source(p: argparse.ArgumentParser) -> None:
     """MESHES or --procedural, exactly one (checked by :func:`_mesh_source`)."""
     p.add_argument("meshes", type=Path, nargs="?", help="mesh folder or file (omit with --procedural)")
     p.add_argument("--procedural", action="store_true", help="use the 12 embedded procedural objects")
+
+
+def _add_recognition_options(p: argparse.ArgumentParser, workers: int) -> None:
+    """The options ``recognize`` and ``serve`` share."""
+    p.add_argument(
+        "--depth-unit",
+        type=_positive_float,
+        default=None,
+        help="metres per raw depth unit (default: 1/depth_scale of the intrinsics JSON, else 0.001: mm)",
+    )
+    p.add_argument("--background", type=int, nargs="+", default=[0], help="label values that are not objects")
+    p.add_argument("--no-heuristics", action="store_true", help="use all three model groups (no face/curvature rules)")
+    p.add_argument("--reject-below", type=_probability, default=None, help="answer 'unknown' below this probability")
+    p.add_argument("--top-k", type=_positive_int, default=3, help="(class, probability) pairs per instance")
+    p.add_argument("--workers", type=_positive_int, default=workers, help="worker processes over instances")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -156,30 +172,64 @@ def build_parser() -> argparse.ArgumentParser:
         "recognize",
         parents=[common],
         formatter_class=fmt,
-        help="recognize the instances of one RGB-D frame (JSON to stdout)",
-        description="Recognize every instance of a frame.  Prints JSON: per instance status, label, "
-        "probability, top-k, groups, slice count, per-stage times (ms); per frame the total.",
+        help="recognize the instances of RGB-D frames (JSON to stdout)",
+        description="Recognize every instance of one frame, of several (repeat --depth/--labels), or of "
+        "every frame of a dataset folder (--folder).  Prints JSON: per instance status, label, "
+        "probability, top-k, groups, slice count, per-stage times (ms); per frame the total.  One frame: "
+        "one JSON document; several: one JSON line per frame, with its 'frame' (depth path or frame id).",
     )
     p.add_argument("library", type=Path, help="library folder")
     p.add_argument(
-        "--depth", type=Path, required=True, help="depth image (PNG uint16 or .npy), raw units (see --depth-unit)"
+        "--depth",
+        type=Path,
+        action="append",
+        default=[],
+        help="depth image (PNG uint16 or .npy), raw units (see --depth-unit); repeat for several frames",
     )
-    p.add_argument("--labels", type=Path, required=True, help="instance label image (PNG or .npy), same size as depth")
-    p.add_argument("--intrinsics", type=Path, required=True, help="camera JSON: fx, fy, cx, cy (pixels), width, height")
-    p.add_argument("--rgb", type=Path, default=None, help="colour image, same size (used for the overlay)")
     p.add_argument(
-        "--depth-unit",
-        type=_positive_float,
-        default=None,
-        help="metres per raw depth unit (default: 1/depth_scale of the intrinsics JSON, else 0.001: mm)",
+        "--labels",
+        type=Path,
+        action="append",
+        default=[],
+        help="instance label image (PNG or .npy), same size as depth; one per --depth",
     )
-    p.add_argument("--background", type=int, nargs="+", default=[0], help="label values that are not objects")
-    p.add_argument("--no-heuristics", action="store_true", help="use all three model groups (no face/curvature rules)")
-    p.add_argument("--reject-below", type=_probability, default=None, help="answer 'unknown' below this probability")
-    p.add_argument("--top-k", type=_positive_int, default=3, help="(class, probability) pairs per instance")
-    p.add_argument("--workers", type=_positive_int, default=1, help="worker processes over instances")
+    p.add_argument(
+        "--intrinsics",
+        type=Path,
+        default=None,
+        help="camera file: JSON with fx, fy, cx, cy (pixels), width, height, Open3D's JSON, or a ROS "
+        "CameraInfo YAML (K, width, height); required with --depth",
+    )
+    p.add_argument(
+        "--rgb", type=Path, action="append", default=[], help="colour image, same size (one per --depth, or none)"
+    )
+    p.add_argument(
+        "--folder", type=Path, default=None, help="recognize every frame of this dataset folder (see thor evaluate)"
+    )
+    p.add_argument("--kind", choices=["auto", "uwis", "ocid", "ycbv", "thor"], default="auto", help="--folder layout")
+    _add_recognition_options(p, workers=1)
     p.add_argument("--overlay", type=Path, default=None, help="write a PNG with the labels drawn on the image")
     p.set_defaults(func=cmd_recognize)
+
+    p = sub.add_parser(
+        "serve",
+        parents=[common],
+        formatter_class=fmt,
+        help="keep a library and warm workers; answer JSON-line requests on stdin",
+        description="Load a library and start the workers once, then read one JSON request per line on "
+        'stdin ({"depth": ..., "labels": ..., "intrinsics": ...} or {"folder": ...}; see thor.cli.serve) '
+        "and write one JSON result per frame per line on stdout (thor recognize's JSON with 'id' and "
+        "'frame').  A bad request gets a one-line {\"error\": ...} result; end of input ends the server.",
+    )
+    p.add_argument("library", type=Path, help="library folder")
+    p.add_argument(
+        "--intrinsics",
+        type=Path,
+        default=None,
+        help="camera file (JSON or ROS CameraInfo YAML) for requests naming none",
+    )
+    _add_recognition_options(p, workers=2)
+    p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser(
         "evaluate",

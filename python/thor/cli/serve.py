@@ -1,0 +1,302 @@
+"""Frames for ``thor recognize`` (one or many per process) and ``thor serve`` (a stream).
+
+``thor serve LIB`` is for clients that are not Python -- a ROS node, a shell pipeline: it
+loads the library and starts the workers once, then reads newline-delimited JSON requests
+on stdin and writes one JSON line per recognized frame on stdout, flushed at once.  A
+request is an object with these keys (all but one frame source optional)::
+
+    {"id": <any JSON, echoed>,
+     "depth": "d.png", "labels": "l.png", "rgb": "c.png"     -- one frame, or
+     "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder
+     "intrinsics": "cam.json" or {"fx": ..., ...},           -- default: serve's --intrinsics
+     "depth_unit": 0.001,                                     -- metres per raw unit
+     "background": [0], "instance_ids": [3, 5], "use_heuristics": true}
+
+A result line is ``thor recognize``'s JSON (``instances``, ``total_ms``, ``timings_ms``)
+with ``"id"`` and ``"frame"`` (the depth path, or the dataset's frame id) added.  A request
+that cannot be served -- bad JSON, an unknown key, a missing file, mismatched images --
+gets one line ``{"id": ..., "error": "<one line>", "error_type": "<class>"}`` and the
+server reads on; end of input ends it (exit 0).  Requests are answered in order.
+
+Depth units follow ``thor recognize``: the request's ``depth_unit``, else serve's
+``--depth-unit``, else the camera file's ``depth_scale``, else 0.001 (millimetres).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from thor.cli._common import _load_library, _read_image, log
+from thor.errors import CommandError, ThorError
+
+__all__ = ["FrameJob", "MAX_REQUEST_BYTES", "cmd_serve", "file_job", "folder_jobs", "result_doc"]
+
+#: Longest request line read (bytes): a request names files, it does not carry images.
+MAX_REQUEST_BYTES = 1 << 20
+
+#: The keys a request may have (any other is an error, so a typo is not silently ignored).
+REQUEST_KEYS = frozenset(
+    {
+        "id",
+        "depth",
+        "labels",
+        "rgb",
+        "folder",
+        "kind",
+        "intrinsics",
+        "depth_unit",
+        "background",
+        "instance_ids",
+        "use_heuristics",
+    }
+)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameJob:
+    """One frame to recognize: images, camera, how to read them, and what to call it."""
+
+    frame: str
+    depth: NDArray[Any]
+    labels: NDArray[Any]
+    rgb: NDArray[Any] | None
+    intrinsics: Any  # thor.camera.CameraIntrinsics (imported lazily)
+    depth_unit: float
+    background: tuple[int, ...]
+    instance_ids: list[int] | None = None
+
+
+def file_job(
+    depth_path: Path,
+    labels_path: Path,
+    rgb_path: Path | None,
+    intrinsics: Any,
+    intrinsics_name: str,
+    depth_unit: float,
+    background: Sequence[int],
+    instance_ids: list[int] | None = None,
+) -> FrameJob:
+    """Read and check one frame's files (one-line errors naming the file)."""
+    depth = _read_image(depth_path, "depth")
+    labels = _read_image(labels_path, "label")
+    rgb = _read_image(rgb_path, "colour") if rgb_path is not None else None
+    if depth.ndim != 2:
+        raise CommandError(f"depth image {depth_path}: expected one channel (H, W), got shape {depth.shape}")
+    if labels.ndim != 2:
+        raise CommandError(
+            f"label image {labels_path}: expected one channel of instance ids (H, W), got shape {labels.shape}"
+        )
+    if labels.shape != depth.shape:
+        raise CommandError(
+            f"label image {labels_path} is {labels.shape[1]}x{labels.shape[0]} but depth image "
+            f"{depth_path} is {depth.shape[1]}x{depth.shape[0]}; they must be the same size"
+        )
+    if rgb is not None and rgb.shape[:2] != depth.shape:
+        raise CommandError(
+            f"colour image {rgb_path} is {rgb.shape[1]}x{rgb.shape[0]} but depth image "
+            f"{depth_path} is {depth.shape[1]}x{depth.shape[0]}; they must be the same size"
+        )
+    if rgb is not None and (rgb.ndim != 3 or rgb.shape[2] < 3):
+        raise CommandError(f"colour image {rgb_path}: expected RGB (H, W, 3), got shape {rgb.shape}")
+    if rgb is not None:
+        rgb = np.ascontiguousarray(rgb[:, :, :3])
+    if (intrinsics.height, intrinsics.width) != depth.shape:
+        raise CommandError(
+            f"intrinsics {intrinsics_name} are for {intrinsics.width}x{intrinsics.height} images but depth image "
+            f"{depth_path} is {depth.shape[1]}x{depth.shape[0]}"
+        )
+    return FrameJob(str(depth_path), depth, labels, rgb, intrinsics, depth_unit, tuple(background), instance_ids)
+
+
+def folder_jobs(folder: Path, kind: str, classes: Sequence[str]) -> Iterator[FrameJob]:
+    """Every frame of a dataset folder (any :func:`thor.datasets.open_dataset` layout), with
+    the dataset's own camera, depth unit and background ids."""
+    from thor.datasets import open_dataset
+
+    ds = open_dataset(folder, kind, classes=classes)
+    if len(ds) == 0:
+        raise CommandError(f"folder {folder}: no frames found")
+    for f in ds:
+        yield FrameJob(f.frame_id, f.depth, f.labels, f.color, f.intrinsics, f.depth_unit, f.background_ids)
+
+
+def read_intrinsics(path: Path) -> tuple[Any, float | None]:
+    """A camera file's intrinsics and the depth unit it states (``None``: none stated)."""
+    from thor.camera import CameraIntrinsics, read_depth_unit
+
+    if not path.is_file():
+        raise CommandError(f"intrinsics {path}: no such file (a JSON with fx, fy, cx, cy, width, height)")
+    return CameraIntrinsics.read(path), read_depth_unit(path)
+
+
+def recognize_job(rec: Any, job: FrameJob, use_heuristics: bool | None = None) -> Any:
+    """``rec.recognize_frame`` of a job (a :class:`~thor.recognize.FrameRecognition`)."""
+    from thor.frames import FrameParams
+
+    fp = FrameParams(depth_unit=job.depth_unit, background_ids=job.background)
+    return rec.recognize_frame(
+        job.depth,
+        job.labels,
+        job.intrinsics,
+        job.rgb,
+        instance_ids=job.instance_ids,
+        use_heuristics=use_heuristics,
+        frame_params=fp,
+    )
+
+
+def result_doc(result: Any, frame: str, request_id: Any = None, with_id: bool = False) -> dict[str, Any]:
+    """The JSON document of one frame's result: ``thor recognize``'s, with ``frame`` (and ``id``)."""
+    doc: dict[str, Any] = {"id": request_id} if with_id else {}
+    doc["frame"] = frame
+    doc.update(asdict(result))
+    return doc
+
+
+# --------------------------------------------------------------------------- serve
+def _field(req: dict[str, Any], key: str, kind: type | tuple[type, ...], what: str) -> Any:
+    value = req.get(key)
+    if value is not None and (not isinstance(value, kind) or isinstance(value, bool) and kind is not bool):
+        raise CommandError(f"request key {key!r}: expected {what}, got {json.dumps(value)[:80]}")
+    return value
+
+
+def _ids(req: dict[str, Any], key: str) -> list[int] | None:
+    value = req.get(key)
+    if value is None:
+        return None
+    if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        raise CommandError(f"request key {key!r}: expected a list of integer label ids, got {json.dumps(value)[:80]}")
+    return [int(v) for v in value]
+
+
+class _Server:
+    def __init__(self, args: argparse.Namespace, lib: Any, rec: Any) -> None:
+        self.args = args
+        self.lib = lib
+        self.rec = rec
+        self.default_intrinsics: tuple[Any, float | None] | None = (
+            read_intrinsics(args.intrinsics) if args.intrinsics is not None else None
+        )
+
+    def jobs(self, req: dict[str, Any]) -> Iterator[FrameJob]:
+        from thor.camera import CameraIntrinsics, check_depth_unit
+
+        unknown = sorted(set(req) - REQUEST_KEYS)
+        if unknown:
+            raise CommandError(f"unknown request keys {unknown}; a request has {sorted(REQUEST_KEYS)}")
+        folder = _field(req, "folder", str, "a folder path")
+        depth = _field(req, "depth", str, "a depth image path")
+        labels = _field(req, "labels", str, "a label image path")
+        if (folder is None) == (depth is None and labels is None):
+            raise CommandError('a request needs "depth" and "labels" (one frame) or "folder" (a dataset), not both')
+        if folder is not None:
+            kind = _field(req, "kind", str, "a dataset layout") or "auto"
+            extra = sorted(k for k in ("rgb", "intrinsics", "depth_unit", "background", "instance_ids") if k in req)
+            if extra:
+                raise CommandError(f'request keys {extra} do not apply to a "folder": its frames carry their own')
+            yield from folder_jobs(Path(folder), kind, self.lib.classes_)
+            return
+        if depth is None or labels is None:
+            raise CommandError('a one-frame request needs both "depth" and "labels"')
+        intr_doc = req.get("intrinsics")
+        stated: float | None
+        if intr_doc is None:
+            if self.default_intrinsics is None:
+                raise CommandError('request has no "intrinsics" and thor serve was started without --intrinsics')
+            intr, stated = self.default_intrinsics
+            intr_name = str(self.args.intrinsics)
+        elif isinstance(intr_doc, str):
+            intr, stated = read_intrinsics(Path(intr_doc))
+            intr_name = intr_doc
+        elif isinstance(intr_doc, dict):
+            intr, stated, intr_name = CameraIntrinsics.read(intr_doc), None, "of the request"
+        else:
+            raise CommandError('request key "intrinsics": expected a camera file path or an object of fx, fy, cx, ...')
+        unit = _field(req, "depth_unit", (int, float), "metres per raw depth unit")
+        if unit is not None:
+            check_depth_unit(float(unit))
+        else:
+            unit = self.args.depth_unit if self.args.depth_unit is not None else stated
+        background = _ids(req, "background")
+        rgb = _field(req, "rgb", str, "a colour image path")
+        yield file_job(
+            Path(depth),
+            Path(labels),
+            Path(rgb) if rgb is not None else None,
+            intr,
+            intr_name,
+            0.001 if unit is None else float(unit),
+            self.args.background if background is None else background,
+            _ids(req, "instance_ids"),
+        )
+
+    def answer(self, line: bytes, out: IO[str]) -> None:
+        request_id: Any = None
+        try:
+            try:
+                req = json.loads(line)
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise CommandError(f"request is not JSON ({exc})") from exc
+            if not isinstance(req, dict):
+                raise CommandError(f"request is a JSON {type(req).__name__}; expected an object")
+            request_id = req.get("id")
+            heur = _field(req, "use_heuristics", bool, "true or false")
+            for job in self.jobs(req):
+                result = recognize_job(self.rec, job, heur)
+                out.write(json.dumps(result_doc(result, job.frame, request_id, with_id=True)) + "\n")
+                out.flush()
+        except (ThorError, OSError) as exc:
+            self.error(out, request_id, exc)
+        except Exception as exc:  # a bug or an input no check caught: still one line, and the server goes on
+            log.debug("request failed", exc_info=True)
+            self.error(out, request_id, exc, f"unexpected {type(exc).__name__}: ")
+
+    @staticmethod
+    def error(out: IO[str], request_id: Any, exc: BaseException, prefix: str = "") -> None:
+        message = prefix + " ".join(str(exc).split())
+        doc = {"id": request_id, "error": message[:2000], "error_type": type(exc).__name__}
+        out.write(json.dumps(doc) + "\n")
+        out.flush()
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from thor.recognize import Recognizer, RecognizerParams
+
+    t0 = time.perf_counter()
+    lib = _load_library(args.library)
+    params = RecognizerParams(
+        use_heuristics=not args.no_heuristics,
+        reject_below=args.reject_below,
+        top_k=args.top_k,
+        max_workers=args.workers,
+    )
+    stdin = sys.stdin.buffer
+    with Recognizer(lib, params).start() as rec:
+        server = _Server(args, lib, rec)
+        log.info("ready in %.2f s (%d workers, library %s)", time.perf_counter() - t0, args.workers, lib.path)
+        while True:
+            line = stdin.readline(MAX_REQUEST_BYTES + 1)
+            if not line:
+                return 0
+            if len(line) > MAX_REQUEST_BYTES:
+                while line and not line.endswith(b"\n"):  # drop the rest of the over-long line
+                    line = stdin.readline(MAX_REQUEST_BYTES)
+                server.error(
+                    sys.stdout,
+                    None,
+                    CommandError(f"request longer than {MAX_REQUEST_BYTES} bytes; a request names files"),
+                )
+                continue
+            if line.strip():
+                server.answer(line, sys.stdout)

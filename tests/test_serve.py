@@ -1,0 +1,192 @@
+"""``thor serve`` (JSON-line requests on stdin, one result line per frame), ``thor recognize``
+with several frames, and recognizer workers started from a plain script (no ``__main__``
+guard)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from thor.library import LibraryConfig, build_library
+from thor.library.classifiers import ClassifierConfig
+from thor.library.config import TrainsetConfig
+from thor.synthetic.procedural import make_object
+from thor.synthetic.scene_format import read_frame
+from thor.synthetic.scenes import SceneParams, generate_scenes
+
+CLASSES = ("cracker_box", "soup_can", "bottle")
+CONFIG = LibraryConfig(
+    trainset=TrainsetConfig(view_step_deg=30.0, polar_min_deg=30.0, polar_max_deg=150.0),
+    classifier=ClassifierConfig(hidden_layers=(64,), max_epochs=60, patience=8),
+    heldout_fraction=0.0,
+    n_jobs=1,
+)
+
+
+class Setup:
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.lib = root / "lib"
+        self.scenes = root / "scenes"
+        meshes = {n: make_object(n) for n in CLASSES}
+        build_library(meshes, self.lib, CONFIG, progress=False)
+        generate_scenes(meshes, self.scenes, n=1, seed=6, params=SceneParams(n_objects=(3, 3)))
+        self.frames = []
+        for k, path in enumerate(sorted(self.scenes.glob("*.json"))):
+            f = read_frame(path)
+            depth, labels, camera = root / f"depth{k}.npy", root / f"labels{k}.npy", root / f"camera{k}.json"
+            np.save(depth, f.depth)
+            np.save(labels, f.labels)
+            f.intrinsics.save(camera)
+            n = len(set(np.unique(f.labels).tolist()) - {0})
+            self.frames.append((depth, labels, camera, n))
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory: pytest.TempPathFactory) -> Setup:
+    return Setup(tmp_path_factory.mktemp("serve"))
+
+
+def thor(*args: object, stdin: str = "", cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "thor", *map(str, args)],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=240,
+    )
+
+
+def test_serve_answers_each_request_and_survives_bad_ones(setup: Setup) -> None:
+    (d0, l0, c0, n0), (d1, l1, c1, n1) = setup.frames
+    requests = [
+        {"id": 1, "depth": str(d0), "labels": str(l0)},  # serve's --intrinsics
+        "this is not json",
+        {"id": "x", "depth": str(d1), "labels": str(l1), "intrinsics": str(c1), "frobnicate": 1},
+        {"id": 3, "depth": str(setup.root / "missing.npy"), "labels": str(l0)},
+        [1, 2],
+        {"id": 5, "labels": str(l0)},
+        {"id": 6, "depth": str(d1), "labels": str(l1), "intrinsics": str(c1), "use_heuristics": False},
+        {"id": 7, "depth": str(d0), "labels": str(l1), "intrinsics": json.loads(c0.read_text()), "top": 1},
+        {"id": 8, "depth": str(d0), "labels": str(l0), "depth_unit": -1},
+        {"id": 9, "depth": str(d0), "labels": str(l0), "instance_ids": [999]},
+        {"id": 10, "folder": str(setup.scenes)},
+        {"id": 11, "depth": str(d0), "labels": str(l0), "instance_ids": "all"},
+    ]
+    text = "\n".join(r if isinstance(r, str) else json.dumps(r) for r in requests) + "\n\n"
+    r = thor("serve", setup.lib, "--intrinsics", c0, "--workers", "2", stdin=text, cwd=setup.root)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ""
+    lines = [json.loads(line) for line in r.stdout.splitlines()]
+    ok = {d["id"]: d for d in lines if "error" not in d}
+    errors = {d["id"]: d for d in lines if "error" in d}
+    assert len(lines) == 13  # 12 requests, the folder's answered by 2 lines
+    assert len(ok[1]["instances"]) == n0 and ok[1]["frame"] == str(d0) and ok[1]["total_ms"] > 0
+    assert len(ok[6]["instances"]) == n1
+    assert all(set(i["groups"]) == {"front", "side", "top"} for i in ok[6]["instances"] if i["status"] == "ok")
+    folder = [d for d in lines if d["id"] == 10]
+    assert len(folder) == 2 and len({d["frame"] for d in folder}) == 2
+    anonymous = [d for d in lines if d["id"] is None]  # the non-JSON line, the JSON list
+    assert [d["error_type"] for d in anonymous] == ["CommandError", "CommandError"]
+    assert "not JSON" in anonymous[0]["error"] and "JSON list; expected an object" in anonymous[1]["error"]
+    assert "frobnicate" in errors["x"]["error"]
+    assert "missing.npy" in errors[3]["error"] and "no such file" in errors[3]["error"]
+    assert "needs both" in errors[5]["error"]
+    assert "top" in errors[7]["error"]
+    assert "depth_unit" in errors[8]["error"] and errors[8]["error_type"] == "InvalidParameterError"
+    assert "[999]" in errors[9]["error"] and errors[9]["error_type"] == "FrameError"
+    assert "instance_ids" in errors[11]["error"]
+    assert all("\n" not in d["error"] for d in errors.values())
+
+
+def test_serve_without_intrinsics_names_the_fix_and_goes_on(setup: Setup) -> None:
+    d0, l0, c0, n0 = setup.frames[0]
+    text = json.dumps({"depth": str(d0), "labels": str(l0)}) + "\n"
+    text += json.dumps({"depth": str(d0), "labels": str(l0), "intrinsics": str(c0)}) + "\n"
+    r = thor("serve", setup.lib, "--workers", "1", stdin=text, cwd=setup.root)
+    assert r.returncode == 0, r.stderr
+    first, second = (json.loads(line) for line in r.stdout.splitlines())
+    assert "--intrinsics" in first["error"]
+    assert len(second["instances"]) == n0
+
+
+def test_serve_over_long_request_is_one_error(setup: Setup) -> None:
+    d0, l0, c0, _ = setup.frames[0]
+    text = "x" * (2 << 20) + "\n" + json.dumps({"id": 2, "depth": str(d0), "labels": str(l0), "intrinsics": str(c0)})
+    r = thor("serve", setup.lib, "--workers", "1", stdin=text, cwd=setup.root)
+    assert r.returncode == 0, r.stderr
+    first, second = (json.loads(line) for line in r.stdout.splitlines())
+    assert "longer than" in first["error"] and second["id"] == 2
+
+
+def test_recognize_several_frames_and_a_folder(setup: Setup) -> None:
+    (d0, l0, c0, n0), (d1, l1, _, n1) = setup.frames
+    r = thor("recognize", setup.lib, "--depth", d0, "--labels", l0, "--depth", d1, "--labels", l1, "--intrinsics", c0,
+             cwd=setup.root)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    docs = [json.loads(line) for line in r.stdout.splitlines()]
+    assert [d["frame"] for d in docs] == [str(d0), str(d1)]
+    assert [len(d["instances"]) for d in docs] == [n0, n1]
+    r = thor("recognize", setup.lib, "--folder", setup.scenes, "--workers", "2", cwd=setup.root)
+    assert r.returncode == 0, r.stderr
+    assert len(r.stdout.splitlines()) == 2
+
+
+@pytest.mark.parametrize(
+    ("extra", "phrase"),
+    [
+        (["--depth", "{d}", "--intrinsics", "{c}"], "1 --depth but 0 --labels"),
+        (["--intrinsics", "{c}"], "give --depth and --labels"),
+        (["--depth", "{d}", "--labels", "{l}"], "--intrinsics is required"),
+        (["--folder", "{s}", "--depth", "{d}"], "--folder reads each frame's own"),
+        (["--depth", "{d}", "--labels", "{l}", "--rgb", "{d}", "--rgb", "{d}", "--intrinsics", "{c}"], "2 --rgb"),
+        (
+            ["--depth", "{d}", "--labels", "{l}", "--depth", "{d}", "--labels", "{l}", "--intrinsics", "{c}",
+             "--overlay", "o.png"],
+            "--overlay draws one frame",
+        ),
+    ],
+)  # fmt: skip
+def test_recognize_frame_arguments_that_do_not_fit_are_usage_errors(
+    setup: Setup, extra: list[str], phrase: str
+) -> None:
+    d0, l0, c0, _ = setup.frames[0]
+    args = [a.format(d=d0, l=l0, c=c0, s=setup.scenes) for a in extra]
+    r = thor("recognize", setup.lib, *args, cwd=setup.root)
+    assert r.returncode == 2, r.stderr
+    assert phrase in r.stderr and r.stdout == ""
+
+
+def test_recognize_folder_that_is_missing(setup: Setup) -> None:
+    r = thor("recognize", setup.lib, "--folder", setup.root / "nowhere", cwd=setup.root)
+    assert r.returncode == 1 and "nowhere: no such folder" in r.stderr
+
+
+def test_workers_start_from_a_script_without_a_main_guard(setup: Setup, tmp_path: Path) -> None:
+    d0, l0, c0, n0 = setup.frames[0]
+    script = tmp_path / "plain.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import numpy as np
+            from thor import CameraIntrinsics, Library, Recognizer, RecognizerParams
+
+            lib = Library.load({str(setup.lib)!r})
+            depth, labels = np.load({str(d0)!r}), np.load({str(l0)!r})
+            intr = CameraIntrinsics.read({str(c0)!r})
+            with Recognizer(lib, RecognizerParams(max_workers=2)).start() as rec:
+                result = rec.recognize_frame(depth, labels, intr)
+            print("instances", len(result.instances))
+            """
+        )
+    )
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, timeout=240)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["instances", str(n0)] and r.stderr == ""
