@@ -193,3 +193,85 @@ def test_from_matrix_is_the_inverse_of_matrix() -> None:
         CameraIntrinsics.from_matrix(np.eye(2), K.width, K.height)
     with pytest.raises(IntrinsicsError, match="fx"):
         CameraIntrinsics.from_matrix(np.diag([0.0, 500.0, 1.0]), K.width, K.height)
+
+
+ROS1_ECHO = """header:
+  seq: 12
+  stamp:
+    secs: 1700000000
+    nsecs: 5
+  frame_id: "camera_color_optical_frame"
+height: 480
+width: 640
+distortion_model: "plumb_bob"
+D: [0.0, 0.0, 0.0, 0.0, 0.0]
+K: [615.5, 0.0, 320.25, 0.0, 616.0, 240.75, 0.0, 0.0, 1.0]
+R: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+P: [615.5, 0.0, 320.25, 0.0, 0.0, 616.0, 240.75, 0.0, 0.0, 0.0, 1.0, 0.0]
+binning_x: 0
+binning_y: 0
+roi:
+  x_offset: 0
+  y_offset: 0
+  height: 0
+  width: 0
+  do_rectify: False
+---
+"""
+
+ROS2_ECHO = ROS1_ECHO.replace("\nD:", "\nd:").replace("\nK:", "\nk:").replace("\nR:", "\nr:").replace("\nP:", "\np:")
+
+CALIBRATION_FILE = """image_width: 640
+image_height: 480
+camera_name: realsense
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [615.5, 0, 320.25, 0, 616, 240.75, 0, 0, 1]
+distortion_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data: [0, 0, 0, 0, 0]
+"""
+
+K_LINE = "K: [615.5, 0.0, 320.25, 0.0, 616.0, 240.75, 0.0, 0.0, 1.0]"
+ROS_K = CameraIntrinsics(fx=615.5, fy=616.0, cx=320.25, cy=240.75, width=640, height=480)
+
+
+@pytest.mark.parametrize(
+    ("text", "name"), [(ROS1_ECHO, "echo.yaml"), (ROS2_ECHO, "echo2.yml"), (CALIBRATION_FILE, "calib.yaml")]
+)
+def test_ros_camera_info_yaml(text: str, name: str, tmp_path: Path) -> None:
+    from thor.camera import read_depth_unit
+
+    path = tmp_path / name
+    path.write_text(text)
+    assert CameraIntrinsics.read(path) == ROS_K
+    assert read_depth_unit(path) is None  # CameraInfo states no depth scale
+
+
+@pytest.mark.parametrize(
+    ("change", "problem"),
+    [
+        ((K_LINE, "K: [615.5, 0.0, 320.25]"), "9 numbers"),
+        ((K_LINE, "K: [0, 0, 0, 0, 0, 0, 0, 0, 0]"), "pinhole"),
+        ((K_LINE, "K: [6000000000.0, 0, 320, 0, 6000000000.0, 240, 0, 0, 1]"), "fx"),
+        (("K: [615.5, 0.0, 320.25", "K: [yes, 0.0, 320.25"), "9 numbers"),
+        (("\nwidth: 640", "\nwide: 640"), r"missing key\(s\) \['width'\]"),
+        (("\n---\n", "\n---\nheight: 2\n"), "single document"),
+        (("height: 480", "height: [480"), "not valid YAML"),
+    ],
+)
+def test_ros_camera_info_errors_name_the_field(change: tuple[str, str], problem: str, tmp_path: Path) -> None:
+    path = tmp_path / "camera_info.yaml"
+    path.write_text(ROS1_ECHO.replace(*change))
+    with pytest.raises(IntrinsicsError, match=problem):
+        CameraIntrinsics.read(path)
+
+
+def test_a_yaml_list_is_not_a_camera(tmp_path: Path) -> None:
+    path = tmp_path / "list.yaml"
+    path.write_text("- 1\n- 2\n")
+    with pytest.raises(IntrinsicsError, match="expected a mapping of camera fields, got list"):
+        CameraIntrinsics.read(path)

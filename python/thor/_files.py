@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import reprlib
 import struct
 import warnings
@@ -196,11 +197,16 @@ class _BoundedLoader(yaml.SafeLoader):
             self._depth -= 1
 
 
-def read_yaml(path: str | os.PathLike[str], what: str, *, error: ErrorType = InputFileError) -> Any:
+def read_yaml(
+    path: str | os.PathLike[str], what: str, *, error: ErrorType = InputFileError, trailing_separator: bool = False
+) -> Any:
     """The parsed YAML document of ``path`` (safe types only, no aliases, bounded size,
-    depth and node count)."""
+    depth and node count).  ``trailing_separator``: a final ``---`` line (what ``rostopic
+    echo`` writes after each message) ends the document instead of starting an empty one."""
     p = Path(path)
     text = read_text(p, what, error=error)
+    if trailing_separator:
+        text = re.sub(r"(?:\A|\n)---[ \t]*\n?\Z", "\n", text)
     loader = _BoundedLoader(text)
     try:
         return loader.get_single_data()

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from thor._extras import requires
-from thor._files import brief, read_json
+from thor._files import brief, read_json, read_yaml
 from thor._io import atomic_write_text
 from thor._validate import check_fields
 from thor.errors import FrameError, IntrinsicsError, InvalidParameterError
@@ -135,11 +135,18 @@ class CameraIntrinsics:
 
     @classmethod
     def read(cls, source: str | PathLike[str] | dict[str, Any]) -> CameraIntrinsics:
-        """Read a real camera's intrinsics from a JSON file path or an already-parsed dict.
+        """Read a real camera's intrinsics from a JSON or YAML file path or an already-parsed dict.
 
-        Accepts either flat keys ``fx, fy, cx, cy, width, height`` (extra keys a camera
-        file carries, such as ``depth_scale``, are ignored) or Open3D's layout
-        ``{"width", "height", "intrinsic_matrix": [9 values, column-major]}``.
+        Accepts flat keys ``fx, fy, cx, cy, width, height`` (extra keys a camera file
+        carries, such as ``depth_scale``, are ignored), Open3D's layout ``{"width",
+        "height", "intrinsic_matrix": [9 values, column-major]}``, or a ROS
+        ``sensor_msgs/CameraInfo``: the message as ``rostopic echo`` / ``ros2 topic echo``
+        writes it (``K`` or ``k``: 9 values, row-major; ``width``, ``height``) or a
+        ``camera_calibration`` file (``camera_matrix: {data: [9 values]}``,
+        ``image_width``, ``image_height``).  ``.yaml`` / ``.yml`` files are read as YAML
+        (a final ``---`` line, as ``rostopic echo`` ends a message, is allowed).
+        Distortion (``D``) is not applied: thor back-projects through the pinhole model, so
+        give the rectified camera's ``K`` for a distorting lens.
         """
         if isinstance(source, dict):
             data: Any = source
@@ -147,9 +154,15 @@ class CameraIntrinsics:
         else:
             path = Path(source)
             where = str(path)
-            data = read_json(path, "intrinsics file", error=IntrinsicsError)
+            if path.suffix.lower() in (".yaml", ".yml"):
+                data = read_yaml(path, "intrinsics file", error=IntrinsicsError, trailing_separator=True)
+            else:
+                data = read_json(path, "intrinsics file", error=IntrinsicsError)
         if not isinstance(data, dict):
-            raise IntrinsicsError(f"{where}: expected a JSON object, got {type(data).__name__}")
+            raise IntrinsicsError(f"{where}: expected a mapping of camera fields, got {type(data).__name__}")
+        ros = _ros_camera_info(data, where)
+        if ros is not None:
+            return cls.from_matrix(*ros)
         if "intrinsic_matrix" in data:
             raw = data["intrinsic_matrix"]
             ok = isinstance(raw, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw)
@@ -167,8 +180,8 @@ class CameraIntrinsics:
         missing = [key for key in keys if key not in data]
         if missing:
             raise IntrinsicsError(
-                f"{where}: missing key(s) {missing}; expected {list(keys)} or Open3D's "
-                "{width, height, intrinsic_matrix}"
+                f"{where}: missing key(s) {missing}; expected {list(keys)}, Open3D's "
+                "{width, height, intrinsic_matrix} or a ROS CameraInfo {K, width, height}"
             )
         return cls(**{key: data[key] for key in keys})
 
@@ -294,10 +307,50 @@ def depth_unit_from_scale(scale: object, where: str, key: str = "depth_scale") -
     return 1.0 / float(scale)
 
 
+def _ros_camera_info(data: dict[str, Any], where: str) -> tuple[NDArray[np.float64], Any, Any] | None:
+    """``(K, width, height)`` of a ROS CameraInfo mapping (message or calibration file), or
+    ``None`` when ``data`` is not one."""
+    raw: Any
+    if "camera_matrix" in data:  # camera_calibration / camera_info_manager file
+        block = data["camera_matrix"]
+        raw = block.get("data") if isinstance(block, dict) else None
+        size_keys = ("image_width", "image_height")
+        name = "camera_matrix.data"
+    else:
+        key = "K" if "K" in data else "k" if "k" in data else None
+        if key is None:
+            return None
+        raw = data[key]
+        size_keys = ("width", "height")
+        name = key
+    ok = isinstance(raw, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw)
+    if not ok or len(raw) != 9:
+        raise IntrinsicsError(
+            f"{where}: ROS camera info {name} must be a list of 9 numbers (row-major 3x3), got {brief(raw)}"
+        )
+    missing = [k for k in size_keys if k not in data]
+    if missing:
+        raise IntrinsicsError(f"{where}: missing key(s) {missing} next to the ROS camera info {name}")
+    k = np.asarray(raw, dtype=np.float64).reshape(3, 3)
+    if k[0, 1] != 0 or k[1, 0] != 0 or k[2].tolist() != [0.0, 0.0, 1.0]:
+        raise IntrinsicsError(
+            f"{where}: ROS camera info {name} = {brief(raw)} is not a pinhole matrix "
+            "[fx, 0, cx, 0, fy, cy, 0, 0, 1] (skewed or not normalized)"
+        )
+    return k, data[size_keys[0]], data[size_keys[1]]
+
+
 def read_depth_unit(path: str | PathLike[str]) -> float | None:
     """The depth unit (metres per raw unit) a camera JSON states through ``depth_scale``,
-    or ``None`` when it states none.  Read errors are :class:`IntrinsicsError`."""
+    or ``None`` when it states none (a ROS CameraInfo YAML never does: a ROS depth image's
+    encoding says it -- 16UC1 millimetres, 32FC1 metres).  Read errors are
+    :class:`IntrinsicsError`."""
     p = Path(path)
+    if p.suffix.lower() in (".yaml", ".yml"):
+        doc = read_yaml(p, "intrinsics file", error=IntrinsicsError, trailing_separator=True)
+        if not isinstance(doc, dict) or "depth_scale" not in doc:
+            return None
+        return depth_unit_from_scale(doc["depth_scale"], str(p))
     doc = read_json(p, "intrinsics file", error=IntrinsicsError)
     if not isinstance(doc, dict) or "depth_scale" not in doc:
         return None
