@@ -156,6 +156,7 @@ def test_a_command_needing_a_missing_extra_fails_in_one_line(args: list[str], ex
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1, out.stderr
     assert f"thor-tops[{extra}]" in lines[0] and "not installed" in lines[0]
+    assert f"error: thor {args[0]}" in lines[0]  # the command's own check, before any import of the extra
     assert list(tmp_path.iterdir()) == []  # refused before any work
 
 

@@ -44,11 +44,11 @@ def _library_config(args: argparse.Namespace) -> Any:
 
 
 def cmd_build_library(args: argparse.Namespace) -> int:
+    check_extra("train", "thor build-library")
     from thor._io import recover_output
     from thor.library import build_library
     from thor.library.format import is_thor_library
 
-    check_extra("train", "thor build-library")
     source = _mesh_source(args)
     config = _library_config(args)
     out: Path = args.output
@@ -301,13 +301,13 @@ def cmd_scenes(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- describe
 def cmd_describe(args: argparse.Namespace) -> int:
+    check_extra("report", "thor describe (the TOPS figure)")
     from thor.descriptor import diagrams, tops_descriptor
     from thor.figures import save_describe_figure
     from thor.normalize import normalize_view
     from thor.params import TopsParams
     from thor.preprocess import PreprocessParams, preprocess_cloud
 
-    check_extra("report", "thor describe (the TOPS figure)")
     out = args.output if args.output is not None else Path(f"{args.cloud.stem}_tops.png")
     check_output_path(out, "figure", kind="file")
     if args.save_vector is not None:
