@@ -27,6 +27,9 @@ A worker ends when its input pipe closes (the owner closed the pool or died), on
 ``None`` message, or -- while busy -- through :func:`thor._workers.exit_with_parent`
 (started after the fork, in each worker).  Ctrl-C is the owner's to handle: workers ignore
 SIGINT, so an interrupted command prints one line, not one traceback per worker.
+
+POSIX only (``os.fork``, inherited pipe descriptors), like the rest of thor's packaging:
+the wheels are built and tested for Linux.
 """
 
 from __future__ import annotations
