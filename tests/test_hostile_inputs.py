@@ -275,6 +275,8 @@ def _samples(images: np.ndarray, m: int) -> dict[str, np.ndarray]:
         "view": np.arange(m, dtype=np.int32),
         "mirror": np.zeros(m, np.int8),
         "relation": np.zeros(m, np.int16),
+        "extents": np.full((m, 3), 0.1, np.float32),
+        "occluded": np.zeros(m, bool),
         "meta": meta,
     }
 
@@ -745,6 +747,9 @@ def test_cache_files_are_validated(tmp_path: Path) -> None:
         "nan": _npz(**_samples(np.full((2, 1, 4), np.nan, np.float32), 2)),
         "shapes": _npz(**{**_samples(np.zeros((2, 1, 4), np.float32), 2), "view": np.zeros(5, np.int32)}),
         "missing": _npz(images=np.zeros((2, 1, 4), np.float32)),
+        "older": _npz(**{k: v for k, v in _samples(np.zeros((2, 1, 4), np.float32), 2).items() if k != "occluded"}),
+        "extents": _npz(**{**_samples(np.zeros((2, 1, 4), np.float32), 2), "extents": np.zeros((2, 2), np.float32)}),
+        "flags": _npz(**{**_samples(np.zeros((2, 1, 4), np.float32), 2), "occluded": np.zeros(2, np.int8)}),
     }
     for name, write in bad.items():
         p = tmp_path / f"{name}.npz"
