@@ -228,6 +228,8 @@ def test_expensive_builds_warn_with_the_estimate(
         17, LibraryConfig(trainset=TrainsetConfig(view_step_deg=10.0), classifier=ClassifierConfig(kind="svm"))
     )
     assert 0 < mlp < svm  # an SVM library of this size costs more than an MLP one
+    paper = estimate_build_seconds(17, LibraryConfig(trainset=replace(PAPER_TRAINSET, view_step_deg=10.0)))
+    assert paper < mlp  # views through the sensor model and outlier removal cost more to make
     root, _, _ = built
     stingy = LibraryConfig(
         trainset=TrainsetConfig(view_step_deg=45.0, polar_min_deg=20.0, polar_max_deg=160.0),

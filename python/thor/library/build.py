@@ -106,13 +106,17 @@ def stack_slices(
 
 #: Rates measured on this project's 2-core reference machine (benches/bench_library.py):
 #: samples cost 18 ms of one core per view (render, voxel grid, normalization, faces, 4
-#: mirrored descriptors).  Per group and slice count, an MLP costs 6.3e-11 s per fitted
+#: mirrored descriptors) for the paper's ideal views and 31 ms through the sensor model,
+#: 3 mm voxels and outlier removal (the default; 162 s for the 17 UW-IS objects at 10°,
+#: 10.4k views; the whole build took 1210 s, 6.1 GB peak).  Occluded copies are not
+#: modelled.  Per group and slice count, an MLP costs 6.3e-11 s per fitted
 #: sample x forward multiply-add x max_epochs (fits the 17-object 10-degree build: 1086 s
 #: measured, early stopping included); a calibrated SVM costs 1.9e-10 s per (fold
 #: samples)^2 x feature x fold (fits 547 s for 17 objects at 15 degrees; the measured
 #: growth is samples^1.81, so the quadratic model overestimates larger builds).
 #: Constant-feature removal keeps ~66 % of the pixels; a group holds ~1.22/3 of the samples.
 _VIEW_CORE_SECONDS = 0.018
+_VIEW_CORE_SECONDS_SENSOR = 0.031
 _MLP_SECONDS_PER_MAC = 6.3e-11
 _SVM_SECONDS_PER_PAIR_FEATURE = 1.9e-10
 _KEPT_FEATURES = 0.66
@@ -125,7 +129,8 @@ def estimate_build_seconds(n_objects: int, config: LibraryConfig, n_slices: int 
     an MLP (``max_epochs`` epochs) or a calibrated SVM (quadratic in samples)."""
     ts, cl = config.trainset, config.classifier
     views = n_objects * ts.n_views
-    seconds = 5.0 + views * _VIEW_CORE_SECONDS / min(config.n_jobs, 2)
+    per_view = _VIEW_CORE_SECONDS_SENSOR if ts.noise is not None or ts.outlier_removal else _VIEW_CORE_SECONDS
+    seconds = 5.0 + views * per_view / min(config.n_jobs, 2)
     train = views * (4 if ts.mirror else 1) * (1 - config.heldout_fraction) * _GROUP_SHARE / 3
     for n in range(1, n_slices + 1):
         feats = _KEPT_FEATURES * n * ts.tops.pi_size if cl.remove_constant else n * ts.tops.pi_size
