@@ -296,16 +296,8 @@ def _train_models(
     held = heldout_masks(samples, config)
     labels = np.concatenate([np.full(samples[n].n_samples, i, dtype=np.int32) for i, n in enumerate(names)])
     heldout = np.concatenate([held[n] for n in names])
-    groups = np.concatenate([samples[n].groups for n in names])
-    n_sl = np.concatenate([samples[n].n_slices for n in names])
-    occluded = np.concatenate([samples[n].occluded for n in names])
-    s_max = max(s.images.shape[1] for s in samples.values())
-    images = np.zeros((labels.size, s_max, tops.pi_size), dtype=np.float32)
-    k = 0
-    for name in names:
-        s = samples[name]
-        images[k : k + s.n_samples, : s.images.shape[1]] = s.images
-        k += s.n_samples
+    joined = ObjectSamples.concatenate([samples[n] for n in names])
+    images, groups, n_sl, occluded = joined.images, joined.groups, joined.n_slices, joined.occluded
     models: dict[tuple[str, int], Pipeline] = {}
     metrics: dict[str, dict[str, Any]] = {}
     bar = tqdm(total=3 * ns, desc="classifiers", unit="model", disable=not progress)
@@ -318,8 +310,8 @@ def _train_models(
                 f"group {g!r} has training views of {present.size} class(es) only; use a finer view_step_deg"
             )
         for n in range(1, ns + 1):
-            mine = ~occluded | (n_sl == n)
-            trn, te_whole, te_occ = tr & mine, te & ~occluded, te & occluded & (n_sl == n)
+            copies_of_n = occluded & (n_sl == n)
+            trn, te_whole, te_occ = tr & (~occluded | copies_of_n), te & ~occluded, te & copies_of_n
             x = stack_slices(images, n_sl, n, tops.pad_value).astype(config.classifier.dtype, copy=False)
             clf = make_classifier(config.classifier, config.random_state)
             if config.classifier.kind == "mlp":  # small groups: a batch cannot exceed the data

@@ -194,11 +194,10 @@ MAX_VIEW_EXTENTS = 100_000
 def _view_extents(doc: object, classes: list[str], where: str) -> ViewExtents:
     """The manifest's ``view_extents_mm``: class name -> list of [a, b, c] integer
     millimetres, a >= b >= c > 0, at most :data:`MAX_VIEW_EXTENTS` per class."""
-    fix = "rebuild the library"
     if not isinstance(doc, dict) or set(doc) != set(classes):
         raise LibraryFormatError(
             f"{where}: 'view_extents_mm' = {brief(doc)} must map every one of the library's class names to a "
-            f"list of [a, b, c] extents in millimetres; {fix}"
+            f"list of [a, b, c] extents in millimetres; {_REBUILD}"
         )
     parts, owner = [], []
     for i, name in enumerate(classes):
@@ -215,7 +214,7 @@ def _view_extents(doc: object, classes: list[str], where: str) -> ViewExtents:
         if not ok:
             raise LibraryFormatError(
                 f"{where}: view_extents_mm[{brief(name)}] = {brief(rows)} must be 1..{MAX_VIEW_EXTENTS} lists "
-                f"[a, b, c] of integer millimetres with 10**6 >= a >= b >= c > 0; {fix}"
+                f"[a, b, c] of integer millimetres with 10**6 >= a >= b >= c > 0; {_REBUILD}"
             )
         parts.append(np.asarray(rows, dtype=np.float64) / 1000.0)
         owner.append(np.full(len(rows), i, dtype=np.intp))

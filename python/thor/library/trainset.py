@@ -87,7 +87,8 @@ class ObjectSamples:
 
     @staticmethod
     def concatenate(parts: Sequence[ObjectSamples]) -> ObjectSamples:
-        """Join samples of several view chunks of one object (in the given order)."""
+        """Join samples (of several view chunks of one object, or of several objects), in the
+        given order; images are padded to the most slices."""
         s = max((p.images.shape[1] for p in parts), default=1)
         pix = next((p.images.shape[2] for p in parts if p.images.ndim == 3), 0)
         images = np.zeros((sum(p.n_samples for p in parts), s, pix), dtype=np.float32)
@@ -100,14 +101,8 @@ class ObjectSamples:
             skipped.update(p.skipped)
         return ObjectSamples(
             images=images,
-            n_slices=np.concatenate([p.n_slices for p in parts]),
-            groups=np.concatenate([p.groups for p in parts]),
-            view=np.concatenate([p.view for p in parts]),
-            mirror=np.concatenate([p.mirror for p in parts]),
-            relation=np.concatenate([p.relation for p in parts]),
-            extents=np.concatenate([p.extents for p in parts]).reshape(-1, 3),
-            occluded=np.concatenate([p.occluded for p in parts]),
             skipped=skipped,
+            **{k: np.concatenate([getattr(p, k) for p in parts]) for k in _PER_SAMPLE if k != "images"},
         )
 
 
@@ -151,10 +146,17 @@ def object_samples(
     sphere, pre, tops = config.sphere(), config.preprocess(), config.tops
     mirrors = MIRRORS if config.mirror else MIRRORS[:1]
     clouds: list[NDArray[np.float64]] = []
-    meta: list[tuple[int, int, NDArray[np.bool_], int]] = []
-    extents: list[NDArray[np.float64]] = []
-    occluded: list[bool] = []
+    meta: list[tuple[int, int, NDArray[np.bool_], int, NDArray[np.float64], bool]] = []
     skipped: dict[int, str] = {}
+
+    def add(v: int, groups: NDArray[np.bool_], view: NormalizedView, code: int, occluded: bool) -> None:
+        size = np.sort(view.extents)[::-1] / pre.sigma_s  # mirroring keeps the box
+        for m, axis in enumerate(mirrors):
+            # an occluded copy only in the mirrors that keep its occluded end last (in y)
+            if not occluded or axis in (None, "y"):
+                clouds.append((mirror(view, axis) if axis else view).points)
+                meta.append((v, m, groups, code, size, occluded))
+
     for v in views:
         rng = config.view_rng(int(v))
         distance = None
@@ -184,24 +186,11 @@ def object_samples(
             continue
         code = relation(nv) if relation is not None else -1
         groups = np.array([g in rv.groups for g in GROUPS])
-        size = np.sort(nv.extents)[::-1] / pre.sigma_s  # mirroring keeps the box
-        for m, axis in enumerate(mirrors):
-            clouds.append((mirror(nv, axis) if axis else nv).points)
-            meta.append((int(v), m, groups, code))
-            extents.append(size)
-            occluded.append(False)
+        add(int(v), groups, nv, code, False)
         for copy in range(config.occluded_copies):
             ov = _occluded_copy(rv.points, rv.pixels, config, pre, int(v), copy)
-            if ov is None:
-                continue
-            size = np.sort(ov.extents)[::-1] / pre.sigma_s
-            # only mirrors that keep the occluded end last (in y): as the recognizer sees it
-            for m, axis in enumerate(mirrors):
-                if axis in (None, "y"):
-                    clouds.append((mirror(ov, axis) if axis else ov).points)
-                    meta.append((int(v), m, groups, -1))  # the rule codes stay those of whole views
-                    extents.append(size)
-                    occluded.append(True)
+            if ov is not None:
+                add(int(v), groups, ov, -1, True)  # the rule codes stay those of whole views
     dgms = diagrams_batch(clouds, tops) if clouds else []
     s = max((len(d) for d in dgms), default=1)
     images = np.zeros((len(dgms), s, tops.pi_size), dtype=np.float32)
@@ -214,8 +203,8 @@ def object_samples(
         view=np.array([m[0] for m in meta], dtype=np.int32),
         mirror=np.array([m[1] for m in meta], dtype=np.int8),
         relation=np.array([m[3] for m in meta], dtype=np.int16),
-        extents=np.array(extents, dtype=np.float32).reshape(-1, 3),
-        occluded=np.array(occluded, dtype=bool),
+        extents=np.array([m[4] for m in meta], dtype=np.float32).reshape(-1, 3),
+        occluded=np.array([m[5] for m in meta], dtype=bool),
         skipped=skipped,
     )
 
@@ -265,21 +254,16 @@ def save_samples(path: Path, samples: ObjectSamples, meta: dict[str, Any]) -> No
         with open(tmp, "wb") as f:
             np.savez_compressed(
                 f,
-                images=samples.images,
-                n_slices=samples.n_slices,
-                groups=samples.groups,
-                view=samples.view,
-                mirror=samples.mirror,
-                relation=samples.relation,
-                extents=samples.extents,
-                occluded=samples.occluded,
+                **{k: getattr(samples, k) for k in _PER_SAMPLE},
                 meta=np.frombuffer(json.dumps({**meta, "skipped": samples.skipped}).encode(), dtype=np.uint8),
             )
 
     atomic_write(path, write)
 
 
-_SAMPLE_ARRAYS = ("images", "n_slices", "groups", "view", "mirror", "relation", "extents", "occluded", "meta")
+#: The per-sample arrays of :class:`ObjectSamples`, as a cache file stores them (with ``meta``).
+_PER_SAMPLE = ("images", "n_slices", "groups", "view", "mirror", "relation", "extents", "occluded")
+_SAMPLE_ARRAYS = (*_PER_SAMPLE, "meta")
 
 
 def load_samples(path: Path) -> tuple[ObjectSamples, dict[str, Any]]:
