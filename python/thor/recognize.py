@@ -30,7 +30,6 @@ from threadpoolctl import ThreadpoolController, threadpool_limits
 
 from thor._pool import WorkerPool
 from thor._validate import check_bool, check_choice, check_int, check_number
-from thor._workers import exit_with_parent
 from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
 from thor.descriptor import diagrams, stack_diagrams
@@ -195,14 +194,10 @@ def _blas() -> ThreadpoolController:
     return _BLAS
 
 
-def _start_worker(
-    library_path: str, params: RecognizerParams, owner_pid: int | None = None
-) -> Callable[[InstanceResult, bool], InstanceRecognition]:
-    """Worker set-up (:class:`thor._pool.WorkerPool`): end with the owner, load the library
-    once per worker, pin BLAS threads; returns the task function."""
+def _start_worker(library_path: str, params: RecognizerParams) -> Callable[[InstanceResult, bool], InstanceRecognition]:
+    """Worker set-up (:class:`thor._pool.WorkerPool`, which also ends each worker with its
+    owner): load the library once per worker, pin BLAS threads; returns the task function."""
     global _WORKER
-    if owner_pid is not None:
-        exit_with_parent(owner_pid)
     if params.blas_threads is not None:
         threadpool_limits(params.blas_threads)  # this worker process only
     _WORKER = Recognizer(Library.load(library_path), replace(params, max_workers=1))
