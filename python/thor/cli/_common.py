@@ -79,6 +79,20 @@ def _load_library(path: Path) -> Any:
     return Library.load(path)
 
 
+def _recognizer_params(args: argparse.Namespace) -> Any:
+    """The RecognizerParams of the options ``recognize`` and ``serve`` share
+    (``parser._add_recognition_options``)."""
+    from thor.recognize import RecognizerParams
+
+    return RecognizerParams(
+        use_heuristics=not args.no_heuristics,
+        size_check=not args.no_size_check,
+        reject_below=args.reject_below,
+        top_k=args.top_k,
+        max_workers=args.workers,
+    )
+
+
 def _ms_stats(values: Sequence[float]) -> str:
     if not values:
         return "n/a"

@@ -25,6 +25,7 @@ from thor.cli._common import (
     _print_json,
     _progress,
     _read_cloud,
+    _recognizer_params,
     log,
 )
 from thor.errors import CommandError, UsageError
@@ -190,7 +191,7 @@ def cmd_recognize(args: argparse.Namespace) -> int:
     import json
 
     from thor.cli.serve import recognize_job, result_doc
-    from thor.recognize import Recognizer, RecognizerParams
+    from thor.recognize import Recognizer
 
     if args.overlay is not None:
         check_output_path(args.overlay, "overlay", kind="file")
@@ -198,13 +199,7 @@ def cmd_recognize(args: argparse.Namespace) -> int:
     jobs = _recognize_jobs(args, lib)
     if args.overlay is not None and len(jobs) != 1:
         raise UsageError(f"--overlay draws one frame; {len(jobs)} frames were given")
-    params = RecognizerParams(
-        use_heuristics=not args.no_heuristics,
-        size_check=not args.no_size_check,
-        reject_below=args.reject_below,
-        top_k=args.top_k,
-        max_workers=args.workers,
-    )
+    params = _recognizer_params(args)
     with Recognizer(lib, params) as rec:
         if len(jobs) == 1:  # one frame: one JSON document, as before
             (job,) = jobs

@@ -36,7 +36,7 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from thor.cli._common import _load_library, _read_image, log
+from thor.cli._common import _load_library, _read_image, _recognizer_params, log
 from thor.errors import CommandError, ThorError
 
 __all__ = ["FrameJob", "MAX_REQUEST_BYTES", "cmd_serve", "file_job", "folder_jobs", "result_doc"]
@@ -271,17 +271,11 @@ class _Server:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from thor.recognize import Recognizer, RecognizerParams
+    from thor.recognize import Recognizer
 
     t0 = time.perf_counter()
     lib = _load_library(args.library)
-    params = RecognizerParams(
-        use_heuristics=not args.no_heuristics,
-        size_check=not args.no_size_check,
-        reject_below=args.reject_below,
-        top_k=args.top_k,
-        max_workers=args.workers,
-    )
+    params = _recognizer_params(args)
     stdin = sys.stdin.buffer
     with Recognizer(lib, params).start() as rec:
         server = _Server(args, lib, rec)
