@@ -32,6 +32,7 @@ import pytest
 import skops.io
 from sklearn.exceptions import ConvergenceWarning
 
+from _processes import assert_workers_exit
 from thor._io import StagedOutput, check_output_path, recover_output
 from thor.camera import CameraIntrinsics
 from thor.errors import (
@@ -392,14 +393,6 @@ def _children(pid: int) -> set[int]:
     return kids
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 _BUILD = r"""
 import sys
 from thor.library import LibraryConfig, build_library
@@ -434,13 +427,7 @@ def test_workers_of_a_killed_build_exit(tmp_path: Path) -> None:
     finally:
         build.kill()
         build.wait(timeout=30)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and any(_alive(w) for w in workers):
-        time.sleep(0.25)
-    left = [w for w in workers if _alive(w)]
-    for w in left:  # never leave them running, even when the test fails
-        os.kill(w, signal.SIGKILL)
-    assert not left, f"workers {left} outlived their killed build"
+    assert_workers_exit(workers, "build")
 
 
 # ------------------------------------------------------------------------ class 4: intrinsics

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from _processes import alive, assert_workers_exit
 from thor._pool import WorkerPool
 from thor.errors import WorkerError
 
@@ -65,33 +64,19 @@ time.sleep(600)
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_workers_exit_when_their_owner_is_killed() -> None:
     owner = subprocess.Popen([sys.executable, "-c", _OWNER, str(TESTS)], stdout=subprocess.PIPE, text=True)
     try:
         assert owner.stdout is not None
         pids = json.loads(owner.stdout.readline())
-        assert len(set(pids)) == 2 and all(_alive(p) for p in pids)
+        assert len(set(pids)) == 2 and all(alive(p) for p in pids)
     finally:
         owner.kill()
         owner.wait(timeout=30)
         if owner.stdout is not None:
             owner.stdout.close()
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and any(_alive(p) for p in pids):
-        time.sleep(0.1)
-    left = [p for p in pids if _alive(p)]
-    for p in left:  # never leave them running, even when the test fails
-        os.kill(p, signal.SIGKILL)
-    assert not left, f"workers {left} outlived their killed owner"
+    assert_workers_exit(pids, "owner", poll=0.1)
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs /proc")
