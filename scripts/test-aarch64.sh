@@ -17,4 +17,4 @@ rustup target list --installed | grep -qx aarch64-unknown-linux-gnu ||
 
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64-static -L /usr/aarch64-linux-gnu"
-cargo test --target aarch64-unknown-linux-gnu -p tops-core "$@"
+cargo test --target aarch64-unknown-linux-gnu -p tops-core -p thor-kernels "$@"
