@@ -15,11 +15,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import thor.library.build as library_mod
-from thor.errors import CacheMismatchError, LibraryInputError, LibraryIntegrityError, MeshError
+from thor.errors import CacheMismatchError, InvalidParameterError, LibraryInputError, LibraryIntegrityError, MeshError
 from thor.library import Library, LibraryConfig, build_library
 from thor.library.build import stack_slices
-from thor.library.classifiers import ClassifierConfig
+from thor.library.classifiers import ClassifierConfig, make_classifier
 from thor.library.config import PAPER_TRAINSET, TrainsetConfig
+from thor.library.forward import compile_forward
 from thor.library.trainset import object_samples
 from thor.synthetic.procedural import make_object
 from thor.synthetic.sensor import SensorNoise
@@ -82,6 +83,40 @@ def test_prediction_matches_the_stored_model(
     assert proba.shape == (samples.n_samples, 3)
     np.testing.assert_allclose(proba.sum(axis=1), 1.0, atol=1e-6)
     assert np.mean(np.array(lib.classes_)[proba.argmax(axis=1)] == "plate") > 0.8
+
+
+def test_compiled_forward_pass_equals_predict_proba_on_every_model(
+    built: tuple[Path, Path, object], meshes: dict[str, trimesh.Trimesh]
+) -> None:
+    _, path, _ = built
+    lib = Library.load(path)
+    samples = object_samples(meshes["soup_can"], range(0, SMALL.trainset.n_views, 5), SMALL.trainset)
+    rng = np.random.default_rng(0)
+    for (group, n), model in sorted(lib.models_.items()):
+        forward = compile_forward(model)
+        assert forward is not None, (group, n)
+        x = stack_slices(samples.images, samples.n_slices, n, lib.params_.pad_value).astype(np.float32)
+        x = np.vstack([x, rng.random((4, x.shape[1]), dtype=np.float32)])  # off-distribution rows too
+        np.testing.assert_allclose(forward.predict_proba(x), model.predict_proba(x), rtol=0, atol=1e-6)
+        expected = np.zeros((x.shape[0], len(lib.classes_)))
+        expected[:, model.classes_.astype(int)] = model.predict_proba(x)
+        np.testing.assert_allclose(lib.predict_proba(group, n, x), expected, rtol=0, atol=1e-6)
+    with pytest.raises(InvalidParameterError, match="NaN/inf"):
+        lib.predict_proba("front", 1, np.full((1, lib.params_.pi_size), np.nan))
+
+
+def test_compiled_forward_pass_of_two_class_and_other_pipelines() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.random((60, 12), dtype=np.float32)
+    x[:, 3] = 0.5  # a constant column for the VarianceThreshold to remove
+    y = (x[:, 0] > 0.5).astype(int)
+    config = ClassifierConfig(hidden_layers=(8, 4), batch_size=16, max_epochs=500, patience=5)
+    binary = make_classifier(config, random_state=0).fit(x, y)
+    forward = compile_forward(binary)
+    assert forward is not None and forward.logistic and forward.support is not None and 3 not in forward.support
+    np.testing.assert_allclose(forward.predict_proba(x), binary.predict_proba(x), rtol=0, atol=1e-6)
+    svm = make_classifier(ClassifierConfig(kind="svm", calibration_cv=2), random_state=0).fit(x.astype(np.float64), y)
+    assert compile_forward(svm) is None
 
 
 def test_samples_do_not_depend_on_worker_count(meshes: dict[str, trimesh.Trimesh]) -> None:

@@ -29,6 +29,7 @@ from thor._files import brief
 from thor.errors import InvalidParameterError, LibraryFormatError, ThorValueError
 from thor.library.config import LibraryConfig
 from thor.library.format import MANIFEST_NAME, load_library
+from thor.library.forward import MlpForward, compile_forward
 from thor.params import TopsParams
 from thor.synthetic.views import GROUPS
 
@@ -68,6 +69,11 @@ class Library:
             )
         for key in sorted(self.models_):
             self._check_model(key, self.models_[key], where)
+        # Compiled once, after the checks: the MLP's forward pass without scikit-learn's
+        # per-call validation (see thor.library.forward); None keeps predict_proba.
+        self._forward: dict[tuple[str, int], MlpForward | None] = {
+            key: compile_forward(model) for key, model in self.models_.items()
+        }
 
     def _check_model(self, key: tuple[str, int], model: Any, where: str) -> None:
         """Raise :class:`LibraryFormatError` unless model ``key`` fits the manifest."""
@@ -142,7 +148,16 @@ class Library:
             )
         model = self.models_[key]
         x = np.asarray(x, dtype=self.config_.classifier.dtype).reshape(-1, n * self.params_.pi_size)
-        proba = model.predict_proba(x)
+        forward = self._forward[key]
+        if forward is not None:
+            if not np.isfinite(x).all():
+                raise InvalidParameterError(
+                    f"model {group}/{n} of library {self.path}: the descriptor holds NaN/inf; "
+                    "persistence images are finite, so check the input"
+                )
+            proba = forward.predict_proba(np.asarray(x, dtype=forward.dtype))
+        else:
+            proba = model.predict_proba(x)
         out = np.zeros((x.shape[0], len(self.classes_)))
         out[:, model.classes_.astype(int)] = proba
         return out
