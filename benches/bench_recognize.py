@@ -7,7 +7,8 @@ sensor noise on, 6 objects in a 0.9 x 0.6 m region) seen by the UW-IS Occluded c
 (1280x720, ``thor.datasets.UWIS_INTRINSICS``) from its first camera pose.  The meshes
 come from ../shared/data/ycb by class name.  ``--frames-cache`` keeps the generated frames
 in one ``.npz`` so that two versions of the code can be compared back to back on the same
-frames (generating them needs the ``train`` extra; reading them does not).
+frames (generating them needs the ``train`` extra; reading them does not), and
+``--labels-out`` writes every instance's label so that the two runs' answers can be diffed.
 
 Rows: the frame's wall time (``frame total``), the serial extraction before any worker
 starts (``extract``), the per-instance wall time (cloud -> label) and each stage.  With
@@ -22,6 +23,7 @@ come from ``perf stat -e cycles,task-clock`` around the same command.
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import tempfile
 import time
@@ -83,18 +85,23 @@ def load_or_make(lib: Library, cache: Path | None, n: int, seed: int) -> list[tu
     return frames
 
 
-def run(lib: Library, frames: list, intr: CameraIntrinsics, workers: int, executor: str, ghz: float | None) -> None:
+def run(
+    lib: Library, frames: list, intr: CameraIntrinsics, workers: int, executor: str, ghz: float | None
+) -> list[list[str | None]]:
+    """Print the rows for ``workers``; returns each frame's labels (None: failed) in id order."""
     rec = Recognizer(lib, RecognizerParams(max_workers=workers, executor=executor))  # type: ignore[arg-type]
     rec.start()
     for depth, labels, _ in frames[:2]:  # warm-up (caches, the pool's first tasks)
         rec.recognize_frame(depth, labels, intr)
     per_frame, extract, per_inst, stages = [], [], [], {}
     correct = total = failed = 0
+    answers: list[list[str | None]] = []
     cpu0 = time.process_time()
     for depth, labels, names in frames:
         r = rec.recognize_frame(depth, labels, intr)
         per_frame.append(r.total_ms)
         extract.append(r.timings_ms["extract"])
+        answers.append([inst.label for inst in r.instances])
         for inst in r.instances:
             total += 1
             if inst.status == "failed":
@@ -116,6 +123,7 @@ def run(lib: Library, frames: list, intr: CameraIntrinsics, workers: int, execut
         cycles = "" if ghz is None else f", {per * ghz:.1f} Mcycles/instance at {ghz:.2f} GHz nominal"
         print(f"{workers:>8}  CPU {per:.2f} ms/instance (mean){cycles}")
     print(f"{workers:>8}  accuracy {correct}/{total} = {correct / total:.3f} (failed {failed})")
+    return answers
 
 
 def main() -> None:
@@ -126,6 +134,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--executor", choices=["process", "thread"], default="process")
     ap.add_argument("--frames-cache", type=Path, default=None, help=".npz to keep/reuse the generated frames")
+    ap.add_argument("--labels-out", type=Path, default=None, help="JSON file for every instance's label (A/B checks)")
     args = ap.parse_args()
 
     lib = Library.load(args.library)
@@ -133,8 +142,9 @@ def main() -> None:
     ghz = nominal_ghz()
     print(f"{len(frames)} frames 1280x720, library {args.library} ({len(lib.classes_)} classes, Ns={lib.n_slices_})")
     print(f"{'workers':>8}{'stage':>26}{'median ms':>10}{'p95 ms':>10}")
-    for workers in args.workers:
-        run(lib, frames, UWIS_INTRINSICS, workers, args.executor, ghz)
+    labels = {w: run(lib, frames, UWIS_INTRINSICS, w, args.executor, ghz) for w in args.workers}
+    if args.labels_out is not None:
+        args.labels_out.write_text(json.dumps({str(w): v for w, v in labels.items()}))
 
 
 if __name__ == "__main__":
