@@ -17,12 +17,12 @@ from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParamete
 from thor.normalize import (
     MIN_POINTS,
     NormalizedView,
-    _hull_candidates_2d,
     min_area_rectangle,
     mirror,
     normalize_view,
 )
 from thor.preprocess import voxel_downsample
+from thor.reference import hull_candidates_2d, numpy_min_area_rectangle
 
 SIGMA_S = 2.5
 #: Views (polar, azimuth) in radians of asymmetric YCB objects used below.
@@ -276,7 +276,7 @@ def test_octagon_filter_keeps_the_hull(seed: int, n: int, shape: str) -> None:
         pts = np.c_[np.cos(t), 0.3 * np.sin(t)]
     else:
         pts = rng.normal(size=(n, 2)) * [5.0, 0.1]
-    kept = _hull_candidates_2d(pts)
+    kept = hull_candidates_2d(pts)
     full = pts[ConvexHull(pts).vertices]
     reduced = kept[ConvexHull(kept).vertices]
     np.testing.assert_array_equal(lexsorted(full), lexsorted(reduced))
@@ -297,8 +297,74 @@ def test_min_area_rectangle_large_hull() -> None:
 
 
 def test_min_area_rectangle_collinear_is_typed() -> None:
+    for rect in (min_area_rectangle, numpy_min_area_rectangle):
+        with pytest.raises(DegenerateCloudError, match="collinear"):
+            rect(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))
     with pytest.raises(DegenerateCloudError, match="collinear"):
-        min_area_rectangle(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))
+        min_area_rectangle(np.ones((5, 2)))  # coincident
+
+
+@pytest.mark.parametrize(
+    ("points", "error", "match"),
+    [
+        (np.array([[0.0, 0.0], [1.0, 0.0], [0.0, np.nan]]), InvalidCloudError, "not finite"),
+        (np.array([[0.0, 0.0], [1.0, np.inf], [0.0, 1.0]]), InvalidCloudError, "not finite"),
+        (np.zeros((4, 3)), InvalidCloudError, r"shape \(n, 2\)"),
+        (np.zeros(4), InvalidCloudError, r"shape \(n, 2\)"),
+        (np.zeros((0, 2)), DegenerateCloudError, "collinear"),
+    ],
+)
+def test_min_area_rectangle_bad_input_is_typed(points: NDArray[np.float64], error: type, match: str) -> None:
+    with pytest.raises(error, match=match):
+        min_area_rectangle(points)
+
+
+def test_min_area_rectangle_of_a_huge_hull_is_linear() -> None:
+    """200k points on a circle are all hull vertices; rotating calipers keep it O(n log n)
+    (an O(h^2) edge search would take minutes)."""
+    t = np.linspace(0, 2 * np.pi, 200_000, endpoint=False)
+    axis, sides = min_area_rectangle(np.c_[np.cos(t), np.sin(t)])
+    np.testing.assert_allclose(sides, [2.0, 2.0], rtol=1e-6)
+    assert axis[0] >= 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    n=st.integers(3, 400),
+    shape=st.sampled_from(["blob", "disc", "grid", "ring", "view"]),
+)
+def test_min_area_rectangle_equals_the_numpy_oracle(seed: int, n: int, shape: str) -> None:
+    rng = np.random.default_rng(seed)
+    if shape == "blob":
+        pts = rng.normal(size=(n, 2)) * [3.0, 0.5]
+    elif shape == "disc":
+        pts = rng.uniform(-1, 1, size=(n, 2))
+    elif shape == "grid":  # many collinear and duplicate points, exact ties
+        pts = rng.integers(0, 6, size=(n, 2)).astype(np.float64) * 0.004
+    elif shape == "ring":
+        t = rng.uniform(0, 2 * np.pi, n)
+        pts = np.c_[np.cos(t), 0.3 * np.sin(t)] + rng.normal(scale=1e-3, size=(n, 2))
+    else:  # the projected hull vertices of a normalized view
+        pts = rng.normal(size=(n, 2)) * [0.2, 0.1]
+    try:
+        want_axis, want = numpy_min_area_rectangle(pts)
+    except DegenerateCloudError:
+        with pytest.raises(DegenerateCloudError):
+            min_area_rectangle(pts)
+        return
+    axis, got = min_area_rectangle(pts)
+    # The rectangle along the returned axis encloses every point with the returned sides,
+    # and has the oracle's (minimum) area.
+    u = np.array([axis, [-axis[1], axis[0]]])
+    proj = pts @ u.T
+    np.testing.assert_allclose(np.sort(proj.max(axis=0) - proj.min(axis=0))[::-1], got, rtol=1e-12, atol=1e-15)
+    assert got[0] * got[1] == pytest.approx(float(want[0] * want[1]), rel=1e-12, abs=1e-15)
+    # Off a lattice, and with more than a triangle (whose acute edges all give twice its
+    # area), different rectangles of equal area do not occur: it is the same one.
+    if shape != "grid" and len(ConvexHull(pts).vertices) > 3:
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(axis, want_axis, rtol=0, atol=1e-9)
 
 
 # -- mirroring ------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ __all__ = [
     "align",
     "strip_table",
     "persistence0",
+    "min_area_rectangle",
     "MAX_SLICES",
     "MAX_STRIPS",
     "MAX_MAGNITUDE",
@@ -74,3 +75,7 @@ def persistence0(
     edge_values: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """0-dim persistence (union-find, elder rule): (pairs (k, 2), essential births (c,))."""
+
+def min_area_rectangle(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Minimum-area enclosing rectangle of (n, 2) float64 points: (axis (2,), sides (2,),
+    longer first); DegenerateCloudError for collinear input."""

@@ -12,7 +12,8 @@
    minimum-area rectangle of the y-z projection is axis-aligned with its longer side
    along y.  The rectangle is exact: a minimum-area enclosing rectangle has a side on an
    edge of the 2-D convex hull (Freeman & Shapira 1975), so every hull edge direction is
-   tried -- no rasterization, no OpenCV angle convention.
+   tried -- no rasterization, no OpenCV angle convention (the authors' reference code
+   erodes a 224 x 224 raster and calls ``cv2.minAreaRect``).
 3. **Camera below**: if the camera lies above the box centre along z, rotate pi about x,
    so the camera is on the -z side of the box centre (z <= centre z; for views, whose
    thinnest axis is the depth direction, the camera is below the whole cloud).
@@ -37,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, QhullError
 
+from thor import _tops
 from thor._arrays import Float64Array, col_max, col_min
 from thor._validate import as_cloud, as_vector3
 from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParameterError
@@ -101,65 +103,22 @@ def _as_cloud(points: ArrayLike, name: str) -> Float64Array:
     return arr
 
 
-_OCTAGON = np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [-1.0, 1.0]])
-
-
-def _hull_candidates_2d(pts: Float64Array) -> Float64Array:
-    """Drop points strictly inside the octagon of the extreme points along x, y, x+y and
-    x-y (Akl-Toussaint): they cannot be hull vertices, so the hull is unchanged."""
-    proj = pts @ _OCTAGON.T  # (n, 4)
-    idx = np.concatenate([proj.argmax(axis=0), proj.argmin(axis=0)])
-    # Extremes in angular order: +x, +(x+y), +y, +(y-x), -x, -(x+y), -y, -(y-x).
-    ring = pts[idx[[0, 1, 2, 3, 4, 5, 6, 7]]]
-    edges = np.roll(ring, -1, axis=0) - ring
-    keep_edge = np.abs(edges).sum(axis=1) > 0
-    if np.count_nonzero(keep_edge) < 3:
-        return pts
-    ring, edges = ring[keep_edge], edges[keep_edge]
-    # cross(edge, p - start) > 0 for every edge: strictly inside the CCW octagon.
-    cross = np.outer(pts[:, 1], edges[:, 0]) - np.outer(pts[:, 0], edges[:, 1])
-    cross += ring[:, 0] * edges[:, 1] - ring[:, 1] * edges[:, 0]
-    inside = (cross > 0).all(axis=1)
-    return pts[~inside]
-
-
 def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array]:
-    """Exact minimum-area enclosing rectangle of 2-D points.
+    """Exact minimum-area enclosing rectangle of 2-D points (n, 2).
 
     Returns ``(axis, sides)``: ``axis`` (2,) is the unit direction of the rectangle's
     longer side (with ``axis[0] >= 0``; ``(0, 1)`` if vertical), ``sides`` (2,) the side
-    lengths (longer, shorter).  Every convex-hull edge direction is tried (vectorized).
-    Raises :class:`DegenerateCloudError` for collinear input.
+    lengths (longer, shorter).  Every convex-hull edge direction is tried, in Rust
+    (:func:`thor._tops.min_area_rectangle`: a monotone-chain hull and the projections of
+    its vertices on each edge frame, ~10 us for the ~125 hull vertices of a view against
+    0.14 ms for the NumPy + Qhull version it replaced, :func:`thor.reference.numpy_min_area_rectangle`,
+    which the tests compare it with).  Raises :class:`DegenerateCloudError` for collinear input.
     """
-    pts = np.asarray(points_2d, dtype=np.float64)
-    candidates = _hull_candidates_2d(pts) if pts.shape[0] > 64 else pts
-    try:
-        hull = ConvexHull(candidates)
-    except QhullError as exc:
-        raise DegenerateCloudError(f"2-D projection of {pts.shape[0]} points is degenerate (collinear): {exc}") from exc
-    v = candidates[hull.vertices]  # counter-clockwise
-    edges = np.roll(v, -1, axis=0) - v
-    lengths = np.hypot(edges[:, 0], edges[:, 1])
-    keep = lengths > 0
-    u = edges[keep] / lengths[keep, None]  # (m, 2) unit edge directions
-    n = np.stack([-u[:, 1], u[:, 0]], axis=1)
-    # Projections of every hull vertex on every edge frame: O(m * h), h ~ 10..300 for
-    # object views; edges go in blocks so that a huge hull stays within ~16 MB.
-    width = np.empty(u.shape[0])
-    height = np.empty(u.shape[0])
-    block = max(1, (1 << 20) // v.shape[0])
-    for start in range(0, u.shape[0], block):  # one block of edges at a time
-        stop = start + block
-        pu = u[start:stop] @ v.T
-        pn = n[start:stop] @ v.T
-        width[start:stop] = pu.max(axis=1) - pu.min(axis=1)
-        height[start:stop] = pn.max(axis=1) - pn.min(axis=1)
-    best = int(np.argmin(width * height))
-    w, h = float(width[best]), float(height[best])
-    axis = u[best] if w >= h else n[best]
-    if axis[0] < 0 or (axis[0] == 0 and axis[1] < 0):
-        axis = -axis
-    return axis, np.array([max(w, h), min(w, h)])
+    pts = np.ascontiguousarray(points_2d, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise InvalidCloudError(f"points_2d must have shape (n, 2), got {pts.shape}")
+    axis, sides = _tops.min_area_rectangle(pts)
+    return axis, sides
 
 
 def _spreads(p: Float64Array) -> tuple[Float64Array, Float64Array]:

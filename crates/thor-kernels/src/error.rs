@@ -12,6 +12,15 @@ pub enum KernelError {
         /// What is wrong and how to fix it.
         problem: String,
     },
+    /// The input is well-formed but has no extent the kernel needs (e.g. collinear points
+    /// for a rectangle).
+    #[error("{input}: {problem}")]
+    Degenerate {
+        /// Name of the input.
+        input: String,
+        /// What is missing and how to fix it.
+        problem: String,
+    },
     /// A parameter is out of range.
     #[error("{name} = {value}: {problem}")]
     InvalidParameter {

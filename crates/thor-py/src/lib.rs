@@ -7,11 +7,14 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2,
 use pyo3::prelude::*;
 use tops_core::{Diagrams, Method, TopsError, TopsParams};
 
+mod rect;
+
 pyo3::import_exception!(thor.errors, InvalidCloudError);
 pyo3::import_exception!(thor.errors, InvalidParameterError);
 pyo3::import_exception!(thor.errors, InvalidFiltrationError);
 pyo3::import_exception!(thor.errors, SliceCountError);
 pyo3::import_exception!(thor.errors, GridRangeError);
+pyo3::import_exception!(thor.errors, DegenerateCloudError);
 
 /// TOPS diagrams as returned to Python: pairs (m, 2) float64 (birth, death) and the
 /// per-slice offsets (n_slices + 1,) int64.
@@ -127,6 +130,9 @@ fn diagrams_to_py<'py>(py: Python<'py>, d: Diagrams) -> PyDiagrams<'py> {
 #[pymodule]
 mod _tops {
     use super::*;
+
+    #[pymodule_export]
+    use super::rect::min_area_rectangle;
 
     // pyo3 exports a const under its Rust name, and Python requires exactly `__version__`.
     #[allow(non_upper_case_globals)]
