@@ -31,18 +31,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
+from thor import _tops
 from thor._arrays import Float64Array
 
 __all__ = [
     "COLLINEAR_TOL",
     "COV_ENTRIES",
     "LocalGeometry",
-    "pair_sums",
-    "radius_pairs",
     "local_geometry",
     "moment_weights",
     "neighbour_sums",
@@ -67,7 +64,8 @@ class LocalGeometry:
 
     - ``radius``: the ball radius (cloud units); ``centre`` (3,): the cloud's centroid;
       ``centred`` (n, 3): the points minus ``centre`` (moments are taken in this frame).
-    - ``pairs`` (P, 2) int: every unordered pair of distinct points within ``radius``, once.
+    - ``offsets`` (n + 1,) and ``indices`` (m,) int64: the neighbour graph in CSR form --
+      point i's neighbours (itself excluded) are ``indices[offsets[i]:offsets[i + 1]]``.
     - ``counts`` (n,) int: points in each ball, the point itself included.
     - ``eigenvalues`` (n, 3): covariance eigenvalues, ascending (cloud units squared).
     - ``normals`` (n, 3): unit normals towards the camera; NaN rows where not ``valid``.
@@ -77,14 +75,15 @@ class LocalGeometry:
     radius: float
     centre: Float64Array
     centred: Float64Array
-    pairs: NDArray[np.intp]
+    offsets: NDArray[np.int64]
+    indices: NDArray[np.int64]
     counts: NDArray[np.int64]
     eigenvalues: Float64Array
     normals: Float64Array
     valid: NDArray[np.bool_]
 
     def __post_init__(self) -> None:
-        for name in ("centre", "centred", "pairs", "counts", "eigenvalues", "normals", "valid"):
+        for name in ("centre", "centred", "offsets", "indices", "counts", "eigenvalues", "normals", "valid"):
             getattr(self, name).setflags(write=False)
 
     @property
@@ -167,26 +166,9 @@ def tangent_basis(normals: Float64Array) -> tuple[Float64Array, Float64Array]:
     return t1, t2
 
 
-def radius_pairs(points: Float64Array, radius: float) -> NDArray[np.intp]:
-    """(P, 2) index pairs of distinct points within ``radius`` (closed ball), each once."""
-    return cKDTree(points).query_pairs(radius, output_type="ndarray")
-
-
-def pair_sums(pairs: NDArray[np.intp], weights: Float64Array) -> Float64Array:
-    """Sums (n, k) over each point's neighbours (itself excluded) of ``weights`` (n, k),
-    for the symmetric neighbour relation given by ``pairs`` (P, 2), each pair once."""
-    n = weights.shape[0]
-    ones = np.ones(pairs.shape[0])
-    i, j = pairs[:, 0], pairs[:, 1]
-    forward = sp.coo_array((ones, (i, j)), shape=(n, n))
-    backward = sp.coo_array((ones, (j, i)), shape=(n, n))
-    sums: Float64Array = np.asarray(forward @ weights) + np.asarray(backward @ weights)
-    return sums
-
-
 def neighbour_sums(geo: LocalGeometry, weights: Float64Array) -> Float64Array:
     """Sums (n, k) over each point's neighbours (itself excluded) of per-point ``weights`` (n, k)."""
-    return pair_sums(geo.pairs, weights)
+    return _tops.csr_sums(geo.offsets, geo.indices, weights)
 
 
 def second_moments(
@@ -228,12 +210,10 @@ def local_geometry(
     (sparse COO times dense), taken about the cloud's centroid: the cancellation costs
     ~(cloud size / radius)^2 in relative precision, ~1e-13 for an object at radius 1 cm.
     """
-    pairs = radius_pairs(points, radius)
+    offsets, indices, first, m2 = _tops.radius_graph(points, radius)
     centre = points.mean(axis=0)
     centred = points - centre
-    degree = np.bincount(pairs.reshape(-1), minlength=points.shape[0]).astype(np.float64)
-    counts = degree + 1.0
-    first, m2 = second_moments(centred, pair_sums(pairs, moment_weights(centred)), degree)
+    counts = np.diff(offsets) + 1
     mean = first / counts[:, None]
     cov6 = m2 / counts[:, None]
     for k, (a, b) in enumerate(COV_ENTRIES):
@@ -250,8 +230,9 @@ def local_geometry(
         radius=float(radius),
         centre=centre,
         centred=centred,
-        pairs=pairs,
-        counts=counts.astype(np.int64),
+        offsets=offsets,
+        indices=indices,
+        counts=counts,
         eigenvalues=lam,
         normals=normals,
         valid=valid,

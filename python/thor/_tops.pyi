@@ -12,6 +12,11 @@ __all__ = [
     "align",
     "strip_table",
     "persistence0",
+    "radius_counts",
+    "nearest_within",
+    "radius_graph",
+    "csr_sums",
+    "voxel_downsample",
     "MAX_SLICES",
     "MAX_STRIPS",
     "MAX_MAGNITUDE",
@@ -74,3 +79,34 @@ def persistence0(
     edge_values: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """0-dim persistence (union-find, elder rule): (pairs (k, 2), essential births (c,))."""
+
+def radius_counts(points: NDArray[np.float64], radius: float, *, name: str = "points") -> NDArray[np.int64]:
+    """Number of other points within ``radius`` (closed ball, d2 <= r2) of every point: (n,)."""
+
+def nearest_within(
+    targets: NDArray[np.float64], queries: NDArray[np.float64], radius: float
+) -> NDArray[np.int64]:
+    """Index of the nearest target strictly within ``radius`` of every query (q,), -1 if none;
+    equal distances go to the smallest index."""
+
+def radius_graph(
+    points: NDArray[np.float64], radius: float, *, name: str = "points"
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """(offsets (n + 1,), indices (m,), sum of offsets (n, 3), sum of offset products (n, 6)
+    xx, xy, xz, yy, yz, zz) of the closed-ball neighbour graph, self excluded."""
+
+def csr_sums(
+    offsets: NDArray[np.int64], indices: NDArray[np.int64], weights: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Sums (n, k) over every point's CSR neighbours of ``weights`` (n, k)."""
+
+def voxel_downsample(
+    points: NDArray[np.float64],
+    voxel_size: float,
+    boundary: NDArray[np.bool_] | None = None,
+    colors: NDArray[np.float64] | None = None,
+    *,
+    name: str = "points",
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64] | None]:
+    """Open3D's voxel grid, bit-identical to NumPy: (centroids (m, 3), any-in-voxel flags
+    (m,), mean colours (m, 3) or None), voxels in lexicographic cell order."""

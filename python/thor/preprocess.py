@@ -26,13 +26,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
-from thor._arrays import Float64Array, col_max, col_min
+from thor import _tops
+from thor._arrays import Float64Array
 from thor._validate import check_int, check_number
 from thor.errors import InvalidCloudError, InvalidParameterError
 
@@ -177,48 +176,7 @@ def voxel_downsample(
     if not (math.isfinite(voxel_size) and voxel_size > 0):
         raise InvalidParameterError(f"{name}: voxel_size={voxel_size!r} must be > 0")
     pts, flags, cols = _check(points, boundary, colors, name)
-    if pts.shape[0] == 0:
-        return pts, flags, cols
-    # Column by column on a transposed copy (contiguous columns: several times faster
-    # than on the (n, 3) array).  (p - origin) / voxel_size is >= 0.5, so truncation is
-    # floor; dividing (not multiplying by 1/voxel) matches Open3D's cells exactly.
-    columns = pts.T.copy()
-    cells = []
-    for column in columns:
-        cells.append(((column - (column.min() - 0.5 * voxel_size)) / voxel_size).astype(np.int64))
-    dims = [int(c.max()) + 1 for c in cells]
-    n_cells = float(dims[0]) * dims[1] * dims[2]
-    if n_cells >= 2.0**62:
-        raise InvalidParameterError(
-            f"{name}: voxel_size={voxel_size} is too small for a cloud spanning "
-            f"{(col_max(pts) - col_min(pts)).tolist()} (grid overflows int64)"
-        )
-    key = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]
-    if n_cells < 2.0**31:
-        key = key.astype(np.int32)  # sorts faster; same order
-    # Group equal keys: sort once, number the runs, scatter the run ids back.
-    order = np.argsort(key)
-    sorted_key = key[order]
-    new_run = np.empty(sorted_key.size, dtype=bool)
-    new_run[0] = True
-    np.not_equal(sorted_key[1:], sorted_key[:-1], out=new_run[1:])
-    run = np.cumsum(new_run) - 1
-    inverse = np.empty(run.size, dtype=np.intp)
-    inverse[order] = run
-    m = int(run[-1]) + 1
-    counts = np.bincount(inverse, minlength=m)
-    out = np.empty((m, 3))
-    for axis in range(3):  # three bincounts, not a loop over points
-        out[:, axis] = np.bincount(inverse, weights=columns[axis], minlength=m)
-    out /= counts[:, None]
-    out_flags = np.bincount(inverse, weights=flags, minlength=m) > 0
-    out_cols = None
-    if cols is not None:
-        out_cols = np.empty((m, 3))
-        for axis in range(3):
-            out_cols[:, axis] = np.bincount(inverse, weights=cols[:, axis], minlength=m)
-        out_cols /= counts[:, None]
-    return out, out_flags, out_cols
+    return _tops.voxel_downsample(pts, voxel_size, flags, cols, name=name)
 
 
 def remove_radius_outliers(
@@ -244,22 +202,14 @@ def remove_radius_outliers(
     pts, flags, _ = _check(points, boundary, None, name)
     if pts.shape[0] == 0:
         return np.zeros(0, dtype=np.intp), flags
-    # One dual-tree pair query and a bincount: the neighbour count of every point, about
-    # 2x faster than a ball query per point (query_ball_point with return_length).
-    pairs = cKDTree(pts).query_pairs(radius, output_type="ndarray")
-    counts = np.bincount(pairs.reshape(-1), minlength=pts.shape[0])
+    counts = _tops.radius_counts(pts, radius, name=name)
     keep = counts >= min_neighbours  # counts exclude the point itself
     kept = np.flatnonzero(keep)
     out_flags = flags[kept].copy()
     lost = np.flatnonzero(flags & ~keep)
     if transfer_boundary and lost.size and kept.size:
-        kept_tree = cKDTree(pts[kept])
-        # (m, 3) queries give arrays; the stub returns scalars-or-arrays for any query shape.
-        dist, nearest = cast(
-            "tuple[Float64Array, NDArray[np.intp]]",
-            kept_tree.query(pts[lost], k=1, distance_upper_bound=radius, workers=1),
-        )
-        out_flags[nearest[np.isfinite(dist)]] = True
+        nearest = _tops.nearest_within(pts[kept], pts[lost], radius)
+        out_flags[nearest[nearest >= 0]] = True
     return kept, out_flags
 
 

@@ -1,16 +1,41 @@
-"""A straightforward NumPy implementation of the TOPS closed form, independent of the
-Rust core: the oracle the tests compare the core against, and the baseline of
-``benches/bench_descriptor.py``.  Use :func:`thor.descriptor.diagrams` in real work.
+"""Straightforward NumPy/SciPy implementations of what the Rust crates compute: the
+oracles the tests compare the compiled kernels against, and the baselines of the benches.
+Use the pipeline's functions in real work.
+
+- :func:`numpy_diagrams`: the TOPS closed form (the Rust core ``tops-core``; baseline of
+  ``benches/bench_descriptor.py``).
+- :func:`numpy_voxel_downsample`, :func:`scipy_radius_counts`,
+  :func:`scipy_nearest_within`: the voxel grid and radius outlier removal of
+  :mod:`thor.preprocess` as they were before the ``thor-kernels`` grid replaced them
+  (NumPy sort + bincount; SciPy ``cKDTree``).
+- :func:`scipy_radius_pairs`, :func:`scipy_pair_sums`, :func:`scipy_offset_moments`: the
+  ball neighbourhoods of :mod:`thor._neighbourhood` as they were (one dual-tree
+  ``query_pairs`` call, neighbour sums as two sparse COO x dense products, moments about
+  the cloud's centroid).  Baselines of ``benches/bench_neighbours.py``.
 """
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from thor.params import TopsParams
 
-__all__ = ["numpy_diagrams"]
+__all__ = [
+    "numpy_diagrams",
+    "numpy_voxel_downsample",
+    "scipy_nearest_within",
+    "scipy_offset_moments",
+    "scipy_pair_sums",
+    "scipy_radius_counts",
+    "scipy_radius_pairs",
+]
+
+_COV_ENTRIES = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
 def numpy_diagrams(points: NDArray[np.float64], params: TopsParams | None = None) -> list[NDArray[np.float64]]:
@@ -39,3 +64,97 @@ def numpy_diagrams(points: NDArray[np.float64], params: TopsParams | None = None
     pairs = np.column_stack([xq, xq + (y_max - y_min)])
     bounds = np.searchsorted(cell_i, np.arange(n_slices + 1))
     return [pairs[bounds[k] : bounds[k + 1]] for k in range(n_slices)]
+
+
+def numpy_voxel_downsample(
+    points: NDArray[np.float64],
+    voxel_size: float,
+    boundary: NDArray[np.bool_],
+    colors: NDArray[np.float64] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64] | None]:
+    """Open3D's voxel grid on a finite (n, 3) cloud (n >= 1), as
+    :func:`thor.preprocess.voxel_downsample`: grid anchored at min - v/2, cell
+    ``trunc((p - origin) / v)``, centroids (bincount sums in input order) in lexicographic
+    cell order, boundary = any in the voxel, colours averaged."""
+    columns = points.T.copy()
+    cells = [((c - (c.min() - 0.5 * voxel_size)) / voxel_size).astype(np.int64) for c in columns]
+    dims = [int(c.max()) + 1 for c in cells]
+    key = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]
+    order = np.argsort(key)
+    sorted_key = key[order]
+    new_run = np.r_[True, sorted_key[1:] != sorted_key[:-1]]
+    run = np.cumsum(new_run) - 1
+    inverse = np.empty(run.size, dtype=np.intp)
+    inverse[order] = run
+    m = int(run[-1]) + 1
+    counts = np.bincount(inverse, minlength=m)
+    out = np.empty((m, 3))
+    for axis in range(3):
+        out[:, axis] = np.bincount(inverse, weights=columns[axis], minlength=m)
+    out /= counts[:, None]
+    out_flags = np.bincount(inverse, weights=boundary, minlength=m) > 0
+    out_cols = None
+    if colors is not None:
+        out_cols = np.empty((m, 3))
+        for axis in range(3):
+            out_cols[:, axis] = np.bincount(inverse, weights=colors[:, axis], minlength=m)
+        out_cols /= counts[:, None]
+    return out, out_flags, out_cols
+
+
+def scipy_radius_pairs(points: NDArray[np.float64], radius: float) -> NDArray[np.intp]:
+    """(P, 2) index pairs of distinct points within ``radius`` (closed ball), each once."""
+    return cKDTree(points).query_pairs(radius, output_type="ndarray")
+
+
+def scipy_radius_counts(points: NDArray[np.float64], radius: float) -> NDArray[np.intp]:
+    """Number of other points within ``radius`` (closed ball) of every point (n,)."""
+    pairs = scipy_radius_pairs(points, radius)
+    return np.bincount(pairs.reshape(-1), minlength=points.shape[0])
+
+
+def scipy_nearest_within(targets: NDArray[np.float64], queries: NDArray[np.float64], radius: float) -> NDArray[np.intp]:
+    """Index of the nearest target strictly within ``radius`` of every query, -1 if none."""
+    if targets.shape[0] == 0:
+        return np.full(queries.shape[0], -1, dtype=np.intp)
+    dist, nearest = cast(
+        "tuple[NDArray[np.float64], NDArray[np.intp]]",
+        cKDTree(targets).query(queries, k=1, distance_upper_bound=radius, workers=1),
+    )
+    return np.where(np.isfinite(dist), nearest, -1)
+
+
+def scipy_pair_sums(pairs: NDArray[np.intp], weights: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Sums (n, k) over each point's neighbours of ``weights`` (n, k), for the symmetric
+    relation ``pairs`` (P, 2), each pair once: two sparse COO x dense products."""
+    n = weights.shape[0]
+    ones = np.ones(pairs.shape[0])
+    i, j = pairs[:, 0], pairs[:, 1]
+    forward = sp.coo_array((ones, (i, j)), shape=(n, n))
+    backward = sp.coo_array((ones, (j, i)), shape=(n, n))
+    sums: NDArray[np.float64] = np.asarray(forward @ weights) + np.asarray(backward @ weights)
+    return sums
+
+
+def scipy_offset_moments(
+    points: NDArray[np.float64], radius: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Neighbour count (n,), ``sum (p_j - p_i)`` (n, 3) and ``sum d_a d_b`` (n, 6) (entries
+    xx, xy, xz, yy, yz, zz) over every point's closed-ball neighbours, from neighbour sums
+    of ``p`` and ``p p^T`` about the cloud's centroid (relative cancellation error about
+    (cloud size / radius)^2 x 1e-16)."""
+    pairs = scipy_radius_pairs(points, radius)
+    centred = points - points.mean(axis=0)
+    w = np.empty((points.shape[0], 9))
+    w[:, :3] = centred
+    for k, (a, b) in enumerate(_COV_ENTRIES):
+        w[:, 3 + k] = centred[:, a] * centred[:, b]
+    sums = scipy_pair_sums(pairs, w)
+    degree = np.bincount(pairs.reshape(-1), minlength=points.shape[0]).astype(np.float64)
+    s1 = sums[:, :3]
+    first = s1 - degree[:, None] * centred
+    m2 = np.empty((points.shape[0], 6))
+    for k, (a, b) in enumerate(_COV_ENTRIES):
+        pa, pb = centred[:, a], centred[:, b]
+        m2[:, k] = sums[:, 3 + k] - pa * s1[:, b] - pb * s1[:, a] + degree * pa * pb
+    return degree, first, m2

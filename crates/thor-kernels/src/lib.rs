@@ -4,7 +4,17 @@
 //! are not the TOPS descriptor (that is `tops-core`).  The pipeline itself stays in
 //! Python; each kernel here replaces one NumPy/SciPy step and is property-tested against
 //! it.  No Python here: the `thor-py` crate is the binding.
+//!
+//! - [`radius_counts`], [`nearest_within`], [`radius_graph`], [`csr_sums`]: fixed-radius
+//!   neighbourhoods on a uniform grid (radius outlier removal, normals, curvature).
+//! - [`voxel_downsample`]: Open3D's voxel grid, bit-identical to the NumPy version.
 
 mod error;
+mod grid;
+mod neighbours;
+mod voxel;
 
 pub use error::{KernelError, Result};
+pub use grid::MAX_CELLS_PER_AXIS;
+pub use neighbours::{csr_sums, nearest_within, radius_counts, radius_graph, RadiusGraph};
+pub use voxel::{voxel_downsample, Voxels};

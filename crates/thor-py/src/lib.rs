@@ -7,6 +7,8 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2,
 use pyo3::prelude::*;
 use tops_core::{Diagrams, Method, TopsError, TopsParams};
 
+mod neighbours;
+
 pyo3::import_exception!(thor.errors, InvalidCloudError);
 pyo3::import_exception!(thor.errors, InvalidParameterError);
 pyo3::import_exception!(thor.errors, InvalidFiltrationError);
@@ -132,6 +134,9 @@ mod _tops {
     #[allow(non_upper_case_globals)]
     #[pymodule_export]
     const __version__: &str = env!("CARGO_PKG_VERSION");
+
+    #[pymodule_export]
+    use crate::neighbours::{csr_sums, nearest_within, radius_counts, radius_graph, voxel_downsample};
 
     /// Most slices a cloud may have (after the alpha rotation); more is a SliceCountError
     /// raised from the extents, before anything is allocated.
