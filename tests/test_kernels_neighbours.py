@@ -235,6 +235,16 @@ def test_voxel_grid_is_bit_identical_to_numpy(pts: np.ndarray, v: float, seed: i
     assert no_cols[2] is None and not no_cols[1].any()
 
 
+def test_voxel_grid_beyond_2_to_the_32_cells_is_bit_identical_too() -> None:
+    # (2e4)^3 cells: keys no longer pack with the index into one u64.
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.random((500, 3)) * 1e4, rng.random((500, 3))])
+    flags = rng.random(1000) < 0.5
+    got, want = voxel_downsample(pts, 0.5, flags), numpy_voxel_downsample(pts, 0.5, flags)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+
+
 def test_voxel_grid_of_duplicates_one_point_and_too_fine_a_grid() -> None:
     dup = np.array([[0.1, 0.2, 0.3]] * 5)
     pts, flags, _ = voxel_downsample(dup, 0.01, np.array([False, False, True, False, False]))

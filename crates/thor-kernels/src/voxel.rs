@@ -90,15 +90,23 @@ pub fn voxel_downsample(
             ),
         });
     }
-    let mut keyed: Vec<(i64, u32)> = points
-        .iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let c = [0, 1, 2].map(|a| ((p[a] - origin[a]) / voxel_size) as i64);
-            ((c[0] * dims[1] + c[1]) * dims[2] + c[2], i as u32)
-        })
-        .collect();
-    keyed.sort_unstable();
+    let key_of = |p: &[f64; 3]| {
+        let c = [0, 1, 2].map(|a| ((p[a] - origin[a]) / voxel_size) as i64);
+        (c[0] * dims[1] + c[1]) * dims[2] + c[2]
+    };
+    // (key, index) sorted: within a voxel the points stay in input order.  A grid of
+    // fewer than 2^32 cells (any object at millimetre voxels) packs both into one u64,
+    // which sorts faster than pairs.
+    let keyed: Vec<(i64, u32)> = if n_cells < 4_294_967_296.0 {
+        let mut packed: Vec<u64> =
+            points.iter().enumerate().map(|(i, p)| ((key_of(p) as u64) << 32) | i as u64).collect();
+        packed.sort_unstable();
+        packed.into_iter().map(|v| ((v >> 32) as i64, v as u32)).collect()
+    } else {
+        let mut pairs: Vec<(i64, u32)> = points.iter().enumerate().map(|(i, p)| (key_of(p), i as u32)).collect();
+        pairs.sort_unstable();
+        pairs
+    };
     let mut out_points = Vec::new();
     let mut out_flags = Vec::new();
     let mut out_colors = colors.map(|_| Vec::new());
