@@ -4,15 +4,22 @@ One helper shared by :mod:`thor.faces` (normals) and :mod:`thor.curvature` (curv
 its gradient), so the neighbourhood statistics are computed once per cloud.
 
 - **Neighbourhood** of point i: every point within Euclidean distance ``radius`` (closed
-  ball, the point itself included) -- the kd-tree neighbourhood of paper Sec. IV-D1, a
-  fixed-radius ball here.  The pairs come from one dual-tree ``cKDTree.query_pairs`` call
-  (about 3x faster than a k-nearest query per point on a 3k-point view) and are kept as they
-  come, each unordered pair once; every per-point sum over neighbours is two sparse
-  COO-times-dense products (i <- j and j <- i), which need no sort of the pairs -- 25-45 %
-  faster than building a CSR matrix -- and no per-point Python loop or padding to a fixed
-  neighbour count.
-- **Covariance**: the (biased, 1/count) covariance of the neighbourhood, from neighbour
-  sums of ``p`` and ``p p^T`` taken about the cloud's centroid.
+  ball, ``d2 <= radius**2`` with ``d2`` summed x, y, z; the point itself included) -- the
+  kd-tree neighbourhood of paper Sec. IV-D1, a fixed-radius ball here.  One call of the
+  Rust grid kernel ``thor._tops.radius_graph`` (crates/thor-kernels: a uniform grid of
+  cell edge ~radius, points sorted by cell key once, the 27-cell block as 9 contiguous runs)
+  returns the neighbour graph in CSR form and, in the same pass, every ball's first and
+  second moments of the offsets ``p_j - p_i``.  On 16 rendered views (2.3k-7.5k points
+  after 3 mm voxels, scaled) that is 2.5 ms per view against 6.5-10 ms for the SciPy
+  ``cKDTree.query_pairs`` + two sparse COO x dense products it replaced
+  (:func:`thor.reference.scipy_offset_moments`, the oracle of the tests;
+  ``benches/bench_neighbours.py``).  Other per-point neighbour sums (the curvature
+  gradient's) are one ``thor._tops.csr_sums`` over the stored graph: 0.8 ms for 14 columns
+  against 2.1 ms for the sparse products.
+- **Covariance**: the (biased, 1/count) covariance of the neighbourhood, from the sums of
+  the offsets ``p_j - p_i`` and their products: no cancellation from the cloud's extent
+  (sums of ``p p^T`` about the cloud's centroid, as before, lost ~(cloud size / radius)^2
+  x 1e-16 in relative precision).
 - **Eigenvalues**: closed form for symmetric 3x3 matrices (Smith 1961, trigonometric),
   returned **sorted ascending** by construction.  Batched LAPACK (``np.linalg.eigh``) costs
   ~1.4 us per 3x3 matrix here -- 4 ms for 3k points -- against ~0.2 ms for the closed form.
@@ -206,9 +213,8 @@ def local_geometry(
     """Ball neighbourhoods of ``points`` (n, 3), finite float64, already validated.
 
     ``radius`` in the points' unit; ``camera_position`` (3,) orients the normals:
-    ``normal . (camera - p) >= 0``.  Moments are neighbour sums of per-point products
-    (sparse COO times dense), taken about the cloud's centroid: the cancellation costs
-    ~(cloud size / radius)^2 in relative precision, ~1e-13 for an object at radius 1 cm.
+    ``normal . (camera - p) >= 0``.  Moments are sums of neighbour offsets ``p_j - p_i``
+    (``thor._tops.radius_graph``), so their precision does not depend on the cloud's size.
     """
     offsets, indices, first, m2 = _tops.radius_graph(points, radius)
     centre = points.mean(axis=0)

@@ -9,12 +9,24 @@ Boundary flags (:data:`~numpy.bool_` per point) survive every step:
   the centroid of its points (colours averaged), and that point is a boundary point if
   *any* point in the voxel was.  The grid is Open3D's: anchored at the cloud's minimum
   corner minus half a voxel, so the output equals ``voxel_down_sample`` point for point.
+  The Rust kernel ``thor._tops.voxel_downsample`` (crates/thor-kernels) sums each voxel in
+  input order as ``numpy.bincount`` did, so its output is bit-identical to the NumPy
+  version kept as :func:`thor.reference.numpy_voxel_downsample` (tested): 0.55 ms against
+  0.85 ms on 21k-point rendered views.
 - **Radius outlier removal** (:func:`remove_radius_outliers`): a point is kept if at least
   ``min_neighbours`` other points lie within ``radius`` (Open3D's ``nb_points``; the
   kept set equals ``remove_radius_outlier``'s).
   Boundary points are filtered like any other (flying pixels gather at occlusion edges),
   but a removed boundary point hands its flag to the nearest kept point within
   ``radius``, so the boundary is never lost where the object survives.
+  Counts are ``thor._tops.radius_counts``: a uniform grid of cell edge ~radius, points
+  sorted by cell key once, each pair tested once (half of the 27-cell block), closed ball
+  ``d2 <= radius**2`` -- 1.1 ms against 6.6-14 ms for the ``cKDTree.query_pairs`` +
+  ``bincount`` it replaced (:func:`thor.reference.scipy_radius_counts`, equal counts;
+  5.7k-point views, ``benches/bench_neighbours.py``).  The hand-over is
+  ``thor._tops.nearest_within``: the nearest kept point strictly within ``radius`` (open
+  ball, as ``cKDTree.query(distance_upper_bound=radius)``; equally near points go to the
+  smallest index), 0.44 ms against 1.0 ms for the tree.
 
 Scale-awareness: the 220 neighbours within 5 cm of paper Sec. VI-A4 assume dense clouds;
 after a voxel grid of size v a surface holds about ``pi (r / v)^2`` points within r, so
