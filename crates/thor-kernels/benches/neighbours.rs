@@ -2,6 +2,16 @@
 //! 3 mm (1k, 5k, 50k points), radius 1.5 cm: the clouds radius outlier removal sees.
 //! Throughput is points per second; the growth exponent is the slope of log time
 //! against log points between sizes.
+//!
+//! Measured (shared 2-core machine at load ~4, so absolute figures are pessimistic):
+//!
+//! | kernel                   | 1,014 pts | 5,046 pts | 49,686 pts | exponent |
+//! |--------------------------|-----------|-----------|------------|----------|
+//! | radius_counts            | 0.21 ms   | 1.23 ms   | 10.95 ms   | 1.01     |
+//! | radius_graph (+ moments) | 0.89 ms   | 4.24 ms   | 42.1 ms    | 0.99     |
+//! | csr_sums, 14 columns     | 0.17 ms   | 0.80 ms   | 10.5 ms    | 1.05     |
+//! | nearest_within (5 %)     | 0.09 ms   | 0.56 ms   | 4.29 ms    | 0.99     |
+//! | voxel_downsample (3x)    | 0.08 ms   | 0.50 ms   | 3.95 ms    | 0.99     |
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use std::hint::black_box;
