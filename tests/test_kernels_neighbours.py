@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from thor import _tops
-from thor._neighbourhood import local_geometry, neighbour_sums, sym3_eigenvalues
+from thor._neighbourhood import local_geometry, neighbour_sums, sym3_eigenvalues, sym3_smallest_eigenvector
 from thor.errors import InvalidCloudError, InvalidParameterError
 from thor.preprocess import remove_radius_outliers, voxel_downsample
 from thor.reference import (
@@ -203,8 +204,6 @@ def test_covariances_and_normals_equal_those_from_the_oracle_moments(n: int, see
     ok = geo.valid
     assert (np.abs(geo.eigenvalues[ok] - lam[ok]) <= 1e-12 * trace[ok, None] + oracle_err).all()
     gap = geo.valid & (lam[:, 1] - lam[:, 0] > 1e-3 * trace) & (lam[:, 1] - lam[:, 0] > 1e6 * oracle_err)
-    from thor._neighbourhood import sym3_smallest_eigenvector
-
     ref_n = sym3_smallest_eigenvector(cov6, lam[:, 0])[gap]
     assert (np.abs(np.abs(np.einsum("ij,ij->i", geo.normals[gap], ref_n)) - 1.0) <= 1e-9).all()
     # neighbour_sums is the CSR sum of the same graph.
@@ -348,3 +347,49 @@ def test_malformed_csr_weights_flags_and_colours_are_refused() -> None:
         _tops.voxel_downsample(pts, 0.1, None, np.zeros((2, 3)))
     with pytest.raises(InvalidCloudError, match=r"colors has shape \(3, 4\)"):
         _tops.voxel_downsample(pts, 0.1, None, np.zeros((3, 4)))
+
+
+# --- closed-form eigen-analysis --------------------------------------------------------
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    arrays(np.float64, (8, 3, 3), elements=st.floats(-3, 3, allow_nan=False)),
+    st.integers(0, 2),
+    st.sampled_from([1.0, 1e-60, 1e60]),  # the vector's squared cross products stay finite
+)
+def test_sym3_eigen_equals_the_numpy_closed_form(m: np.ndarray, kind: int, unit: float) -> None:
+    a = m @ m.transpose(0, 2, 1)  # covariance-like (positive semi-definite)
+    if kind == 1:  # rank 1
+        a = m[:, 0, :, None] * m[:, 0, None, :]
+    elif kind == 2:  # isotropic
+        a = np.abs(m[:, 0, 0])[:, None, None] * np.eye(3)
+    c6 = np.stack([a[:, 0, 0], a[:, 0, 1], a[:, 0, 2], a[:, 1, 1], a[:, 1, 2], a[:, 2, 2]], axis=1) * unit
+    lam, vec = _tops.sym3_eigen(c6)
+    ref = sym3_eigenvalues(c6)
+    scale = np.abs(c6).max(axis=1)[:, None]
+    # Near a repeated eigenvalue acos is ill-conditioned: one ulp of libm against NumPy's
+    # acos/cos moves the values by ~sqrt(eps) (the closed form's accuracy there, as in
+    # test_faces' comparison with LAPACK); separated eigenvalues agree to 1e-12.
+    assert (np.abs(lam - ref) <= 1e-7 * scale).all()
+    apart = np.diff(ref, axis=1).min(axis=1) > 1e-2 * scale[:, 0]
+    assert (np.abs(lam - ref)[apart] <= 1e-12 * scale[apart]).all()
+    ref_v = sym3_smallest_eigenvector(c6, ref[:, 0])
+    assert (np.abs(np.abs(np.einsum("ij,ij->i", vec[apart], ref_v[apart])) - 1.0) <= 1e-9).all()
+    np.testing.assert_array_equal(np.isnan(vec), np.isnan(ref_v))  # undefined rows alike, whole rows
+
+
+def test_sym3_eigen_refuses_non_finite_and_malformed_input() -> None:
+    lam, vec = _tops.sym3_eigen(np.zeros((1, 6)))
+    assert lam.tolist() == [[0.0, 0.0, 0.0]] and np.isnan(vec).all()
+    bad = np.zeros((2, 6))
+    bad[1, 3] = np.inf
+    with pytest.raises(InvalidCloudError, match="cov6: matrix 1 .* must be finite"):
+        _tops.sym3_eigen(bad)
+    with pytest.raises(InvalidCloudError, match=r"cov6 has shape \(2, 5\)"):
+        _tops.sym3_eigen(np.zeros((2, 5)))
+    with pytest.raises(InvalidCloudError, match="cov6 must be a float64 array"):
+        _tops.sym3_eigen(np.zeros((2, 6), dtype=np.float32))
+    strided = np.arange(24.0).reshape(2, 12)[:, ::2]
+    for a, b in zip(_tops.sym3_eigen(strided), _tops.sym3_eigen(np.ascontiguousarray(strided)), strict=True):
+        np.testing.assert_array_equal(a, b)

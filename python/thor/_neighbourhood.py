@@ -24,7 +24,11 @@ its gradient), so the neighbourhood statistics are computed once per cloud.
   returned **sorted ascending** by construction.  Batched LAPACK (``np.linalg.eigh``) costs
   ~1.4 us per 3x3 matrix here -- 4 ms for 3k points -- against ~0.2 ms for the closed form.
   The smallest eigenvalue, the one curvature and normals need, is accurate to ~1e-16 of
-  the trace (tested against ``eigh``).
+  the trace (tested against ``eigh``).  The pipeline runs it, with the normal, in Rust
+  (``thor._tops.sym3_eigen``, the same formulas): 0.73 ms against 1.65 ms for
+  :func:`sym3_eigenvalues` + :func:`sym3_smallest_eigenvector` (kept here as its oracle)
+  on 3k-9k-point views; they agree to ~1e-15 of the trace, ~1e-8 of the largest entry
+  at a repeated eigenvalue, where ``acos`` is ill-conditioned.
 - **Normal**: the eigenvector of the smallest eigenvalue (the largest cross product of two
   rows of ``cov - lambda_min I``), oriented towards the camera.
 
@@ -224,10 +228,9 @@ def local_geometry(
     cov6 = m2 / counts[:, None]
     for k, (a, b) in enumerate(COV_ENTRIES):
         cov6[:, k] -= mean[:, a] * mean[:, b]
-    lam = sym3_eigenvalues(cov6)
+    lam, normals = _tops.sym3_eigen(cov6)
     trace = lam.sum(axis=1)
     valid = (counts >= min_neighbours) & (lam[:, 1] > COLLINEAR_TOL * trace)
-    normals = sym3_smallest_eigenvector(cov6, lam[:, 0])
     valid &= np.isfinite(normals[:, 0])
     normals[~valid] = np.nan
     towards = np.einsum("ij,ij->i", normals, camera_position[None, :] - points)

@@ -16,6 +16,7 @@ __all__ = [
     "nearest_within",
     "radius_graph",
     "csr_sums",
+    "sym3_eigen",
     "voxel_downsample",
     "MAX_SLICES",
     "MAX_STRIPS",
@@ -110,3 +111,7 @@ def voxel_downsample(
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64] | None]:
     """Open3D's voxel grid, bit-identical to NumPy: (centroids (m, 3), any-in-voxel flags
     (m,), mean colours (m, 3) or None), voxels in lexicographic cell order."""
+
+def sym3_eigen(cov6: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(eigenvalues (n, 3) ascending, unit eigenvectors (n, 3) of the smallest, NaN rows where
+    undefined) of symmetric 3x3 matrices given as (n, 6) entries xx, xy, xz, yy, yz, zz."""

@@ -7,14 +7,17 @@
 //!
 //! - [`radius_counts`], [`nearest_within`], [`radius_graph`], [`csr_sums`]: fixed-radius
 //!   neighbourhoods on a uniform grid (radius outlier removal, normals, curvature).
+//! - [`sym3_eigen`]: closed-form eigenvalues and normals of the neighbourhood covariances.
 //! - [`voxel_downsample`]: Open3D's voxel grid, bit-identical to the NumPy version.
 
 mod error;
 mod grid;
 mod neighbours;
+mod sym3;
 mod voxel;
 
 pub use error::{KernelError, Result};
 pub use grid::MAX_CELLS_PER_AXIS;
 pub use neighbours::{csr_sums, nearest_within, radius_counts, radius_graph, RadiusGraph};
+pub use sym3::{sym3_eigen, Eigen};
 pub use voxel::{voxel_downsample, Voxels};

@@ -3,7 +3,8 @@
 
 use proptest::prelude::*;
 use thor_kernels::{
-    csr_sums, nearest_within, radius_counts, radius_graph, voxel_downsample, KernelError, MAX_CELLS_PER_AXIS,
+    csr_sums, nearest_within, radius_counts, radius_graph, sym3_eigen, voxel_downsample, KernelError,
+    MAX_CELLS_PER_AXIS,
 };
 
 fn d2(p: &[f64; 3], q: &[f64; 3]) -> f64 {
@@ -199,4 +200,42 @@ fn malformed_csr_and_mismatched_lengths_are_refused() {
     let pts = [[0.0; 3], [1.0; 3]];
     assert_eq!(input_of(voxel_downsample("p", &pts, 0.1, Some(&[true]), None).unwrap_err()), "boundary");
     assert_eq!(input_of(voxel_downsample("p", &pts, 0.1, None, Some(&[[0.0; 3]])).unwrap_err()), "colors");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(500))]
+
+    /// Against the defining properties: ascending, trace preserved, A v = lambda_min v.
+    #[test]
+    fn sym3_eigen_is_an_eigen_decomposition(m in prop::array::uniform9(-3.0f64..3.0), kind in 0u8..3) {
+        // A = M M^T (positive semi-definite, as a covariance), rank 1, or isotropic.
+        let row = |i: usize| [m[3 * i], m[3 * i + 1], m[3 * i + 2]];
+        let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        let a: [[f64; 3]; 3] = match kind {
+            0 => std::array::from_fn(|i| std::array::from_fn(|j| dot(row(i), row(j)))),
+            1 => std::array::from_fn(|i| std::array::from_fn(|j| m[i] * m[j])),
+            _ => std::array::from_fn(|i| std::array::from_fn(|j| if i == j { m[0].abs() } else { 0.0 })),
+        };
+        let c6 = [a[0][0], a[0][1], a[0][2], a[1][1], a[1][2], a[2][2]];
+        let (vals, vecs) = sym3_eigen("cov6", &[c6]).unwrap();
+        let (lam, v) = (vals[0], vecs[0]);
+        let scale = c6.iter().fold(1e-300f64, |s, x| s.max(x.abs()));
+        prop_assert!(lam[0] <= lam[1] && lam[1] <= lam[2]);
+        prop_assert!((lam[0] + lam[1] + lam[2] - (a[0][0] + a[1][1] + a[2][2])).abs() <= 1e-12 * scale);
+        if lam[1] - lam[0] > 1e-3 * scale {
+            let av: [f64; 3] = std::array::from_fn(|i| dot(a[i], v));
+            let res = (0..3).map(|i| (av[i] - lam[0] * v[i]).abs()).fold(0.0, f64::max);
+            prop_assert!(res <= 1e-6 * scale, "residual {res}");
+            prop_assert!((dot(v, v) - 1.0).abs() <= 1e-12);
+        }
+    }
+}
+
+#[test]
+fn sym3_eigen_of_zero_and_non_finite_matrices() {
+    let (vals, vecs) = sym3_eigen("cov6", &[[0.0; 6]]).unwrap();
+    assert_eq!(vals[0], [0.0; 3]);
+    assert!(vecs[0].iter().all(|v| v.is_nan()));
+    let e = sym3_eigen("cov6", &[[0.0; 6], [1.0, 0.0, f64::NAN, 0.0, 0.0, 0.0]]).unwrap_err();
+    assert!(e.to_string().starts_with("cov6: matrix 1"), "{e}");
 }

@@ -18,6 +18,9 @@ type PyGraph<'py> =
 /// A voxelized cloud as returned to Python: centroids (m, 3), flags (m,), colours (m, 3) or None.
 type PyVoxels<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>, Option<Bound<'py, PyArray2<f64>>>);
 
+/// Eigenvalues (n, 3) and smallest-eigenvalue unit vectors (n, 3) as returned to Python.
+type PyEigen<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+
 fn kernel_err(e: KernelError) -> PyErr {
     let msg = e.to_string();
     match e {
@@ -164,4 +167,30 @@ pub fn voxel_downsample<'py>(
     let fview = flag_vec.as_deref();
     let v = py.detach(|| thor_kernels::voxel_downsample(name, view, voxel_size, fview, cview)).map_err(kernel_err)?;
     Ok((rows_to_py(py, v.points), v.flags.into_pyarray(py), v.colors.map(|c| rows_to_py(py, c))))
+}
+
+/// Eigenvalues (n, 3), ascending, and unit eigenvectors (n, 3) of the smallest eigenvalue
+/// (NaN rows where undefined) of symmetric 3 x 3 matrices given as ``cov6`` (n, 6) float64
+/// entries xx, xy, xz, yy, yz, zz.
+#[pyfunction]
+pub fn sym3_eigen<'py>(py: Python<'py>, cov6: &Bound<'py, PyAny>) -> PyResult<PyEigen<'py>> {
+    let arr: PyReadonlyArray2<'py, f64> = cov6.extract().map_err(|_| {
+        InvalidCloudError::new_err(format!(
+            "cov6 must be a float64 array of shape (n, 6), got {}; convert with np.asarray(cov6, dtype=np.float64)",
+            describe(cov6)
+        ))
+    })?;
+    if arr.shape()[1] != 6 {
+        return Err(InvalidCloudError::new_err(format!(
+            "cov6 has shape ({}, {}): expected (n, 6) with entries xx, xy, xz, yy, yz, zz",
+            arr.shape()[0],
+            arr.shape()[1]
+        )));
+    }
+    let rows: Vec<[f64; 6]> = match arr.as_slice() {
+        Ok(flat) => flat.as_chunks::<6>().0.to_vec(),
+        Err(_) => arr.as_array().rows().into_iter().map(|r| std::array::from_fn(|k| r[k])).collect(),
+    };
+    let (values, vectors) = py.detach(|| thor_kernels::sym3_eigen("cov6", &rows)).map_err(kernel_err)?;
+    Ok((rows_to_py(py, values), rows_to_py(py, vectors)))
 }
