@@ -4,20 +4,31 @@ One helper shared by :mod:`thor.faces` (normals) and :mod:`thor.curvature` (curv
 its gradient), so the neighbourhood statistics are computed once per cloud.
 
 - **Neighbourhood** of point i: every point within Euclidean distance ``radius`` (closed
-  ball, the point itself included) -- the kd-tree neighbourhood of paper Sec. IV-D1, a
-  fixed-radius ball here.  The pairs come from one dual-tree ``cKDTree.query_pairs`` call
-  (about 3x faster than a k-nearest query per point on a 3k-point view) and are kept as they
-  come, each unordered pair once; every per-point sum over neighbours is two sparse
-  COO-times-dense products (i <- j and j <- i), which need no sort of the pairs -- 25-45 %
-  faster than building a CSR matrix -- and no per-point Python loop or padding to a fixed
-  neighbour count.
-- **Covariance**: the (biased, 1/count) covariance of the neighbourhood, from neighbour
-  sums of ``p`` and ``p p^T`` taken about the cloud's centroid.
+  ball, ``d2 <= radius**2`` with ``d2`` summed x, y, z; the point itself included) -- the
+  kd-tree neighbourhood of paper Sec. IV-D1, a fixed-radius ball here.  One call of the
+  Rust grid kernel ``thor._tops.radius_graph`` (crates/thor-kernels: a uniform grid of
+  cell edge ~radius, points sorted by cell key once, the 27-cell block as 9 contiguous runs)
+  returns the neighbour graph in CSR form and, in the same pass, every ball's first and
+  second moments of the offsets ``p_j - p_i``.  On 16 rendered views (2.3k-7.5k points
+  after 3 mm voxels, scaled) that is 2.5 ms per view against 6.5-10 ms for the SciPy
+  ``cKDTree.query_pairs`` + two sparse COO x dense products it replaced
+  (:func:`thor.reference.scipy_offset_moments`, the oracle of the tests;
+  ``benches/bench_neighbours.py``).  Other per-point neighbour sums (the curvature
+  gradient's) are one ``thor._tops.csr_sums`` over the stored graph: 0.8 ms for 14 columns
+  against 2.1 ms for the sparse products.
+- **Covariance**: the (biased, 1/count) covariance of the neighbourhood, from the sums of
+  the offsets ``p_j - p_i`` and their products: no cancellation from the cloud's extent
+  (sums of ``p p^T`` about the cloud's centroid, as before, lost ~(cloud size / radius)^2
+  x 1e-16 in relative precision).
 - **Eigenvalues**: closed form for symmetric 3x3 matrices (Smith 1961, trigonometric),
   returned **sorted ascending** by construction.  Batched LAPACK (``np.linalg.eigh``) costs
   ~1.4 us per 3x3 matrix here -- 4 ms for 3k points -- against ~0.2 ms for the closed form.
   The smallest eigenvalue, the one curvature and normals need, is accurate to ~1e-16 of
-  the trace (tested against ``eigh``).
+  the trace (tested against ``eigh``).  The pipeline runs it, with the normal, in Rust
+  (``thor._tops.sym3_eigen``, the same formulas): 0.73 ms against 1.65 ms for
+  :func:`sym3_eigenvalues` + :func:`sym3_smallest_eigenvector` (kept here as its oracle)
+  on 3k-9k-point views; they agree to ~1e-15 of the trace, ~1e-8 of the largest entry
+  at a repeated eigenvalue, where ``acos`` is ill-conditioned.
 - **Normal**: the eigenvector of the smallest eigenvalue (the largest cross product of two
   rows of ``cov - lambda_min I``), oriented towards the camera.
 
@@ -31,18 +42,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
+from thor import _tops
 from thor._arrays import Float64Array
 
 __all__ = [
     "COLLINEAR_TOL",
     "COV_ENTRIES",
     "LocalGeometry",
-    "pair_sums",
-    "radius_pairs",
     "local_geometry",
     "moment_weights",
     "neighbour_sums",
@@ -67,7 +75,8 @@ class LocalGeometry:
 
     - ``radius``: the ball radius (cloud units); ``centre`` (3,): the cloud's centroid;
       ``centred`` (n, 3): the points minus ``centre`` (moments are taken in this frame).
-    - ``pairs`` (P, 2) int: every unordered pair of distinct points within ``radius``, once.
+    - ``offsets`` (n + 1,) and ``indices`` (m,) int64: the neighbour graph in CSR form --
+      point i's neighbours (itself excluded) are ``indices[offsets[i]:offsets[i + 1]]``.
     - ``counts`` (n,) int: points in each ball, the point itself included.
     - ``eigenvalues`` (n, 3): covariance eigenvalues, ascending (cloud units squared).
     - ``normals`` (n, 3): unit normals towards the camera; NaN rows where not ``valid``.
@@ -77,14 +86,15 @@ class LocalGeometry:
     radius: float
     centre: Float64Array
     centred: Float64Array
-    pairs: NDArray[np.intp]
+    offsets: NDArray[np.int64]
+    indices: NDArray[np.int64]
     counts: NDArray[np.int64]
     eigenvalues: Float64Array
     normals: Float64Array
     valid: NDArray[np.bool_]
 
     def __post_init__(self) -> None:
-        for name in ("centre", "centred", "pairs", "counts", "eigenvalues", "normals", "valid"):
+        for name in ("centre", "centred", "offsets", "indices", "counts", "eigenvalues", "normals", "valid"):
             getattr(self, name).setflags(write=False)
 
     @property
@@ -167,26 +177,9 @@ def tangent_basis(normals: Float64Array) -> tuple[Float64Array, Float64Array]:
     return t1, t2
 
 
-def radius_pairs(points: Float64Array, radius: float) -> NDArray[np.intp]:
-    """(P, 2) index pairs of distinct points within ``radius`` (closed ball), each once."""
-    return cKDTree(points).query_pairs(radius, output_type="ndarray")
-
-
-def pair_sums(pairs: NDArray[np.intp], weights: Float64Array) -> Float64Array:
-    """Sums (n, k) over each point's neighbours (itself excluded) of ``weights`` (n, k),
-    for the symmetric neighbour relation given by ``pairs`` (P, 2), each pair once."""
-    n = weights.shape[0]
-    ones = np.ones(pairs.shape[0])
-    i, j = pairs[:, 0], pairs[:, 1]
-    forward = sp.coo_array((ones, (i, j)), shape=(n, n))
-    backward = sp.coo_array((ones, (j, i)), shape=(n, n))
-    sums: Float64Array = np.asarray(forward @ weights) + np.asarray(backward @ weights)
-    return sums
-
-
 def neighbour_sums(geo: LocalGeometry, weights: Float64Array) -> Float64Array:
     """Sums (n, k) over each point's neighbours (itself excluded) of per-point ``weights`` (n, k)."""
-    return pair_sums(geo.pairs, weights)
+    return _tops.csr_sums(geo.offsets, geo.indices, weights)
 
 
 def second_moments(
@@ -224,24 +217,20 @@ def local_geometry(
     """Ball neighbourhoods of ``points`` (n, 3), finite float64, already validated.
 
     ``radius`` in the points' unit; ``camera_position`` (3,) orients the normals:
-    ``normal . (camera - p) >= 0``.  Moments are neighbour sums of per-point products
-    (sparse COO times dense), taken about the cloud's centroid: the cancellation costs
-    ~(cloud size / radius)^2 in relative precision, ~1e-13 for an object at radius 1 cm.
+    ``normal . (camera - p) >= 0``.  Moments are sums of neighbour offsets ``p_j - p_i``
+    (``thor._tops.radius_graph``), so their precision does not depend on the cloud's size.
     """
-    pairs = radius_pairs(points, radius)
+    offsets, indices, first, m2 = _tops.radius_graph(points, radius)
     centre = points.mean(axis=0)
     centred = points - centre
-    degree = np.bincount(pairs.reshape(-1), minlength=points.shape[0]).astype(np.float64)
-    counts = degree + 1.0
-    first, m2 = second_moments(centred, pair_sums(pairs, moment_weights(centred)), degree)
+    counts = np.diff(offsets) + 1
     mean = first / counts[:, None]
     cov6 = m2 / counts[:, None]
     for k, (a, b) in enumerate(COV_ENTRIES):
         cov6[:, k] -= mean[:, a] * mean[:, b]
-    lam = sym3_eigenvalues(cov6)
+    lam, normals = _tops.sym3_eigen(cov6)
     trace = lam.sum(axis=1)
     valid = (counts >= min_neighbours) & (lam[:, 1] > COLLINEAR_TOL * trace)
-    normals = sym3_smallest_eigenvector(cov6, lam[:, 0])
     valid &= np.isfinite(normals[:, 0])
     normals[~valid] = np.nan
     towards = np.einsum("ij,ij->i", normals, camera_position[None, :] - points)
@@ -250,8 +239,9 @@ def local_geometry(
         radius=float(radius),
         centre=centre,
         centred=centred,
-        pairs=pairs,
-        counts=counts.astype(np.int64),
+        offsets=offsets,
+        indices=indices,
+        counts=counts,
         eigenvalues=lam,
         normals=normals,
         valid=valid,

@@ -13,6 +13,12 @@ __all__ = [
     "strip_table",
     "persistence0",
     "min_area_rectangle",
+    "radius_counts",
+    "nearest_within",
+    "radius_graph",
+    "csr_sums",
+    "sym3_eigen",
+    "voxel_downsample",
     "MAX_SLICES",
     "MAX_STRIPS",
     "MAX_MAGNITUDE",
@@ -79,3 +85,37 @@ def persistence0(
 def min_area_rectangle(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Minimum-area enclosing rectangle of (n, 2) float64 points: (axis (2,), sides (2,),
     longer first); DegenerateCloudError for collinear input."""
+def radius_counts(points: NDArray[np.float64], radius: float, *, name: str = "points") -> NDArray[np.int64]:
+    """Number of other points within ``radius`` (closed ball, d2 <= r2) of every point: (n,)."""
+
+def nearest_within(
+    targets: NDArray[np.float64], queries: NDArray[np.float64], radius: float
+) -> NDArray[np.int64]:
+    """Index of the nearest target strictly within ``radius`` of every query (q,), -1 if none;
+    equal distances go to the smallest index."""
+
+def radius_graph(
+    points: NDArray[np.float64], radius: float, *, name: str = "points"
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """(offsets (n + 1,), indices (m,), sum of offsets (n, 3), sum of offset products (n, 6)
+    xx, xy, xz, yy, yz, zz) of the closed-ball neighbour graph, self excluded."""
+
+def csr_sums(
+    offsets: NDArray[np.int64], indices: NDArray[np.int64], weights: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Sums (n, k) over every point's CSR neighbours of ``weights`` (n, k)."""
+
+def voxel_downsample(
+    points: NDArray[np.float64],
+    voxel_size: float,
+    boundary: NDArray[np.bool_] | None = None,
+    colors: NDArray[np.float64] | None = None,
+    *,
+    name: str = "points",
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64] | None]:
+    """Open3D's voxel grid, bit-identical to NumPy: (centroids (m, 3), any-in-voxel flags
+    (m,), mean colours (m, 3) or None), voxels in lexicographic cell order."""
+
+def sym3_eigen(cov6: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(eigenvalues (n, 3) ascending, unit eigenvectors (n, 3) of the smallest, NaN rows where
+    undefined) of symmetric 3x3 matrices given as (n, 6) entries xx, xy, xz, yy, yz, zz."""

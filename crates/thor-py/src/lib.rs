@@ -7,6 +7,7 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2,
 use pyo3::prelude::*;
 use tops_core::{Diagrams, Method, TopsError, TopsParams};
 
+mod neighbours;
 mod rect;
 
 pyo3::import_exception!(thor.errors, InvalidCloudError);
@@ -53,6 +54,17 @@ fn to_pyerr(e: TopsError) -> PyErr {
         | TopsError::CoordinateTooLarge { .. } => InvalidCloudError::new_err(msg),
         TopsError::InvalidParameter { .. } => InvalidParameterError::new_err(msg),
         TopsError::InvalidFiltration { .. } => InvalidFiltrationError::new_err(msg),
+    }
+}
+
+/// One `thor.errors` class per kind of kernel refusal (`thor-kernels`).
+pub(crate) fn kernel_err(e: thor_kernels::KernelError) -> PyErr {
+    use thor_kernels::KernelError;
+    let msg = e.to_string();
+    match e {
+        KernelError::InvalidInput { .. } => InvalidCloudError::new_err(msg),
+        KernelError::Degenerate { .. } => DegenerateCloudError::new_err(msg),
+        KernelError::InvalidParameter { .. } => InvalidParameterError::new_err(msg),
     }
 }
 
@@ -138,6 +150,9 @@ mod _tops {
     #[allow(non_upper_case_globals)]
     #[pymodule_export]
     const __version__: &str = env!("CARGO_PKG_VERSION");
+
+    #[pymodule_export]
+    use crate::neighbours::{csr_sums, nearest_within, radius_counts, radius_graph, sym3_eigen, voxel_downsample};
 
     /// Most slices a cloud may have (after the alpha rotation); more is a SliceCountError
     /// raised from the extents, before anything is allocated.

@@ -1,12 +1,10 @@
 //! Binding of `thor_kernels::rect`: the exact minimum-area rectangle used by
 //! `thor.normalize`.
 
+use crate::{kernel_err, InvalidCloudError};
 use numpy::ndarray::Array1;
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
-use thor_kernels::KernelError;
-
-use crate::{DegenerateCloudError, InvalidCloudError};
 
 /// A rectangle as returned to Python: axis (2,) and sides (2,), float64.
 type PyRectangle<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
@@ -25,9 +23,6 @@ pub fn min_area_rectangle<'py>(py: Python<'py>, points: PyReadonlyArray2<'py, f6
         )));
     }
     let pts: Vec<[f64; 2]> = a.rows().into_iter().map(|r| [r[0], r[1]]).collect();
-    let r = py.detach(|| thor_kernels::rect::min_area_rectangle(&pts)).map_err(|e| match e {
-        KernelError::Degenerate { .. } => DegenerateCloudError::new_err(e.to_string()),
-        _ => InvalidCloudError::new_err(e.to_string()),
-    })?;
+    let r = py.detach(|| thor_kernels::rect::min_area_rectangle(&pts)).map_err(kernel_err)?;
     Ok((Array1::from(r.axis.to_vec()).into_pyarray(py), Array1::from(r.sides.to_vec()).into_pyarray(py)))
 }
