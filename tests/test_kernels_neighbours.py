@@ -356,7 +356,7 @@ def test_malformed_csr_weights_flags_and_colours_are_refused() -> None:
 @given(
     arrays(np.float64, (8, 3, 3), elements=st.floats(-3, 3, allow_nan=False)),
     st.integers(0, 2),
-    st.sampled_from([1.0, 1e-60, 1e60]),  # the vector's squared cross products stay finite
+    st.sampled_from([1.0, 1e-60, 1e60]),
 )
 def test_sym3_eigen_equals_the_numpy_closed_form(m: np.ndarray, kind: int, unit: float) -> None:
     a = m @ m.transpose(0, 2, 1)  # covariance-like (positive semi-definite)
@@ -375,8 +375,15 @@ def test_sym3_eigen_equals_the_numpy_closed_form(m: np.ndarray, kind: int, unit:
     apart = np.diff(ref, axis=1).min(axis=1) > 1e-2 * scale[:, 0]
     assert (np.abs(lam - ref)[apart] <= 1e-12 * scale[apart]).all()
     ref_v = sym3_smallest_eigenvector(c6, ref[:, 0])
-    assert (np.abs(np.abs(np.einsum("ij,ij->i", vec[apart], ref_v[apart])) - 1.0) <= 1e-9).all()
-    np.testing.assert_array_equal(np.isnan(vec), np.isnan(ref_v))  # undefined rows alike, whole rows
+    # The kernel scales each matrix to a unit entry before its cross products, so where the
+    # eigenvalues are apart it has a direction wherever the NumPy form has one, and also
+    # where the NumPy form's squared cross products underflow (entries ~1e-180).  (With a
+    # repeated smallest eigenvalue the direction is undefined and rounding decides.)
+    defined = ~np.isnan(ref_v[:, 0])
+    both = apart & defined
+    assert not np.isnan(vec[both]).any()
+    assert (np.abs(np.abs(np.einsum("ij,ij->i", vec[both], ref_v[both])) - 1.0) <= 1e-9).all()
+    assert (np.isnan(vec).all(axis=1) | ~np.isnan(vec).any(axis=1)).all()  # undefined: whole rows
 
 
 def test_sym3_eigen_refuses_non_finite_and_malformed_input() -> None:

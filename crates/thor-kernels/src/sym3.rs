@@ -56,7 +56,12 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 }
 
 fn smallest_vector(m: &[f64; 6], lam: f64) -> [f64; 3] {
-    let [a00, a01, a02, a11, a12, a22] = *m;
+    // The direction does not depend on the matrix's scale: scaling to a unit largest entry
+    // keeps the cross products' squares clear of underflow for tiny matrices (1e-60).
+    let largest = m.iter().fold(lam.abs(), |acc, v| acc.max(v.abs()));
+    let s = if largest > 0.0 && largest.is_finite() { largest } else { 1.0 };
+    let [a00, a01, a02, a11, a12, a22] = m.map(|v| v / s);
+    let lam = lam / s;
     let r0 = [a00 - lam, a01, a02];
     let r1 = [a01, a11 - lam, a12];
     let r2 = [a02, a12, a22 - lam];
