@@ -12,6 +12,8 @@ __all__ = [
     "align",
     "strip_table",
     "persistence0",
+    "extract_instances",
+    "occlusion_boundary",
     "MAX_SLICES",
     "MAX_STRIPS",
     "MAX_MAGNITUDE",
@@ -74,3 +76,37 @@ def persistence0(
     edge_values: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """0-dim persistence (union-find, elder rule): (pairs (k, 2), essential births (c,))."""
+
+def extract_instances(
+    depth: NDArray[np.uint16 | np.float32 | np.float64],
+    labels: NDArray[np.integer],
+    background: NDArray[np.integer],
+    *,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    depth_unit: float,
+    depth_min: float,
+    depth_max: float,
+    occlusion_margin: float,
+) -> tuple[
+    NDArray[np.integer],
+    NDArray[np.int64],
+    list[tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.int64]]],
+]:
+    """Every non-background instance of a C-contiguous (H, W) frame, sorted by id: (ids (k,)
+    of the labels' dtype, labelled pixel counts (k,), per instance (points (n, 3) metres,
+    boundary flags (n,), flat pixel indices (n,)) of its pixels with a valid, finite depth)."""
+
+def occlusion_boundary(
+    depth: NDArray[np.uint16 | np.float32 | np.float64],
+    labels: NDArray[np.integer],
+    background: NDArray[np.integer],
+    *,
+    depth_unit: float,
+    depth_min: float,
+    depth_max: float,
+    occlusion_margin: float,
+) -> NDArray[np.bool_]:
+    """(H, W) occlusion-boundary mask of every instance pixel, valid depth or not."""

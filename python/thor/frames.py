@@ -26,15 +26,10 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from thor import _tops
 from thor._arrays import Float64Array
 from thor._validate import check_number
-from thor.camera import (
-    CameraIntrinsics,
-    check_depth_range,
-    check_depth_unit,
-    pixels_to_points,
-    raw_to_metres,
-)
+from thor.camera import CameraIntrinsics, check_depth_range, check_depth_unit
 from thor.errors import FrameError, InvalidCloudError, InvalidParameterError, ThorValueError
 from thor.normalize import NormalizedView, normalize_view
 from thor.preprocess import REAL_SENSOR, PreprocessedCloud, PreprocessParams, preprocess_cloud
@@ -151,45 +146,27 @@ def _check_frame(
             raise FrameError(f"colour image dtype {color.dtype} must be uint8 or float in [0, 1]")
 
 
-def _to_metres(raw: NDArray[Any], params: FrameParams) -> Float64Array:
-    """Raw depth values (any shape) -> metres, NaN where invalid (see FrameParams)."""
-    return raw_to_metres(raw, params.depth_unit, params.range_m)
+#: Depth dtypes the kernel reads in place; any other integer or float depth is converted to
+#: float64 first -- the reference's own first step (``raw.astype(np.float64)``), so the
+#: result is the same bit for bit.
+_KERNEL_DEPTH = (np.dtype(np.uint16), np.dtype(np.float32), np.dtype(np.float64))
+#: Label dtypes the kernel reads in place; int8/int16 become int64 (same values, same order).
+_KERNEL_LABELS = tuple(np.dtype(t) for t in (np.uint8, np.uint16, np.uint32, np.uint64, np.int32, np.int64))
 
 
-def _is_instance(values: NDArray[Any], background: tuple[int, ...]) -> NDArray[np.bool_]:
-    out = np.ones(values.shape, dtype=bool)
-    for b in background:  # a handful of background ids, each a vectorized compare
-        out &= values != b
-    return out
-
-
-def _boundary_flat(labels: NDArray[Any], depth: NDArray[Any], params: FrameParams) -> NDArray[np.bool_]:
-    """Flat (H*W,) occlusion-boundary mask; depth converted only where labels change."""
-    h, w = labels.shape
-    flat_l = labels.reshape(-1)
-    flat_d = depth.reshape(-1)
-    out = np.zeros(h * w, dtype=bool)
-    # Flat index a and its right (a + 1) / lower (a + w) neighbour where the labels differ;
-    # 1-D flatnonzero is several times faster than 2-D nonzero.
-    right = np.flatnonzero(flat_l[:-1] != flat_l[1:])
-    right = right[(right + 1) % w != 0]  # a pair across a row end is not a neighbour
-    down = np.flatnonzero(flat_l[:-w] != flat_l[w:])
-    pairs = [(right, right + 1), (down, down + w)]
-    margin = params.occlusion_margin
-    for a, b in pairs:  # two neighbour directions, each fully vectorized
-        la, lb = flat_l[a], flat_l[b]
-        both = _is_instance(la, params.background_ids) & _is_instance(lb, params.background_ids)
-        a, b = a[both], b[both]
-        za, zb = _to_metres(flat_d[a], params), _to_metres(flat_d[b], params)
-        with np.errstate(invalid="ignore"):  # NaN (invalid) never occludes
-            out[a[zb < za - margin]] = True
-            out[b[za < zb - margin]] = True
-    border = np.zeros((h, w), dtype=bool)
-    border[0, :] = border[-1, :] = True
-    border[:, 0] = border[:, -1] = True
-    border_idx = np.flatnonzero(border)
-    out[border_idx[_is_instance(flat_l[border_idx], params.background_ids)]] = True
-    return out
+def _kernel_inputs(
+    depth: NDArray[Any], labels: NDArray[Any], params: FrameParams
+) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any]]:
+    """Depth, labels (C-contiguous, native byte order, a dtype the kernel reads) and the
+    background ids that a label of that dtype can hold, as an array of it (an id outside the
+    dtype's range matches no pixel)."""
+    d_type = depth.dtype.newbyteorder("=")
+    depth = np.ascontiguousarray(depth, dtype=d_type if d_type in _KERNEL_DEPTH else np.float64)
+    l_type = labels.dtype.newbyteorder("=")
+    labels = np.ascontiguousarray(labels, dtype=l_type if l_type in _KERNEL_LABELS else np.int64)
+    info = np.iinfo(labels.dtype)
+    background = np.array([b for b in params.background_ids if info.min <= b <= info.max], dtype=labels.dtype)
+    return depth, labels, background
 
 
 def occlusion_boundary(
@@ -197,13 +174,28 @@ def occlusion_boundary(
 ) -> NDArray[np.bool_]:
     """(H, W) bool: instance pixels on an occlusion boundary (paper Sec. IV-D3; module docstring).
 
-    ``depth`` is raw (converted with ``params``), same shape as ``labels``.
+    ``depth`` is raw (converted with ``params``), same shape as ``labels``; ``labels``
+    integer, ``depth`` integer or float.
     """
     labels = np.asarray(labels)
     depth = np.asarray(depth)
     if labels.shape != depth.shape or labels.ndim != 2:
         raise FrameError(f"label map shape {labels.shape} and depth image shape {depth.shape} must be equal and 2-D")
-    return _boundary_flat(labels, depth, params).reshape(labels.shape)
+    if not (np.issubdtype(depth.dtype, np.integer) or np.issubdtype(depth.dtype, np.floating)):
+        raise FrameError(f"depth image dtype {depth.dtype} is neither integer nor float")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise FrameError(f"label map dtype {labels.dtype} must be an integer type")
+    d, lab, background = _kernel_inputs(depth, labels, params)
+    lo, hi = params.range_m
+    return _tops.occlusion_boundary(
+        d,
+        lab,
+        background,
+        depth_unit=params.depth_unit,
+        depth_min=lo,
+        depth_max=hi,
+        occlusion_margin=params.occlusion_margin,
+    )
 
 
 def extract_instances(
@@ -227,24 +219,8 @@ def extract_instances(
     labels = np.asarray(labels)
     color = None if color is None else np.asarray(color)
     _check_frame(depth, labels, intrinsics, color)
-
-    flat_l = labels.reshape(-1)
-    fg = np.flatnonzero(_is_instance(flat_l, params.background_ids))
-    lab = flat_l[fg]
-    if labels.dtype.itemsize > 2 and lab.size and 0 <= lab.min() and lab.max() < 65536:
-        lab = lab.astype(np.uint16)  # stable argsort of <= 16-bit ints is a radix sort
-    order = np.argsort(lab, kind="stable")
-    fg, lab = fg[order], lab[order]
-    # lab is sorted: instance runs start where it changes (np.unique would sort again).
-    starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]]) if lab.size else np.zeros(0, np.intp)
-    ids = lab[starts]
-    n_pixels = np.diff(np.r_[starts, lab.size])
-    z = _to_metres(depth.reshape(-1)[fg], params)
-    boundary = _boundary_flat(labels, depth, params)
-
-    if instance_ids is None:
-        wanted = [int(i) for i in ids]
-    else:
+    wanted: list[int] | None = None
+    if instance_ids is not None:
         wanted = sorted({int(i) for i in instance_ids})
         bad = [i for i in wanted if i in params.background_ids]
         if bad:
@@ -252,24 +228,37 @@ def extract_instances(
                 f"instance ids {bad} are background ids {params.background_ids}; drop them "
                 "from instance_ids or change FrameParams.background_ids"
             )
-    where = {int(i): k for k, i in enumerate(ids)}
-    flat_color = None
-    if color is not None:
-        flat_color = color.reshape(-1, 3)
+
+    d, lab, background = _kernel_inputs(depth, labels, params)
+    lo, hi = params.range_m
+    ids, n_pixels, clouds = _tops.extract_instances(
+        d,
+        lab,
+        background,
+        fx=intrinsics.fx,
+        fy=intrinsics.fy,
+        cx=intrinsics.cx,
+        cy=intrinsics.cy,
+        depth_unit=params.depth_unit,
+        depth_min=lo,
+        depth_max=hi,
+        occlusion_margin=params.occlusion_margin,
+    )
+    id_list = [int(i) for i in ids.tolist()]
+    if wanted is None:
+        wanted = id_list
+    where = {inst: k for k, inst in enumerate(id_list)}
+    flat_color = None if color is None else color.reshape(-1, 3)
 
     results: dict[int, InstanceResult] = {}
-    lo, hi = params.range_m
     for inst in wanted:  # per instance, not per pixel
         k = where.get(inst)
         if k is None:
             err = InvalidCloudError(f"instance {inst}: no pixel of the label map has this id (empty instance)")
             results[inst] = InstanceResult(inst, error=err, stage="extract")
             continue
-        sl = slice(int(starts[k]), int(starts[k] + n_pixels[k]))
-        zk = z[sl]
-        valid = np.isfinite(zk)
-        n_valid = int(np.count_nonzero(valid))
-        if n_valid == 0:
+        points, boundary, pix = clouds[k]
+        if pix.size == 0:
             err = InvalidCloudError(
                 f"instance {inst}: none of its {int(n_pixels[k])} pixels has a valid depth in "
                 f"[{lo}, {hi}] m (depth_unit {params.depth_unit} m); check depth_unit and "
@@ -277,16 +266,16 @@ def extract_instances(
             )
             results[inst] = InstanceResult(inst, error=err, stage="extract")
             continue
-        pix = fg[sl][valid]
+        pix = pix.astype(np.intp, copy=False)
         cols = None
         if flat_color is not None:
             cols = flat_color[pix].astype(np.float64)
-            if color is not None and color.dtype == np.uint8:
+            if flat_color.dtype == np.uint8:
                 cols /= 255.0
         cloud = ObjectCloud(
             instance_id=inst,
-            points=pixels_to_points(pix, zk[valid], intrinsics),
-            boundary=boundary[pix],
+            points=points,
+            boundary=boundary,
             pixels=pix,
             colors=cols,
             n_pixels=int(n_pixels[k]),

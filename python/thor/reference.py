@@ -1,13 +1,24 @@
 """A straightforward NumPy implementation of the TOPS closed form, independent of the
 Rust core: the oracle the tests compare the core against, and the baseline of
 ``benches/bench_descriptor.py``.  Use :func:`thor.descriptor.diagrams` in real work.
+
+Also the NumPy frame extraction :func:`thor.frames.extract_instances` used before its Rust
+kernel (section "Frame extraction" at the end): the oracle of ``tests/test_frames_kernel.py``
+and the baseline of ``benches/bench_frames.py``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
+from thor._arrays import Float64Array
+from thor.camera import CameraIntrinsics, pixels_to_points, raw_to_metres
+from thor.errors import FrameError, InvalidCloudError, InvalidParameterError
+from thor.frames import FrameParams, InstanceResult, ObjectCloud, _check_frame
 from thor.params import TopsParams
 
 __all__ = ["numpy_diagrams"]
@@ -39,3 +50,156 @@ def numpy_diagrams(points: NDArray[np.float64], params: TopsParams | None = None
     pairs = np.column_stack([xq, xq + (y_max - y_min)])
     bounds = np.searchsorted(cell_i, np.arange(n_slices + 1))
     return [pairs[bounds[k] : bounds[k + 1]] for k in range(n_slices)]
+
+
+# -- Frame extraction ---------------------------------------------------------------------
+# The NumPy implementation of thor.frames.extract_instances / occlusion_boundary that the
+# Rust kernel (crates/thor-kernels/src/frame.rs) replaced: vectorized passes over the label
+# map (instance pixels, a stable argsort by id, the boundary pairs where labels change) and a
+# ray-slope back-projection per instance.  Same validation, same errors, same results.
+
+__all__ += ["numpy_extract_instances", "numpy_occlusion_boundary"]
+
+
+def _frame_metres(raw: NDArray[Any], params: FrameParams) -> Float64Array:
+    """Raw depth values (any shape) -> metres, NaN where invalid (see FrameParams)."""
+    return raw_to_metres(raw, params.depth_unit, params.range_m)
+
+
+def _frame_is_instance(values: NDArray[Any], background: tuple[int, ...]) -> NDArray[np.bool_]:
+    out = np.ones(values.shape, dtype=bool)
+    for b in background:  # a handful of background ids, each a vectorized compare
+        out &= values != b
+    return out
+
+
+def _frame_boundary_flat(labels: NDArray[Any], depth: NDArray[Any], params: FrameParams) -> NDArray[np.bool_]:
+    """Flat (H*W,) occlusion-boundary mask; depth converted only where labels change."""
+    h, w = labels.shape
+    flat_l = labels.reshape(-1)
+    flat_d = depth.reshape(-1)
+    out = np.zeros(h * w, dtype=bool)
+    # Flat index a and its right (a + 1) / lower (a + w) neighbour where the labels differ;
+    # 1-D flatnonzero is several times faster than 2-D nonzero.
+    right = np.flatnonzero(flat_l[:-1] != flat_l[1:])
+    right = right[(right + 1) % w != 0]  # a pair across a row end is not a neighbour
+    down = np.flatnonzero(flat_l[:-w] != flat_l[w:])
+    pairs = [(right, right + 1), (down, down + w)]
+    margin = params.occlusion_margin
+    for a, b in pairs:  # two neighbour directions, each fully vectorized
+        la, lb = flat_l[a], flat_l[b]
+        both = _frame_is_instance(la, params.background_ids) & _frame_is_instance(lb, params.background_ids)
+        a, b = a[both], b[both]
+        za, zb = _frame_metres(flat_d[a], params), _frame_metres(flat_d[b], params)
+        with np.errstate(invalid="ignore"):  # NaN (invalid) never occludes
+            out[a[zb < za - margin]] = True
+            out[b[za < zb - margin]] = True
+    border = np.zeros((h, w), dtype=bool)
+    border[0, :] = border[-1, :] = True
+    border[:, 0] = border[:, -1] = True
+    border_idx = np.flatnonzero(border)
+    out[border_idx[_frame_is_instance(flat_l[border_idx], params.background_ids)]] = True
+    return out
+
+
+def numpy_occlusion_boundary(
+    labels: NDArray[Any], depth: NDArray[Any], params: FrameParams = FrameParams()
+) -> NDArray[np.bool_]:
+    """(H, W) bool: instance pixels on an occlusion boundary (paper Sec. IV-D3; the thor.frames module docstring).
+
+    ``depth`` is raw (converted with ``params``), same shape as ``labels``.
+    """
+    labels = np.asarray(labels)
+    depth = np.asarray(depth)
+    if labels.shape != depth.shape or labels.ndim != 2:
+        raise FrameError(f"label map shape {labels.shape} and depth image shape {depth.shape} must be equal and 2-D")
+    return _frame_boundary_flat(labels, depth, params).reshape(labels.shape)
+
+
+def numpy_extract_instances(
+    depth: NDArray[Any],
+    labels: NDArray[Any],
+    intrinsics: CameraIntrinsics,
+    color: NDArray[Any] | None = None,
+    *,
+    params: FrameParams = FrameParams(),
+    instance_ids: Iterable[int] | None = None,
+) -> dict[int, InstanceResult]:
+    """Back-project every instance of a frame (paper Sec. VI-A4) with boundary flags (paper Sec. IV-D3).
+
+    ``depth`` (H, W) raw (uint16 or float; metres = raw x ``params.depth_unit``),
+    ``labels`` (H, W) integer instance ids, ``color`` (H, W, 3) uint8 or float in [0, 1].
+    ``instance_ids``: the ids to return (default: every non-background id present, in
+    increasing order); a requested id without pixels or without valid depth gets an
+    :class:`InvalidCloudError` result.  Returns ``{id: InstanceResult}`` in id order.
+    """
+    depth = np.asarray(depth)
+    labels = np.asarray(labels)
+    color = None if color is None else np.asarray(color)
+    _check_frame(depth, labels, intrinsics, color)
+
+    flat_l = labels.reshape(-1)
+    fg = np.flatnonzero(_frame_is_instance(flat_l, params.background_ids))
+    lab = flat_l[fg]
+    if labels.dtype.itemsize > 2 and lab.size and 0 <= lab.min() and lab.max() < 65536:
+        lab = lab.astype(np.uint16)  # stable argsort of <= 16-bit ints is a radix sort
+    order = np.argsort(lab, kind="stable")
+    fg, lab = fg[order], lab[order]
+    # lab is sorted: instance runs start where it changes (np.unique would sort again).
+    starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]]) if lab.size else np.zeros(0, np.intp)
+    ids = lab[starts]
+    n_pixels = np.diff(np.r_[starts, lab.size])
+    z = _frame_metres(depth.reshape(-1)[fg], params)
+    boundary = _frame_boundary_flat(labels, depth, params)
+
+    if instance_ids is None:
+        wanted = [int(i) for i in ids]
+    else:
+        wanted = sorted({int(i) for i in instance_ids})
+        bad = [i for i in wanted if i in params.background_ids]
+        if bad:
+            raise InvalidParameterError(
+                f"instance ids {bad} are background ids {params.background_ids}; drop them "
+                "from instance_ids or change FrameParams.background_ids"
+            )
+    where = {int(i): k for k, i in enumerate(ids)}
+    flat_color = None
+    if color is not None:
+        flat_color = color.reshape(-1, 3)
+
+    results: dict[int, InstanceResult] = {}
+    lo, hi = params.range_m
+    for inst in wanted:  # per instance, not per pixel
+        k = where.get(inst)
+        if k is None:
+            err = InvalidCloudError(f"instance {inst}: no pixel of the label map has this id (empty instance)")
+            results[inst] = InstanceResult(inst, error=err, stage="extract")
+            continue
+        sl = slice(int(starts[k]), int(starts[k] + n_pixels[k]))
+        zk = z[sl]
+        valid = np.isfinite(zk)
+        n_valid = int(np.count_nonzero(valid))
+        if n_valid == 0:
+            err = InvalidCloudError(
+                f"instance {inst}: none of its {int(n_pixels[k])} pixels has a valid depth in "
+                f"[{lo}, {hi}] m (depth_unit {params.depth_unit} m); check depth_unit and "
+                "depth_range"
+            )
+            results[inst] = InstanceResult(inst, error=err, stage="extract")
+            continue
+        pix = fg[sl][valid]
+        cols = None
+        if flat_color is not None:
+            cols = flat_color[pix].astype(np.float64)
+            if color is not None and color.dtype == np.uint8:
+                cols /= 255.0
+        cloud = ObjectCloud(
+            instance_id=inst,
+            points=pixels_to_points(pix, zk[valid], intrinsics),
+            boundary=boundary[pix],
+            pixels=pix,
+            colors=cols,
+            n_pixels=int(n_pixels[k]),
+        )
+        results[inst] = InstanceResult(inst, cloud=cloud)
+    return results

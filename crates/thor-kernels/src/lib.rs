@@ -6,5 +6,6 @@
 //! it.  No Python here: the `thor-py` crate is the binding.
 
 mod error;
+pub mod frame;
 
 pub use error::{KernelError, Result};

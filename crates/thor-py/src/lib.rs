@@ -7,6 +7,8 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2,
 use pyo3::prelude::*;
 use tops_core::{Diagrams, Method, TopsError, TopsParams};
 
+mod frame;
+
 pyo3::import_exception!(thor.errors, InvalidCloudError);
 pyo3::import_exception!(thor.errors, InvalidParameterError);
 pyo3::import_exception!(thor.errors, InvalidFiltrationError);
@@ -127,6 +129,9 @@ fn diagrams_to_py<'py>(py: Python<'py>, d: Diagrams) -> PyDiagrams<'py> {
 #[pymodule]
 mod _tops {
     use super::*;
+
+    #[pymodule_export]
+    use crate::frame::{extract_instances, occlusion_boundary};
 
     // pyo3 exports a const under its Rust name, and Python requires exactly `__version__`.
     #[allow(non_upper_case_globals)]
