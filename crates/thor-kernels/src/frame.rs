@@ -16,7 +16,7 @@
 //! Instances come out sorted by id, their pixels in row-major order.
 
 use std::collections::HashMap;
-use std::hash::Hash;
+use std::hash::{BuildHasherDefault, Hash, Hasher};
 
 use crate::error::{KernelError, Result};
 
@@ -190,32 +190,175 @@ impl<D, L> Frame<'_, D, L> {
     }
 }
 
-/// Whether instance pixel `idx` (row `r`, column `c`, label `own`, metres `z`, NaN if
-/// invalid) is on the occlusion boundary.
+/// A hasher for integer labels: one multiply per key (Fibonacci hashing), folded so the
+/// low bits the table indexes with depend on every bit of the label.  Labels come from the
+/// caller's own segmentation, so no protection against crafted collisions is needed.
+#[derive(Default)]
+struct LabelHasher(u64);
+
+impl Hasher for LabelHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    #[inline]
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    }
+    #[inline]
+    fn write_u8(&mut self, v: u8) {
+        self.write_u64(u64::from(v));
+    }
+    #[inline]
+    fn write_u16(&mut self, v: u16) {
+        self.write_u64(u64::from(v));
+    }
+    #[inline]
+    fn write_u32(&mut self, v: u32) {
+        self.write_u64(u64::from(v));
+    }
+    #[inline]
+    fn write_i8(&mut self, v: i8) {
+        self.write_u64(v as u64);
+    }
+    #[inline]
+    fn write_i16(&mut self, v: i16) {
+        self.write_u64(v as u64);
+    }
+    #[inline]
+    fn write_i32(&mut self, v: i32) {
+        self.write_u64(v as u64);
+    }
+    #[inline]
+    fn write_i64(&mut self, v: i64) {
+        self.write_u64(v as u64);
+    }
+    #[inline]
+    fn finish(&self) -> u64 {
+        self.0 ^ (self.0 >> 29)
+    }
+}
+
+/// Slot of a background label in the label -> slot map.
+const BACKGROUND: u32 = u32::MAX;
+
+/// A maximal run of one instance's pixels along a row.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    row: usize,
+    /// First column.
+    c0: usize,
+    /// One past the last column.
+    c1: usize,
+    slot: u32,
+}
+
+/// The frame cut into runs of equal labels: the instance runs in row-major order, and per
+/// instance slot (numbered by first appearance) its label and pixel count.
+struct Runs<L> {
+    runs: Vec<Run>,
+    ids: Vec<L>,
+    n_pixels: Vec<usize>,
+}
+
+/// One past the last column of the run of `own` starting at `start` in `row`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn on_boundary<D: DepthSample, L: Label>(
+fn run_end<L: Label>(row: &[L], start: usize, own: L) -> usize {
+    const CHUNK: usize = 16;
+    let mut i = start + 1;
+    // Whole chunks first: a branch-free compare of 16 labels vectorizes.
+    while i + CHUNK <= row.len() && !row[i..i + CHUNK].iter().fold(false, |any, &x| any | (x != own)) {
+        i += CHUNK;
+    }
+    while i < row.len() && row[i] == own {
+        i += 1;
+    }
+    i
+}
+
+fn runs_of<D, L: Label>(frame: &Frame<'_, D, L>, background: &[L]) -> Result<Runs<L>> {
+    let (h, w) = (frame.height, frame.width);
+    let mut slot_of: HashMap<L, u32, BuildHasherDefault<LabelHasher>> = HashMap::default();
+    for &b in background {
+        slot_of.insert(b, BACKGROUND);
+    }
+    let mut out = Runs { runs: Vec::new(), ids: Vec::new(), n_pixels: Vec::new() };
+    for (r, row) in frame.labels.chunks_exact(w).enumerate().take(h) {
+        let mut c0 = 0;
+        while c0 < w {
+            let own = row[c0];
+            let c1 = run_end(row, c0, own);
+            let next = out.ids.len();
+            let slot = *slot_of.entry(own).or_insert_with(|| next as u32);
+            if slot != BACKGROUND {
+                if slot as usize == next {
+                    if next == BACKGROUND as usize {
+                        return Err(KernelError::InvalidInput {
+                            input: "labels".to_string(),
+                            problem: format!("has more than {} instance ids; relabel the instances", BACKGROUND - 1),
+                        });
+                    }
+                    out.ids.push(own);
+                    out.n_pixels.push(0);
+                }
+                out.n_pixels[slot as usize] += c1 - c0;
+                out.runs.push(Run { row: r, c0, c1, slot });
+            }
+            c0 = c1;
+        }
+    }
+    Ok(out)
+}
+
+/// The occlusion test of a pixel of label `own` at `z - margin = limit` against its
+/// neighbour `nb` (an invalid depth on either side compares false).
+#[inline(always)]
+fn occluded_by<D: DepthSample, L: Label>(
     frame: &Frame<'_, D, L>,
     background: &[L],
     params: &DepthParams,
-    idx: usize,
-    r: usize,
-    c: usize,
     own: L,
-    z: f64,
+    limit: f64,
+    nb: usize,
 ) -> bool {
+    let other = frame.labels[nb];
+    other != own && !background.contains(&other) && params.metres(frame.depth[nb]) < limit
+}
+
+/// Visit every pixel of `run` with its metres (NaN if invalid) and its boundary flag; the
+/// flag is only computed (`want(z)`) for the pixels the caller keeps.
+#[inline(always)]
+fn visit_run<D: DepthSample, L: Label>(
+    frame: &Frame<'_, D, L>,
+    background: &[L],
+    params: &DepthParams,
+    run: &Run,
+    want: impl Fn(f64) -> bool,
+    mut emit: impl FnMut(usize, usize, f64, bool),
+) {
     let (h, w) = (frame.height, frame.width);
-    if r == 0 || c == 0 || r + 1 == h || c + 1 == w {
-        return true;
-    }
-    let limit = z - params.margin;
-    for nb in [idx - w, idx - 1, idx + 1, idx + w] {
-        let other = frame.labels[nb];
-        if other != own && !background.contains(&other) && params.metres(frame.depth[nb]) < limit {
-            return true;
+    let (r, c0, c1) = (run.row, run.c0, run.c1);
+    let border_row = r == 0 || r + 1 == h;
+    let base = r * w;
+    let own = frame.labels[base + c0];
+    for c in c0..c1 {
+        let idx = base + c;
+        let z = params.metres(frame.depth[idx]);
+        if !want(z) {
+            continue;
         }
+        // Within a run the left and right neighbours share the label, except past its ends.
+        let limit = z - params.margin;
+        let boundary = border_row
+            || c == 0
+            || c + 1 == w
+            || occluded_by(frame, background, params, own, limit, idx - w)
+            || occluded_by(frame, background, params, own, limit, idx + w)
+            || (c == c0 && occluded_by(frame, background, params, own, limit, idx - 1))
+            || (c + 1 == c1 && occluded_by(frame, background, params, own, limit, idx + 1));
+        emit(idx, c, z, boundary);
     }
-    false
 }
 
 /// The instances of a frame with their camera-frame points and boundary flags (module
@@ -232,48 +375,29 @@ pub fn extract_instances<D: DepthSample, L: Label>(
     let (h, w) = (frame.height, frame.width);
     let x_slope: Vec<f64> = (0..w).map(|c| (c as f64 - camera.cx) / camera.fx).collect();
     let y_slope: Vec<f64> = (0..h).map(|r| (r as f64 - camera.cy) / camera.fy).collect();
-
-    let mut instances: Vec<Instance<L>> = Vec::new();
-    let mut slot_of: HashMap<L, usize> = HashMap::new();
-    // Labels come in runs along a row: remember the last label's slot (None = background).
-    let mut last: Option<(L, Option<usize>)> = None;
-    for (r, &ys) in y_slope.iter().enumerate() {
-        let row = r * w;
-        for (c, &xs) in x_slope.iter().enumerate() {
-            let idx = row + c;
-            let own = frame.labels[idx];
-            let slot = match last {
-                Some((l, s)) if l == own => s,
-                _ => {
-                    let s = if background.contains(&own) {
-                        None
-                    } else {
-                        Some(*slot_of.entry(own).or_insert_with(|| {
-                            instances.push(Instance {
-                                id: own,
-                                n_pixels: 0,
-                                points: Vec::new(),
-                                boundary: Vec::new(),
-                                pixels: Vec::new(),
-                            });
-                            instances.len() - 1
-                        }))
-                    };
-                    last = Some((own, s));
-                    s
-                }
-            };
-            let Some(slot) = slot else { continue };
-            let inst = &mut instances[slot];
-            inst.n_pixels += 1;
-            let z = params.metres(frame.depth[idx]);
-            if !z.is_finite() {
-                continue; // NaN (invalid) or +inf (a valid reading only for max = +inf)
-            }
-            inst.boundary.push(on_boundary(frame, background, params, idx, r, c, own, z));
-            inst.points.extend_from_slice(&[xs * z, ys * z, z]);
+    let runs = runs_of(frame, background)?;
+    // Sized by the labelled pixel count: no reallocation while filling.
+    let mut instances: Vec<Instance<L>> = runs
+        .ids
+        .iter()
+        .zip(&runs.n_pixels)
+        .map(|(&id, &n)| Instance {
+            id,
+            n_pixels: n,
+            points: Vec::with_capacity(3 * n),
+            boundary: Vec::with_capacity(n),
+            pixels: Vec::with_capacity(n),
+        })
+        .collect();
+    for run in &runs.runs {
+        let inst = &mut instances[run.slot as usize];
+        let ys = y_slope[run.row];
+        // NaN (invalid) is skipped, and so is +inf (a valid reading only for max = +inf).
+        visit_run(frame, background, params, run, f64::is_finite, |idx, c, z, boundary| {
+            inst.points.extend_from_slice(&[x_slope[c] * z, ys * z, z]);
+            inst.boundary.push(boundary);
             inst.pixels.push(idx as i64);
-        }
+        });
     }
     instances.sort_unstable_by_key(|i| i.id); // ids are distinct
     Ok(instances)
@@ -288,18 +412,10 @@ pub fn occlusion_boundary<D: DepthSample, L: Label>(
 ) -> Result<Vec<bool>> {
     frame.validate()?;
     params.validate()?;
-    let (h, w) = (frame.height, frame.width);
-    let mut out = vec![false; h * w];
-    for r in 0..h {
-        for c in 0..w {
-            let idx = r * w + c;
-            let own = frame.labels[idx];
-            if background.contains(&own) {
-                continue;
-            }
-            let z = params.metres(frame.depth[idx]);
-            out[idx] = on_boundary(frame, background, params, idx, r, c, own, z);
-        }
+    let runs = runs_of(frame, background)?;
+    let mut out = vec![false; frame.height * frame.width];
+    for run in &runs.runs {
+        visit_run(frame, background, params, run, |_| true, |idx, _, _, boundary| out[idx] = boundary);
     }
     Ok(out)
 }
