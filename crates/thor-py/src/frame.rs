@@ -86,8 +86,12 @@ fn labels_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Labels<'py>> {
 
 /// A C-contiguous view's data, or a FrameError naming `input`.
 fn contiguous<'a, T: Element>(arr: &'a PyReadonlyArray2<'_, T>, input: &str) -> PyResult<&'a [T]> {
-    arr.as_slice()
-        .map_err(|_| FrameError::new_err(format!("{input} must be C-contiguous; pass np.ascontiguousarray({input})")))
+    // as_slice alone would also take a Fortran-ordered array, whose data is not row-major.
+    let refuse = || FrameError::new_err(format!("{input} must be C-contiguous; pass np.ascontiguousarray({input})"));
+    if !arr.is_c_contiguous() {
+        return Err(refuse());
+    }
+    arr.as_slice().map_err(|_| refuse())
 }
 
 /// The background ids as the label type (a 1-D array of exactly the label map's dtype).
