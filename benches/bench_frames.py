@@ -9,6 +9,11 @@ median and p95 per stage.  Run on one core:
 
 Targets (issue 3): frame <= 30 ms excluding radius outlier removal (reported separately),
 <= 3 ms normalization per 3k-point object.
+
+The two "extract:" rows time the NumPy implementation that the Rust frame kernel replaced
+(:func:`thor.reference.numpy_extract_instances`) and :func:`thor.frames.extract_instances`
+back to back on the same frame in every repeat (their order alternating), after checking
+once that both give the same clouds bit for bit.
 """
 
 from __future__ import annotations
@@ -23,9 +28,10 @@ from numpy.typing import NDArray
 
 from _common import YCB, median_p95, timed
 from thor.datasets import UWIS_INTRINSICS
-from thor.frames import FrameParams, extract_instances, process_frame
+from thor.frames import FrameParams, InstanceResult, extract_instances, process_frame
 from thor.normalize import normalize_view
 from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud, remove_radius_outliers
+from thor.reference import numpy_extract_instances
 
 OBJECTS = ("mustard_bottle", "cracker_box", "mug", "power_drill", "bleach_cleanser", "banana")
 
@@ -63,6 +69,22 @@ def render_frame(ycb: Path, seed: int = 0) -> tuple[NDArray[np.uint16], NDArray[
     return np.round(depth * 1000.0).astype(np.uint16), labels
 
 
+def same_clouds(got: dict[int, InstanceResult], want: dict[int, InstanceResult]) -> None:
+    """Exit if the two extractions differ in any instance, point bit, flag or pixel."""
+    ok = list(got) == list(want)
+    for inst in want if ok else []:
+        g, w = got[inst].cloud, want[inst].cloud
+        ok = ok and (g is None) == (w is None)
+        if ok and g is not None and w is not None:
+            ok = (
+                g.points.tobytes() == w.points.tobytes()
+                and np.array_equal(g.boundary, w.boundary)
+                and np.array_equal(g.pixels, w.pixels)
+            )
+    if not ok:
+        raise SystemExit("bench_frames: the Rust kernel and the NumPy oracle disagree on this frame")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ycb", type=Path, default=Path(os.environ.get("THOR_YCB", YCB)))
@@ -82,6 +104,8 @@ def main() -> None:
         k: []
         for k in (
             "extract (back-projection + boundary)",
+            "extract: NumPy oracle (thor.reference)",
+            "extract: Rust kernel (thor.frames)",
             "voxel 3 mm + scale",
             "normalize (6 objects)",
             "frame total, no outlier removal",
@@ -96,6 +120,10 @@ def main() -> None:
     }
     rng = np.random.default_rng(1)
     counts: list[tuple[int, int, int, int]] = []
+    same_clouds(
+        extract_instances(depth, labels, UWIS_INTRINSICS, params=params),
+        numpy_extract_instances(depth, labels, UWIS_INTRINSICS, params=params),
+    )
     for rep in range(args.repeat + 3):
         t_ext, res = timed(extract_instances, depth, labels, UWIS_INTRINSICS, params=params)
         clouds = [r.cloud for r in res.values() if r.cloud is not None]
@@ -133,6 +161,11 @@ def main() -> None:
             ]
             assert len(views) == 6, "expected 6 normalized clouds"
         rows["extract (back-projection + boundary)"].append(t_ext)
+        pair = [("oracle", numpy_extract_instances), ("rust", extract_instances)]
+        for name, fn in pair if rep % 2 else pair[::-1]:  # back to back, alternating order
+            t_one, _ = timed(fn, depth, labels, UWIS_INTRINSICS, params=params)
+            key = "extract: NumPy oracle (thor.reference)" if name == "oracle" else "extract: Rust kernel (thor.frames)"
+            rows[key].append(t_one)
         rows["voxel 3 mm + scale"].append(t_vox)
         rows["normalize (6 objects)"].append(t_norm)
         rows["frame total, no outlier removal"].append(t_ext + t_vox + t_norm)
