@@ -105,9 +105,10 @@ def frames(draw: st.DrawFn) -> tuple[NDArray[Any], NDArray[Any], CameraIntrinsic
     cx, cy = draw(st.floats(-100.0, w + 100.0)), draw(st.floats(-100.0, h + 100.0))
     intr = CameraIntrinsics(fx=fx, fy=fy, cx=cx, cy=cy, width=w, height=h)
     kw: dict[str, Any] = {"params": params}
-    color_type = draw(st.sampled_from([None, np.uint8, np.float32, np.float64]))
+    color_type = draw(st.sampled_from([None, np.uint8, np.float32, np.float64, np.float16, np.longdouble]))
     if color_type is not None:
-        elements = st.integers(0, 255) if color_type is np.uint8 else st.floats(0.0, 1.0, width=32)
+        width = 16 if color_type is np.float16 else 32
+        elements = st.integers(0, 255) if color_type is np.uint8 else st.floats(0.0, 1.0, width=width)
         kw["color"] = draw(hnp.arrays(color_type, (h, w, 3), elements=elements))
     if draw(st.booleans()):
         ids = draw(st.lists(st.sampled_from(pool + [7, 12345]), max_size=4))
@@ -217,7 +218,11 @@ def test_strided_and_byte_swapped_inputs() -> None:
     rng = np.random.default_rng(3)
     depth = rng.integers(0, 2000, (10, 12)).astype(np.uint16)
     labels = rng.integers(0, 4, (10, 12)).astype(np.int32)
+    color = rng.integers(0, 256, (10, 12, 3)).astype(np.uint8)
     both(depth.T, labels.T, camera(12, 10))  # Fortran-ordered views
+    both(depth.T, labels.T, camera(12, 10), color=color.transpose(1, 0, 2))
+    both(depth, labels, camera(10, 12), color=(color / 255.0).astype(">f8"))
+    both(depth[::2, ::3], labels[::2, ::3], camera(5, 4), color=color[::2, ::3])
     both(depth[::2, ::3], labels[::2, ::3], camera(5, 4))
     both(depth.astype(">u2"), labels.astype(">i4"), camera(10, 12))
     both(depth.astype(">f8") * 0.001, labels.astype(">u8"), camera(10, 12), params=FrameParams(depth_unit=1.0))
@@ -294,6 +299,25 @@ def test_kernel_refuses_malformed_arrays() -> None:
             _kernel(*args)
         with pytest.raises(FrameError, match=message):
             _tops.occlusion_boundary(*args, **KW)
+
+
+def test_kernel_refuses_malformed_colour_images() -> None:
+    depth = np.full((4, 5), 800, dtype=np.uint16)
+    labels = np.ones((4, 5), dtype=np.uint8)
+    bg = np.zeros(1, dtype=np.uint8)
+    color = np.zeros((4, 5, 3), dtype=np.uint8)
+    cases: list[tuple[Any, str]] = [
+        (color.astype(np.int32), "color must be a 3-D .H, W, 3. uint8, float32 or float64 array"),
+        (color[..., 0], "color must be a 3-D"),
+        (color[:, :4], r"colour image shape \[4, 4, 3\] must be \[4, 5, 3\]"),
+        (np.zeros((4, 5, 4), dtype=np.float32), r"colour image shape \[4, 5, 4\]"),
+        (np.asfortranarray(color), "color must be C-contiguous"),
+    ]
+    for bad, message in cases:
+        with pytest.raises(FrameError, match=message):
+            _kernel(depth, labels, bg, color=bad)
+    *_, clouds = _kernel(depth, labels, bg, color=np.full((4, 5, 3), 51, dtype=np.uint8))
+    assert clouds[0][3].tolist() == [[0.2, 0.2, 0.2]] * 20
 
 
 @pytest.mark.parametrize(

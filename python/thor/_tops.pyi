@@ -81,6 +81,7 @@ def extract_instances(
     depth: NDArray[np.uint16 | np.float32 | np.float64],
     labels: NDArray[np.integer],
     background: NDArray[np.integer],
+    color: NDArray[np.uint8 | np.float32 | np.float64] | None = None,
     *,
     fx: float,
     fy: float,
@@ -93,11 +94,12 @@ def extract_instances(
 ) -> tuple[
     NDArray[np.integer],
     NDArray[np.int64],
-    list[tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.int64]]],
+    list[tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.int64], NDArray[np.float64] | None]],
 ]:
     """Every non-background instance of a C-contiguous (H, W) frame, sorted by id: (ids (k,)
     of the labels' dtype, labelled pixel counts (k,), per instance (points (n, 3) metres,
-    boundary flags (n,), flat pixel indices (n,)) of its pixels with a valid, finite depth)."""
+    boundary flags (n,), flat pixel indices (n,), colours (n, 3) in [0, 1] or None) of its
+    pixels with a valid, finite depth)."""
 
 def occlusion_boundary(
     depth: NDArray[np.uint16 | np.float32 | np.float64],

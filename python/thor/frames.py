@@ -152,6 +152,9 @@ def _check_frame(
 _KERNEL_DEPTH = (np.dtype(np.uint16), np.dtype(np.float32), np.dtype(np.float64))
 #: Label dtypes the kernel reads in place; int8/int16 become int64 (same values, same order).
 _KERNEL_LABELS = tuple(np.dtype(t) for t in (np.uint8, np.uint16, np.uint32, np.uint64, np.int32, np.int64))
+#: Colour dtypes the kernel reads in place; float16 / longdouble colours become float64 (the
+#: reference's ``astype(np.float64)`` of the same values).
+_KERNEL_COLOR = (np.dtype(np.uint8), np.dtype(np.float32), np.dtype(np.float64))
 
 
 def _kernel_inputs(
@@ -230,11 +233,16 @@ def extract_instances(
             )
 
     d, lab, background = _kernel_inputs(depth, labels, params)
+    rgb = None
+    if color is not None:
+        c_type = color.dtype.newbyteorder("=")
+        rgb = np.ascontiguousarray(color, dtype=c_type if c_type in _KERNEL_COLOR else np.float64)
     lo, hi = params.range_m
     ids, n_pixels, clouds = _tops.extract_instances(
         d,
         lab,
         background,
+        rgb,
         fx=intrinsics.fx,
         fy=intrinsics.fy,
         cx=intrinsics.cx,
@@ -248,7 +256,6 @@ def extract_instances(
     if wanted is None:
         wanted = id_list
     where = {inst: k for k, inst in enumerate(id_list)}
-    flat_color = None if color is None else color.reshape(-1, 3)
 
     results: dict[int, InstanceResult] = {}
     for inst in wanted:  # per instance, not per pixel
@@ -257,7 +264,7 @@ def extract_instances(
             err = InvalidCloudError(f"instance {inst}: no pixel of the label map has this id (empty instance)")
             results[inst] = InstanceResult(inst, error=err, stage="extract")
             continue
-        points, boundary, pix = clouds[k]
+        points, boundary, pix, cols = clouds[k]
         if pix.size == 0:
             err = InvalidCloudError(
                 f"instance {inst}: none of its {int(n_pixels[k])} pixels has a valid depth in "
@@ -266,17 +273,11 @@ def extract_instances(
             )
             results[inst] = InstanceResult(inst, error=err, stage="extract")
             continue
-        pix = pix.astype(np.intp, copy=False)
-        cols = None
-        if flat_color is not None:
-            cols = flat_color[pix].astype(np.float64)
-            if flat_color.dtype == np.uint8:
-                cols /= 255.0
         cloud = ObjectCloud(
             instance_id=inst,
             points=points,
             boundary=boundary,
-            pixels=pix,
+            pixels=pix.astype(np.intp, copy=False),
             colors=cols,
             n_pixels=int(n_pixels[k]),
         )

@@ -419,3 +419,52 @@ pub fn occlusion_boundary<D: DepthSample, L: Label>(
     }
     Ok(out)
 }
+
+/// A colour channel value: `u8` in 0..=255 becomes `v as f64 / 255.0`, floats (already in
+/// [0, 1]) are widened exactly -- NumPy's `astype(np.float64)` and `/= 255.0`.
+pub trait ColorSample: Copy + Send + Sync {
+    /// The value as a float in [0, 1] (for in-range input).
+    fn to_unit(self) -> f64;
+}
+
+impl ColorSample for u8 {
+    #[inline(always)]
+    fn to_unit(self) -> f64 {
+        f64::from(self) / 255.0
+    }
+}
+
+impl ColorSample for f32 {
+    #[inline(always)]
+    fn to_unit(self) -> f64 {
+        f64::from(self)
+    }
+}
+
+impl ColorSample for f64 {
+    #[inline(always)]
+    fn to_unit(self) -> f64 {
+        self
+    }
+}
+
+/// The colours `[r0, g0, b0, r1, ...]` of flat pixel indices `pixels` in an RGB image of
+/// `color.len() / 3` pixels stored row-major, channels last.
+pub fn gather_colors<C: ColorSample>(color: &[C], pixels: &[i64]) -> Result<Vec<f64>> {
+    if !color.len().is_multiple_of(3) {
+        return Err(KernelError::InvalidInput {
+            input: "color".to_string(),
+            problem: format!("has {} values, not 3 channels per pixel; pass an (H, W, 3) image", color.len()),
+        });
+    }
+    let (rgb, _) = color.as_chunks::<3>();
+    let mut out = Vec::with_capacity(3 * pixels.len());
+    for &p in pixels {
+        let px = usize::try_from(p).ok().and_then(|i| rgb.get(i)).ok_or_else(|| KernelError::InvalidInput {
+            input: "pixels".to_string(),
+            problem: format!("index {p} is outside the {}-pixel colour image; pass the frame's own pixels", rgb.len()),
+        })?;
+        out.extend_from_slice(&[px[0].to_unit(), px[1].to_unit(), px[2].to_unit()]);
+    }
+    Ok(out)
+}

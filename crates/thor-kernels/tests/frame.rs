@@ -2,7 +2,9 @@
 //! per-pixel reference (the rule as the module docs state it), and their refusals.
 
 use proptest::prelude::*;
-use thor_kernels::frame::{extract_instances, occlusion_boundary, DepthParams, DepthSample, Frame, Instance, Pinhole};
+use thor_kernels::frame::{
+    extract_instances, gather_colors, occlusion_boundary, DepthParams, DepthSample, Frame, Instance, Pinhole,
+};
 use thor_kernels::KernelError;
 
 fn metres<D: DepthSample>(raw: D, p: &DepthParams) -> f64 {
@@ -272,4 +274,20 @@ fn instances_are_sorted_and_keep_row_major_order() {
     let summary: Vec<_> = got.iter().map(|i| (i.id, i.n_pixels, i.pixels.clone())).collect();
     // 9 at pixel 1 has no depth, at pixel 11 one beyond the 2.5 m range: counted, not emitted.
     assert_eq!(summary, vec![(2, 3, vec![3, 4, 7]), (9, 4, vec![0, 5])]);
+}
+
+#[test]
+fn colours_are_gathered_and_bad_indices_refused() {
+    let rgb: Vec<u8> = (0..12).collect(); // 4 pixels
+    let got = gather_colors(&rgb, &[3, 0]).unwrap();
+    assert_eq!(got, vec![9.0 / 255.0, 10.0 / 255.0, 11.0 / 255.0, 0.0, 1.0 / 255.0, 2.0 / 255.0]);
+    assert_eq!(gather_colors(&[0.5f32, 0.25, 1.0], &[0]).unwrap(), vec![0.5, 0.25, 1.0]);
+    for bad in [4i64, -1, i64::MAX] {
+        let (input, problem) = input_error(gather_colors(&rgb, &[0, bad]).unwrap_err());
+        assert_eq!(input, "pixels");
+        assert!(problem.contains("outside the 4-pixel colour image"), "{problem}");
+    }
+    let (input, problem) = input_error(gather_colors(&rgb[..11], &[0]).unwrap_err());
+    assert_eq!(input, "color");
+    assert!(problem.contains("not 3 channels per pixel"), "{problem}");
 }

@@ -4,17 +4,25 @@
 //! kernel errors mapped onto `thor.errors` classes.
 
 use numpy::ndarray::Array2;
-use numpy::{Element, IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    Element, IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
+    PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
-use thor_kernels::frame::{self, DepthParams, DepthSample, Frame, Label, Pinhole};
+use thor_kernels::frame::{self, ColorSample, DepthParams, DepthSample, Frame, Label, Pinhole};
 use thor_kernels::KernelError;
 
 pyo3::import_exception!(thor.errors, FrameError);
 pyo3::import_exception!(thor.errors, InvalidParameterError);
 
 /// One instance as returned to Python: points (n, 3) float64, boundary (n,) bool, flat
-/// pixel indices (n,) int64.
-type PyCloud<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>, Bound<'py, PyArray1<i64>>);
+/// pixel indices (n,) int64, colours (n, 3) float64 in [0, 1] or None.
+type PyCloud<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<bool>>,
+    Bound<'py, PyArray1<i64>>,
+    Option<Bound<'py, PyArray2<f64>>>,
+);
 
 /// Every instance: ids (k,) of the label dtype, labelled pixel counts (k,) int64, clouds.
 type PyInstances<'py> = (Bound<'py, PyAny>, Bound<'py, PyArray1<i64>>, Vec<PyCloud<'py>>);
@@ -42,6 +50,72 @@ enum Labels<'py> {
     U64(PyReadonlyArray2<'py, u64>),
     I32(PyReadonlyArray2<'py, i32>),
     I64(PyReadonlyArray2<'py, i64>),
+}
+
+/// The colour dtypes the kernel reads in place; other floats are converted by thor.frames.
+enum Color<'py> {
+    U8(PyReadonlyArray3<'py, u8>),
+    F32(PyReadonlyArray3<'py, f32>),
+    F64(PyReadonlyArray3<'py, f64>),
+}
+
+/// The flat RGB data of a C-contiguous (H, W, 3) colour image.
+enum ColorData<'a> {
+    U8(&'a [u8]),
+    F32(&'a [f32]),
+    F64(&'a [f64]),
+}
+
+impl ColorData<'_> {
+    fn gather(&self, pixels: &[i64]) -> thor_kernels::Result<Vec<f64>> {
+        match self {
+            ColorData::U8(c) => frame::gather_colors(c, pixels),
+            ColorData::F32(c) => frame::gather_colors(c, pixels),
+            ColorData::F64(c) => frame::gather_colors(c, pixels),
+        }
+    }
+}
+
+fn color_of<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Color<'py>> {
+    if let Ok(a) = obj.extract() {
+        return Ok(Color::U8(a));
+    }
+    if let Ok(a) = obj.extract() {
+        return Ok(Color::F32(a));
+    }
+    if let Ok(a) = obj.extract() {
+        return Ok(Color::F64(a));
+    }
+    Err(FrameError::new_err(format!(
+        "color must be a 3-D (H, W, 3) uint8, float32 or float64 array, got {}; thor.frames.extract_instances \
+         converts any uint8 or float colour image",
+        dtype_of(obj)
+    )))
+}
+
+/// The colour image's data, checked to be C-contiguous and (height, width, 3).
+fn color_data<'a>(color: &'a Color<'_>, height: usize, width: usize) -> PyResult<ColorData<'a>> {
+    fn check<'a, T: ColorSample + Element>(
+        arr: &'a PyReadonlyArray3<'_, T>,
+        height: usize,
+        width: usize,
+    ) -> PyResult<&'a [T]> {
+        if arr.shape() != [height, width, 3] {
+            return Err(FrameError::new_err(format!(
+                "colour image shape {:?} must be [{height}, {width}, 3] (H, W, RGB) to match the depth image",
+                arr.shape()
+            )));
+        }
+        if !arr.is_c_contiguous() {
+            return Err(FrameError::new_err("color must be C-contiguous; pass np.ascontiguousarray(color)"));
+        }
+        arr.as_slice().map_err(|_| FrameError::new_err("color must be C-contiguous; pass np.ascontiguousarray(color)"))
+    }
+    Ok(match color {
+        Color::U8(a) => ColorData::U8(check(a, height, width)?),
+        Color::F32(a) => ColorData::F32(check(a, height, width)?),
+        Color::F64(a) => ColorData::F64(check(a, height, width)?),
+    })
 }
 
 fn dtype_of(obj: &Bound<'_, PyAny>) -> String {
@@ -128,6 +202,7 @@ fn extract_typed<'py, D, L>(
     depth: &PyReadonlyArray2<'py, D>,
     labels: &PyReadonlyArray2<'py, L>,
     background: &Bound<'py, PyAny>,
+    color: Option<&Color<'py>>,
     camera: &Pinhole,
     params: &DepthParams,
 ) -> PyResult<PyInstances<'py>>
@@ -137,16 +212,27 @@ where
 {
     let bg: Vec<L> = background_of(background, labels.as_any())?;
     let fr = frame_of(depth, labels)?;
-    let instances = py.detach(|| frame::extract_instances(&fr, &bg, camera, params)).map_err(to_pyerr)?;
+    let colors = color.map(|c| color_data(c, fr.height, fr.width)).transpose()?;
+    let (instances, rgb) = py
+        .detach(|| {
+            let instances = frame::extract_instances(&fr, &bg, camera, params)?;
+            let rgb = match &colors {
+                Some(c) => instances.iter().map(|i| c.gather(&i.pixels).map(Some)).collect::<Result<Vec<_>, _>>()?,
+                None => vec![None; instances.len()],
+            };
+            Ok((instances, rgb))
+        })
+        .map_err(to_pyerr)?;
     let mut ids = Vec::with_capacity(instances.len());
     let mut counts = Vec::with_capacity(instances.len());
     let mut clouds = Vec::with_capacity(instances.len());
-    for inst in instances {
+    for (inst, rgb) in instances.into_iter().zip(rgb) {
         ids.push(inst.id);
         counts.push(inst.n_pixels as i64);
         let n = inst.pixels.len();
         let points = Array2::from_shape_vec((n, 3), inst.points).expect("3 coordinates per point").into_pyarray(py);
-        clouds.push((points, inst.boundary.into_pyarray(py), inst.pixels.into_pyarray(py)));
+        let rgb = rgb.map(|c| Array2::from_shape_vec((n, 3), c).expect("3 channels per point").into_pyarray(py));
+        clouds.push((points, inst.boundary.into_pyarray(py), inst.pixels.into_pyarray(py), rgb));
     }
     Ok((ids.into_pyarray(py).into_any(), counts.into_pyarray(py), clouds))
 }
@@ -197,17 +283,20 @@ macro_rules! dispatch {
 ///
 /// depth (H, W) uint16/float32/float64 raw (metres = raw x depth_unit), C-contiguous;
 /// labels (H, W) uint8/16/32/64 or int32/64, C-contiguous; background (b,) of the labels'
-/// dtype.  A pixel is emitted when its depth is valid (in [depth_min, depth_max] metres,
-/// > 0) and finite.  Returns ``(ids (k,) labels' dtype, n_pixels (k,) int64, [(points (n, 3)
-/// float64, boundary (n,) bool, pixels (n,) int64) per instance])``.
+/// dtype; color None or (H, W, 3) uint8 (divided by 255) or float32/float64, C-contiguous.
+/// A pixel is emitted when its depth is valid (in [depth_min, depth_max] metres, > 0) and
+/// finite.  Returns ``(ids (k,) labels' dtype, n_pixels (k,) int64, [(points (n, 3)
+/// float64, boundary (n,) bool, pixels (n,) int64, colours (n, 3) float64 or None) per
+/// instance])``.
 #[pyfunction]
-#[pyo3(signature = (depth, labels, background, *, fx, fy, cx, cy, depth_unit, depth_min, depth_max, occlusion_margin))]
+#[pyo3(signature = (depth, labels, background, color = None, *, fx, fy, cx, cy, depth_unit, depth_min, depth_max, occlusion_margin))]
 #[allow(clippy::too_many_arguments)]
 pub fn extract_instances<'py>(
     py: Python<'py>,
     depth: &Bound<'py, PyAny>,
     labels: &Bound<'py, PyAny>,
     background: &Bound<'py, PyAny>,
+    color: Option<&Bound<'py, PyAny>>,
     fx: f64,
     fy: f64,
     cx: f64,
@@ -220,7 +309,8 @@ pub fn extract_instances<'py>(
     let camera = Pinhole { fx, fy, cx, cy };
     let params = DepthParams { unit: depth_unit, min: depth_min, max: depth_max, margin: occlusion_margin };
     let (dv, lv) = (depth_of(depth)?, labels_of(labels)?);
-    dispatch!(dv, lv, |d, l| extract_typed(py, d, l, background, &camera, &params))
+    let cv = color.map(color_of).transpose()?;
+    dispatch!(dv, lv, |d, l| extract_typed(py, d, l, background, cv.as_ref(), &camera, &params))
 }
 
 /// The (H, W) bool occlusion-boundary mask of every instance pixel, valid depth or not.
