@@ -8,7 +8,19 @@ so ``x = (u - cx) z / fx`` and ``y = (v - cy) z / fy``.
 Invalid depth: :func:`depth_to_metres` returns ``NaN`` for every pixel without a usable
 reading (raw 0, negative, non-finite, or outside the depth range), never 0, so a depth of
 0 m can never be mistaken for a measurement.  :func:`backproject` skips non-finite and
-non-positive depths, so it accepts either convention.
+non-positive depths, so it accepts either convention.  (With ``depth_range=None`` a raw
+``+inf`` stays ``+inf``: it passes ``<= inf``; :func:`backproject` and
+:func:`thor.frames.extract_instances` drop it as non-finite.)
+
+Back-projection arithmetic (paper Sec. VI-A4): :func:`pixels_to_points` computes one ray
+slope per column and per row, ``(u - cx) / fx`` and ``(v - cy) / fy``, and multiplies it by
+``z`` -- two roundings, no fused multiply-add.  The Rust frame kernel behind
+:func:`thor.frames.extract_instances` performs exactly these operations in this order, so
+its points are bit-identical to :func:`pixels_to_points` (property-tested on random
+intrinsics, ``tests/test_frames_kernel.py``); keeping the formula is what made the kernel a
+drop-in replacement (3.7 ms -> 1.2 ms per 1280x720 six-object frame; figures in
+:mod:`thor.frames`).  :func:`backproject` and the renderer keep the NumPy version: they
+run offline or once per image, not per frame of a live recognizer.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """RGB-D frame -> per-instance object clouds with occlusion-boundary flags (paper Sec. VI-A4, IV-D3).
 
-:func:`extract_instances` back-projects every instance of a label map in one vectorized
-pass (no per-pixel loops) and flags occlusion-boundary points; :func:`process_frame`
+:func:`extract_instances` back-projects every instance of a label map in one compiled
+pass over the image and flags occlusion-boundary points; :func:`process_frame`
 runs the whole per-instance chain (extraction, :mod:`thor.preprocess`,
 :func:`thor.normalize.normalize_view`).  Both return one :class:`InstanceResult` per
 instance id: an instance that fails (no valid depth, too few points, coplanar, ...) gets
@@ -15,6 +15,28 @@ a 4-neighbour belongs to another instance whose depth is valid and smaller by mo
 ``occlusion_margin`` metres (default 0: strictly smaller, as in the paper), or if the pixel lies on the
 image border.  Background labels (``background_ids``) never occlude, and a neighbour
 without a valid depth reading says nothing about occlusion.
+
+**Implementation** (issue 13: the extraction runs serially before any worker starts, so it
+bounds the frame latency).  :func:`extract_instances` and :func:`occlusion_boundary` call a
+Rust kernel (``crates/thor-kernels/src/frame.rs`` through ``thor._tops``) instead of the
+dozen full-image NumPy passes of the first version (instance mask, ``flatnonzero``, a stable
+argsort by id, the boundary pairs, per-instance gathers and stacks), which stays as the
+oracle :func:`thor.reference.numpy_extract_instances`.  The kernel cuts each row into runs
+of equal labels, looks each run's label up once and counts the instance pixels; a second
+pass fills per-instance arrays sized to those counts, testing the up/down neighbours inside
+a run and the left/right ones only at its ends, and gathers the colours; each instance's
+arrays reach NumPy without a copy.  It performs the oracle's float operations in the same
+order (metres ``raw * depth_unit``, the ray slopes of :func:`thor.camera.pixels_to_points`),
+so the points are bit-identical and the boundary flags, pixel order, colours, instance sets
+and errors are the same (``tests/test_frames_kernel.py``).  Measured (medians, the two
+interleaved back to back on the same frames, shared 2-core machine): six synthetic 1280x720
+frames with six objects (4k-45k pixels each) 3.7 ms -> 1.2 ms, with a uint8 colour image
+5.1 -> 2.0 ms; the YCB frame of ``benches/bench_frames.py`` (164k instance pixels) 8.1 ->
+2.3 ms.  Depth uint16/float32/float64, labels uint8/16/32/64 and int32/64 and colours
+uint8/float32/float64 are read in place; the other accepted dtypes are first converted by
+the cast the oracle itself applies (``astype(np.float64)``; int8/int16 labels to int64), so
+the results do not depend on the dtype path.  No threads inside the kernel: the instances
+are processed by worker processes afterwards, and both cores are theirs.
 """
 
 from __future__ import annotations
