@@ -18,7 +18,7 @@ slope per column and per row, ``(u - cx) / fx`` and ``(v - cy) / fy``, and multi
 :func:`thor.frames.extract_instances` performs exactly these operations in this order, so
 its points are bit-identical to :func:`pixels_to_points` (property-tested on random
 intrinsics, ``tests/test_frames_kernel.py``); keeping the formula is what made the kernel a
-drop-in replacement (3.7 ms -> 1.2 ms per 1280x720 six-object frame; figures in
+drop-in replacement (4.4 ms -> 1.2 ms per 1280x720 six-object frame; figures in
 :mod:`thor.frames`).  :func:`backproject` and the renderer keep the NumPy version: they
 run offline or once per image, not per frame of a live recognizer.
 """

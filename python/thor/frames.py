@@ -29,13 +29,14 @@ arrays reach NumPy without a copy.  It performs the oracle's float operations in
 order (metres ``raw * depth_unit``, the ray slopes of :func:`thor.camera.pixels_to_points`),
 so the points are bit-identical and the boundary flags, pixel order, colours, instance sets
 and errors are the same (``tests/test_frames_kernel.py``).  Measured (medians, the two
-interleaved back to back on the same frames, shared 2-core machine): six synthetic 1280x720
-frames with six objects (4k-45k pixels each) 3.7 ms -> 1.2 ms, with a uint8 colour image
-5.1 -> 2.0 ms; the YCB frame of ``benches/bench_frames.py`` (164k instance pixels) 8.1 ->
-2.3 ms.  Depth uint16/float32/float64, labels uint8/16/32/64 and int32/64 and colours
-uint8/float32/float64 are read in place; the other accepted dtypes are first converted by
-the cast the oracle itself applies (``astype(np.float64)``; int8/int16 labels to int64), so
-the results do not depend on the dtype path.  No threads inside the kernel: the instances
+interleaved back to back on the same frames, shared 2-core machine, 180 calls each): six
+synthetic 1280x720 frames with six objects (4k-45k pixels each) 4.4 ms -> 1.2 ms, with a
+uint8 colour image 5.3 -> 1.9 ms; the YCB frame of ``benches/bench_frames.py`` (164k
+instance pixels) 8.1 -> 2.3 ms and 11.5 -> 2.0 ms in two runs at different loads.  Depth
+uint16/float32/float64, labels uint8/16/32/64 and int32/64 and colours uint8/float32/float64
+are read in place; the other accepted dtypes are first converted by the cast the oracle
+itself applies (``astype(np.float64)``; int8/int16 labels to int64), so the results do not
+depend on the dtype path.  No threads inside the kernel: the instances
 are processed by worker processes afterwards, and both cores are theirs.
 """
 

@@ -2,6 +2,13 @@
 //! frames with six objects in front of a wall (the layout of `benches/bench_frames.py`),
 //! and `frame::occlusion_boundary` at 1280x720.  Run from the repo root:
 //! `cargo bench -p thor-kernels --bench frame`.
+//!
+//! Measured on the shared 2-core machine (load average ~2): extract_instances 55 us,
+//! 172 us and 1.09 ms; occlusion_boundary 256 us.  The 1280x720 case is slower per pixel
+//! than the others because its per-instance point arrays (up to ~0.5 MB) are above glibc's
+//! default mmap threshold (128 KiB): freeing them each iteration returns the pages, so
+//! every iteration pays the page faults again (perf: ~30 % of the time).  In a Python loop
+//! over real frames perf puts page faults below 1 %.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use std::hint::black_box;
