@@ -12,6 +12,7 @@ __all__ = [
     "align",
     "strip_table",
     "persistence0",
+    "min_area_rectangle",
     "extract_instances",
     "occlusion_boundary",
     "MAX_SLICES",
@@ -76,6 +77,10 @@ def persistence0(
     edge_values: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """0-dim persistence (union-find, elder rule): (pairs (k, 2), essential births (c,))."""
+
+def min_area_rectangle(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Minimum-area enclosing rectangle of (n, 2) float64 points: (axis (2,), sides (2,),
+    longer first); DegenerateCloudError for collinear input."""
 
 def extract_instances(
     depth: NDArray[np.uint16 | np.float32 | np.float64],

@@ -7,5 +7,6 @@
 
 mod error;
 pub mod frame;
+pub mod rect;
 
 pub use error::{KernelError, Result};

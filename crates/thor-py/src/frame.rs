@@ -14,6 +14,7 @@ use thor_kernels::KernelError;
 
 pyo3::import_exception!(thor.errors, FrameError);
 pyo3::import_exception!(thor.errors, InvalidParameterError);
+pyo3::import_exception!(thor.errors, DegenerateCloudError);
 
 /// One instance as returned to Python: points (n, 3) float64, boundary (n,) bool, flat
 /// pixel indices (n,) int64, colours (n, 3) float64 in [0, 1] or None.
@@ -32,6 +33,8 @@ fn to_pyerr(e: KernelError) -> PyErr {
     match e {
         KernelError::InvalidInput { .. } => FrameError::new_err(msg),
         KernelError::InvalidParameter { .. } => InvalidParameterError::new_err(msg),
+        // Not raised by the frame kernels; mapped as the other bindings map it.
+        KernelError::Degenerate { .. } => DegenerateCloudError::new_err(msg),
     }
 }
 

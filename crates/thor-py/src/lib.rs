@@ -8,12 +8,14 @@ use pyo3::prelude::*;
 use tops_core::{Diagrams, Method, TopsError, TopsParams};
 
 mod frame;
+mod rect;
 
 pyo3::import_exception!(thor.errors, InvalidCloudError);
 pyo3::import_exception!(thor.errors, InvalidParameterError);
 pyo3::import_exception!(thor.errors, InvalidFiltrationError);
 pyo3::import_exception!(thor.errors, SliceCountError);
 pyo3::import_exception!(thor.errors, GridRangeError);
+pyo3::import_exception!(thor.errors, DegenerateCloudError);
 
 /// TOPS diagrams as returned to Python: pairs (m, 2) float64 (birth, death) and the
 /// per-slice offsets (n_slices + 1,) int64.
@@ -129,6 +131,9 @@ fn diagrams_to_py<'py>(py: Python<'py>, d: Diagrams) -> PyDiagrams<'py> {
 #[pymodule]
 mod _tops {
     use super::*;
+
+    #[pymodule_export]
+    use super::rect::min_area_rectangle;
 
     #[pymodule_export]
     use crate::frame::{extract_instances, occlusion_boundary};
