@@ -19,6 +19,8 @@ __all__ = [
     "csr_sums",
     "sym3_eigen",
     "voxel_downsample",
+    "extract_instances",
+    "occlusion_boundary",
     "MAX_SLICES",
     "MAX_STRIPS",
     "MAX_MAGNITUDE",
@@ -119,3 +121,39 @@ def voxel_downsample(
 def sym3_eigen(cov6: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(eigenvalues (n, 3) ascending, unit eigenvectors (n, 3) of the smallest, NaN rows where
     undefined) of symmetric 3x3 matrices given as (n, 6) entries xx, xy, xz, yy, yz, zz."""
+
+def extract_instances(
+    depth: NDArray[np.uint16 | np.float32 | np.float64],
+    labels: NDArray[np.integer],
+    background: NDArray[np.integer],
+    color: NDArray[np.uint8 | np.float32 | np.float64] | None = None,
+    *,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    depth_unit: float,
+    depth_min: float,
+    depth_max: float,
+    occlusion_margin: float,
+) -> tuple[
+    NDArray[np.integer],
+    NDArray[np.int64],
+    list[tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.int64], NDArray[np.float64] | None]],
+]:
+    """Every non-background instance of a C-contiguous (H, W) frame, sorted by id: (ids (k,)
+    of the labels' dtype, labelled pixel counts (k,), per instance (points (n, 3) metres,
+    boundary flags (n,), flat pixel indices (n,), colours (n, 3) in [0, 1] or None) of its
+    pixels with a valid, finite depth)."""
+
+def occlusion_boundary(
+    depth: NDArray[np.uint16 | np.float32 | np.float64],
+    labels: NDArray[np.integer],
+    background: NDArray[np.integer],
+    *,
+    depth_unit: float,
+    depth_min: float,
+    depth_max: float,
+    occlusion_margin: float,
+) -> NDArray[np.bool_]:
+    """(H, W) occlusion-boundary mask of every instance pixel, valid depth or not."""

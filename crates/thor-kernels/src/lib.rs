@@ -9,8 +9,12 @@
 //!   neighbourhoods on a uniform grid (radius outlier removal, normals, curvature).
 //! - [`sym3_eigen`]: closed-form eigenvalues and normals of the neighbourhood covariances.
 //! - [`voxel_downsample`]: Open3D's voxel grid, bit-identical to the NumPy version.
+//! - [`frame`]: a depth frame and its instance labels -> per-instance camera-frame points
+//!   with occlusion-boundary flags, in one pass.
+//! - [`rect`]: the exact minimum-area rectangle of 2-D points (view normalization).
 
 mod error;
+pub mod frame;
 mod grid;
 mod neighbours;
 pub mod rect;

@@ -7,6 +7,7 @@ use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2,
 use pyo3::prelude::*;
 use tops_core::{Diagrams, Method, TopsError, TopsParams};
 
+mod frame;
 mod neighbours;
 mod rect;
 
@@ -145,6 +146,9 @@ mod _tops {
 
     #[pymodule_export]
     use super::rect::min_area_rectangle;
+
+    #[pymodule_export]
+    use crate::frame::{extract_instances, occlusion_boundary};
 
     // pyo3 exports a const under its Rust name, and Python requires exactly `__version__`.
     #[allow(non_upper_case_globals)]
