@@ -19,6 +19,7 @@ __all__ = [
     "SliceCountError",
     "IntrinsicsError",
     "FrameError",
+    "SegmentationError",
     "MeshError",
     "SceneError",
     "MeshScaleWarning",
@@ -79,6 +80,12 @@ class IntrinsicsError(ThorValueError):
 
 class FrameError(ThorValueError):
     """An RGB-D frame whose images disagree (shapes, dtypes, label ids)."""
+
+
+class SegmentationError(FrameError):
+    """A depth frame that cannot be segmented without a mask: too few valid depth pixels, no
+    support plane with enough inliers, or a given plane that no pixel lies above.  The
+    message names the frame's numbers and the parameter to change (or: pass ``--labels``)."""
 
 
 class MeshError(ThorValueError):

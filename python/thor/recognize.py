@@ -21,8 +21,9 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from functools import partial
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +41,9 @@ from thor.library import Library
 from thor.normalize import NormalizedView, mirror, normalize_view, occluded_end_is_low
 from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud
 from thor.synthetic.views import GROUPS
+
+if TYPE_CHECKING:
+    from thor.segment import SegmentParams, Segmentation
 
 __all__ = [
     "FrameRecognition",
@@ -340,6 +344,43 @@ class Recognizer:
             total_ms=(time.perf_counter() - t0) * 1e3,
             timings_ms={"extract": t_extract},
         )
+
+    def recognize_depth(
+        self,
+        depth: NDArray[Any],
+        intrinsics: CameraIntrinsics,
+        segment: SegmentParams | None = None,
+        color: NDArray[Any] | None = None,
+        *,
+        use_heuristics: bool | None = None,
+        confident_merges: bool = True,
+    ) -> tuple[Segmentation, FrameRecognition]:
+        """Segment a depth frame (:func:`thor.segment.segment_depth`; depth unit and range from
+        ``segment``) and recognize every segment.  With ``confident_merges`` a split-mask merge
+        candidate is merged only if the union's answer is more confident than both parts'
+        (the paper's object unity, Sec. I).  Returns the segmentation and the recognition."""
+        from thor.segment import SegmentParams, segment_depth
+
+        sp = SegmentParams() if segment is None else segment
+        fp = FrameParams(
+            depth_unit=sp.depth_unit,
+            depth_range=sp.depth_range,
+            occlusion_margin=self.params.frame.occlusion_margin,
+        )
+
+        def confident(labels: NDArray[np.int32], a: int, b: int) -> bool:
+            run = partial(self.recognize_frame, depth, use_heuristics=use_heuristics, frame_params=fp)
+            parts = run(labels, intrinsics, color, instance_ids=[a, b]).instances
+            joint = run(np.where(labels == b, a, labels), intrinsics, color, instance_ids=[a]).instances[0]
+            best_part = max([r.probability or 0.0 for r in parts if r.status != "failed"], default=0.0)
+            return joint.status != "failed" and (joint.probability or 0.0) > best_part
+
+        seg = segment_depth(depth, intrinsics, sp, accept_merge=confident if confident_merges else None)
+        ids = range(1, seg.n_instances + 1)
+        result = self.recognize_frame(
+            depth, seg.labels, intrinsics, color, instance_ids=ids, use_heuristics=use_heuristics, frame_params=fp
+        )
+        return seg, replace(result, timings_ms={**result.timings_ms, "segment": sum(seg.timings_ms.values())})
 
     def _instance(self, res: InstanceResult, use_heuristics: bool) -> InstanceRecognition:
         timings: dict[str, float] = {}

@@ -1,0 +1,387 @@
+"""Depth frame -> instance label image: support plane, height band, grid clustering, size
+limits, split-mask merging.  The decisions and their measurements are in :mod:`thor.segment`."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+from scipy.spatial import ConvexHull, QhullError
+
+from thor.camera import CameraIntrinsics
+from thor.errors import FrameError, SegmentationError
+from thor.segment.params import SegmentParams
+from thor.segment.plane import Plane, fit_plane, height_map
+
+__all__ = ["Merge", "Segmentation", "merge_candidates", "segment_depth"]
+
+#: 4-connectivity, as the occlusion boundary of :mod:`thor.frames` (paper Sec. IV-D3).
+_FOUR = ndimage.generate_binary_structure(2, 1)
+
+
+@dataclass(frozen=True)
+class Merge:
+    """Segments ``parts`` (ids before merging) that became instance ``into`` (id after
+    relabelling), with the nearer segment ``occluder`` (id before merging) that cut them."""
+
+    into: int
+    parts: tuple[int, ...]
+    occluder: int
+
+
+@dataclass(frozen=True, eq=False)
+class Segmentation:
+    """A segmented frame.
+
+    ``labels`` (H, W) int32, 0 background, instances 1..K; ``plane`` the support plane;
+    ``merges`` the split masks that were joined; ``dropped`` how many segments each size or
+    support rule removed; ``timings_ms`` per step."""
+
+    labels: NDArray[np.int32] = field(repr=False)
+    plane: Plane
+    merges: list[Merge] = field(default_factory=list)
+    dropped: dict[str, int] = field(default_factory=dict)
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def n_instances(self) -> int:
+        """K, the number of instances."""
+        return int(self.labels.max()) if self.labels.size else 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (no image)."""
+        return {
+            "n_instances": self.n_instances,
+            "plane": self.plane.coefficients(),
+            "plane_inliers": self.plane.inliers,
+            "merges": [{"into": m.into, "parts": list(m.parts), "occluder": m.occluder} for m in self.merges],
+            "dropped": dict(self.dropped),
+            "timings_ms": dict(self.timings_ms),
+        }
+
+
+def _metres(depth: NDArray[Any], intrinsics: CameraIntrinsics, params: SegmentParams) -> NDArray[np.float32]:
+    if depth.ndim != 2:
+        raise FrameError(f"depth image must be 2-D (H, W), got shape {depth.shape}")
+    if not (np.issubdtype(depth.dtype, np.integer) or np.issubdtype(depth.dtype, np.floating)):
+        raise FrameError(f"depth image dtype {depth.dtype} is neither integer nor float")
+    if depth.shape != intrinsics.shape:
+        raise FrameError(
+            f"depth image shape {depth.shape} differs from the intrinsics' (height, width) "
+            f"{intrinsics.shape}; pass the intrinsics of this image (CameraIntrinsics.scaled)"
+        )
+    z = depth.astype(np.float32)
+    z *= np.float32(params.depth_unit)
+    lo, hi = params.depth_range
+    with np.errstate(invalid="ignore"):
+        z[~((z >= max(lo, 1e-6)) & (z <= hi))] = np.nan  # 0, negative, NaN, out of range: no depth
+    return z
+
+
+def _far_side(z: NDArray[np.float32], fg: NDArray[np.bool_], params: SegmentParams) -> NDArray[np.bool_]:
+    """Foreground pixels on the far side of a depth jump to a 4-neighbour: removed before the
+    components are labelled, so that surfaces at different depths do not connect."""
+    far = np.zeros(z.shape, dtype=bool)
+    jr, jm = np.float32(params.jump_rel), np.float32(params.jump_m)
+    with np.errstate(invalid="ignore"):
+        for axis in (0, 1):
+            a = z[:-1, :] if axis == 0 else z[:, :-1]
+            b = z[1:, :] if axis == 0 else z[:, 1:]
+            diff = b - a
+            thr = np.minimum(a, b) * jr + jm
+            b_far = diff > thr
+            a_far = -diff > thr
+            if axis == 0:
+                far[1:, :] |= b_far
+                far[:-1, :] |= a_far
+            else:
+                far[:, 1:] |= b_far
+                far[:, :-1] |= a_far
+    if params.crease_m > 0:  # a concave crease between touching objects: a valley in depth
+        k = params.crease_px
+        with np.errstate(invalid="ignore"):
+            for axis in (0, 1):
+                if axis == 0:
+                    mid, lo_, hi_ = z[k:-k, :], z[: -2 * k, :], z[2 * k :, :]
+                else:
+                    mid, lo_, hi_ = z[:, k:-k], z[:, : -2 * k], z[:, 2 * k :]
+                valley = (mid - (lo_ + hi_) * np.float32(0.5)) > np.float32(params.crease_m)
+                if axis == 0:
+                    far[k:-k, :] |= valley
+                else:
+                    far[:, k:-k] |= valley
+    far &= fg
+    return far
+
+
+def _reattach(
+    labels: NDArray[np.int32], z: NDArray[np.float32], far: NDArray[np.bool_], params: SegmentParams
+) -> None:
+    """Give each removed far-side pixel the label of a 4-neighbour on its own surface (depth
+    within the jump threshold), in place; one without such a neighbour stays background."""
+    h, w = labels.shape
+    idx = np.flatnonzero(far)
+    if idx.size == 0:
+        return
+    flat_l, flat_z = labels.reshape(-1), z.reshape(-1)
+    zi = flat_z[idx]
+    thr = zi * np.float32(params.jump_rel) + np.float32(params.jump_m)
+    r, c = idx // w, idx % w
+    best = np.zeros(idx.size, dtype=np.int32)
+    best_dz = np.full(idx.size, np.inf, dtype=np.float32)
+    for dr, dc in ((0, -1), (0, 1), (-1, 0), (1, 0)):
+        rr, cc = r + dr, c + dc
+        inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        j = np.where(inside, rr * w + cc, 0)
+        lab = np.where(inside, flat_l[j], 0)
+        with np.errstate(invalid="ignore"):
+            dz = np.abs(flat_z[j] - zi)
+            better = (lab > 0) & (dz <= thr) & (dz < best_dz)
+        best = np.where(better, lab, best)
+        best_dz = np.where(better, dz, best_dz)
+    flat_l[idx] = best
+
+
+def _neighbour_pairs(labels: NDArray[np.int32], z: NDArray[np.float32]) -> NDArray[np.int64]:
+    """(m, 2) distinct (far, near) label pairs of 4-neighbouring pixels of two instances where
+    the near one's depth is smaller: the segments each segment is occluded by."""
+    out = []
+    for axis in (0, 1):
+        la = labels[:-1, :] if axis == 0 else labels[:, :-1]
+        lb = labels[1:, :] if axis == 0 else labels[:, 1:]
+        za = z[:-1, :] if axis == 0 else z[:, :-1]
+        zb = z[1:, :] if axis == 0 else z[:, 1:]
+        sel = (la != lb) & (la > 0) & (lb > 0)
+        la, lb, za, zb = la[sel], lb[sel], za[sel], zb[sel]
+        with np.errstate(invalid="ignore"):
+            a_far = za > zb
+            b_far = zb > za
+        out.append(np.stack([la[a_far], lb[a_far]], axis=1))
+        out.append(np.stack([lb[b_far], la[b_far]], axis=1))
+    pairs = np.concatenate(out).astype(np.int64)
+    return np.unique(pairs, axis=0) if pairs.size else pairs.reshape(0, 2)
+
+
+def _points(
+    pix: NDArray[np.intp], z: NDArray[np.float32], intrinsics: CameraIntrinsics, limit: int = 400
+) -> NDArray[np.float64]:
+    if pix.size > limit:
+        pix = pix[np.linspace(0, pix.size - 1, limit).astype(np.intp)]
+    w = intrinsics.width
+    r, c = pix // w, pix % w
+    zz = z.reshape(-1)[pix].astype(np.float64)
+    return np.stack([(c - intrinsics.cx) / intrinsics.fx * zz, (r - intrinsics.cy) / intrinsics.fy * zz, zz], axis=1)
+
+
+def _plane_basis(plane: Plane) -> NDArray[np.float64]:
+    """(2, 3) orthonormal in-plane axes (deterministic from the normal)."""
+    n = np.asarray(plane.normal)
+    helper = np.eye(3)[int(np.argmin(np.abs(n)))]
+    u = np.cross(n, helper)
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(n, u)])
+
+
+def _off_support(
+    labels: NDArray[np.int32],
+    ids: NDArray[np.intp],
+    z: NDArray[np.float32],
+    heights: NDArray[np.float32],
+    intrinsics: CameraIntrinsics,
+    plane: Plane,
+    params: SegmentParams,
+) -> NDArray[np.bool_]:
+    """For each segment id: True if under ``on_support`` of its points have their foot (the
+    point dropped onto the plane) inside the convex hull of the plane's visible pixels."""
+    s = params.plane_stride
+    with np.errstate(invalid="ignore"):
+        on = np.abs(heights[::s, ::s]) < np.float32(params.plane_threshold_m)
+    rows, cols = np.nonzero(on)
+    pix = (rows * s) * intrinsics.width + cols * s
+    basis = _plane_basis(plane)
+    flat = np.zeros(ids.size, dtype=bool)
+    if pix.size < 3:
+        return flat
+    try:
+        hull = ConvexHull(_points(pix, z, intrinsics, limit=4000) @ basis.T)
+    except QhullError:  # a degenerate (collinear) visible plane: no footprint to test against
+        return flat
+    eq = hull.equations  # a . x + b <= 0 inside
+    margin = 0.02  # metres: a segment's foot may overhang the visible table edge a little
+    flat_l = labels.reshape(-1)
+    order = np.argsort(flat_l, kind="stable")
+    sorted_l = flat_l[order]
+    for k, i in enumerate(ids):
+        lo, hi = np.searchsorted(sorted_l, [i, i + 1])
+        foot = _points(order[lo:hi], z, intrinsics, limit=200) @ basis.T
+        inside = (foot @ eq[:, :2].T + eq[:, 2] <= margin).all(axis=1)
+        flat[k] = float(inside.mean()) < params.on_support
+    return flat
+
+
+def merge_candidates(
+    labels: NDArray[np.int32],
+    z: NDArray[np.float32],
+    heights: NDArray[np.float32],
+    intrinsics: CameraIntrinsics,
+    params: SegmentParams,
+) -> list[tuple[int, int, int]]:
+    """Pairs ``(a, b, occluder)`` of segments that may be one object cut by a nearer segment
+    (the paper's "object unity"): both are occluded by ``occluder`` (a 4-neighbour of each that
+    is nearer), they do not touch each other, their highest points above the plane are within
+    ``merge_height_m``, and their pixels facing the occluder come within ``merge_gap_m`` of each
+    other in 3-D.  Sorted by gap, nearest first."""
+    pairs = _neighbour_pairs(labels, z)
+    if pairs.shape[0] < 2:
+        return []
+    touching = {(int(a), int(b)) for a, b in pairs} | {(int(b), int(a)) for a, b in pairs}
+    n = int(labels.max())
+    ids = np.arange(1, n + 1)
+    tops = np.asarray(ndimage.maximum(np.nan_to_num(heights, nan=-np.inf), labels, ids), dtype=np.float64)
+    by_occluder: dict[int, list[int]] = {}
+    for far, near in pairs:
+        by_occluder.setdefault(int(near), []).append(int(far))
+    grown = {}
+    out: list[tuple[float, int, int, int]] = []
+    for occ, parts in sorted(by_occluder.items()):
+        if len(parts) < 2:
+            continue
+        if occ not in grown:  # the occluder's 4-neighbourhood: where its occluded neighbours face it
+            grown[occ] = ndimage.binary_dilation(labels == occ, _FOUR)
+        ring = grown[occ]
+        for i, a in enumerate(parts):
+            for b in parts[i + 1 :]:
+                if (a, b) in touching or abs(tops[a - 1] - tops[b - 1]) > params.merge_height_m:
+                    continue
+                pa = _points(np.flatnonzero(ring.reshape(-1) & (labels.reshape(-1) == a)), z, intrinsics)
+                pb = _points(np.flatnonzero(ring.reshape(-1) & (labels.reshape(-1) == b)), z, intrinsics)
+                if pa.shape[0] == 0 or pb.shape[0] == 0:
+                    continue
+                gap = float(np.sqrt(((pa[:, None, :] - pb[None, :, :]) ** 2).sum(axis=2).min()))
+                if gap <= params.merge_gap_m:
+                    out.append((gap, a, b, occ))
+    out.sort()
+    return [(a, b, occ) for _, a, b, occ in out]
+
+
+#: ``accept(labels, a, b)``: whether segments ``a`` and ``b`` of ``labels`` are one object
+#: (e.g. recognition of their union is more confident than of either part).
+MergeCheck = Callable[[NDArray[np.int32], int, int], bool]
+
+
+def _apply_merges(
+    labels: NDArray[np.int32],
+    candidates: Sequence[tuple[int, int, int]],
+    accept: MergeCheck | None,
+) -> list[tuple[tuple[int, ...], int]]:
+    """Union the accepted candidate pairs (in order) in place; returns (parts, occluder) per group."""
+    parent = {i: i for c in candidates for i in c[:2]}
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    occluder_of: dict[int, int] = {}
+    for a, b, occ in candidates:
+        ra, rb = root(a), root(b)
+        if ra == rb:
+            continue
+        if accept is not None and not accept(labels, ra, rb):
+            continue
+        keep, gone = min(ra, rb), max(ra, rb)
+        labels[labels == gone] = keep
+        parent[gone] = keep
+        occluder_of[keep] = occ
+    groups: dict[int, list[int]] = {}
+    for i in parent:
+        groups.setdefault(root(i), []).append(i)
+    return [(tuple(sorted(g)), occluder_of[r]) for r, g in sorted(groups.items()) if len(g) > 1]
+
+
+def segment_depth(
+    depth: NDArray[Any],
+    intrinsics: CameraIntrinsics,
+    params: SegmentParams = SegmentParams(),
+    *,
+    plane: Plane | None = None,
+    accept_merge: MergeCheck | None = None,
+) -> Segmentation:
+    """Segment a depth frame into tabletop object instances (see :mod:`thor.segment`).
+
+    ``depth`` (H, W) raw (metres = raw x ``params.depth_unit``), the shape of ``intrinsics``.
+    ``plane``: the support plane, if known (else RANSAC).  ``accept_merge``: a check every
+    split-mask merge candidate must also pass (``None``: the geometric rule alone).
+    Raises :class:`~thor.errors.FrameError` for a malformed depth image and
+    :class:`~thor.errors.SegmentationError` when no support plane is found.
+    """
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal t
+        now = time.perf_counter()
+        timings[name] = (now - t) * 1e3
+        t = now
+
+    depth = np.asarray(depth)
+    z = _metres(depth, intrinsics, params)
+    lap("depth")
+    if plane is None:
+        plane = fit_plane(z, intrinsics, params)
+    lap("plane")
+    heights = height_map(z, intrinsics, plane)
+    with np.errstate(invalid="ignore"):
+        fg = (heights > np.float32(params.min_height_m)) & (heights < np.float32(params.max_height_m))
+    lap("height")
+    far = _far_side(z, fg, params)
+    labels, n = ndimage.label(fg & ~far, structure=_FOUR, output=np.int32)
+    _reattach(labels, z, far, params)
+    lap("cluster")
+    dropped = {"small": 0, "large": 0, "floating": 0, "off_support": 0}
+    sizes = np.bincount(labels.reshape(-1), minlength=n + 1)
+    keep = sizes >= params.min_pixels
+    dropped["small"] = int(np.count_nonzero(~keep[1:]))
+    if params.max_pixels is not None:
+        big = sizes > params.max_pixels
+        dropped["large"] = int(np.count_nonzero(big[1:] & keep[1:]))
+        keep &= ~big
+    keep[0] = False
+    if params.max_base_height_m is not None and keep.any():
+        cand = np.flatnonzero(keep)
+        base = np.asarray(ndimage.minimum(np.nan_to_num(heights, nan=np.inf), labels, cand), dtype=np.float64)
+        floating = base > params.max_base_height_m
+        dropped["floating"] = int(np.count_nonzero(floating))
+        keep[cand[floating]] = False
+    lut = np.zeros(n + 1, dtype=np.int32)
+    lut[keep] = np.arange(1, int(np.count_nonzero(keep)) + 1, dtype=np.int32)
+    labels = lut[labels]
+    if params.on_support is not None and labels.max() > 0:
+        ids = np.arange(1, int(labels.max()) + 1)
+        off = _off_support(labels, ids, z, heights, intrinsics, plane, params)
+        dropped["off_support"] = int(np.count_nonzero(off))
+        if off.any():
+            lut = np.zeros(ids.size + 1, dtype=np.int32)
+            lut[1:][~off] = np.arange(1, int(np.count_nonzero(~off)) + 1, dtype=np.int32)
+            labels = lut[labels]
+    lap("filter")
+    merges: list[Merge] = []
+    if params.merge and labels.max() > 2:
+        cands = merge_candidates(labels, z, heights, intrinsics, params)
+        if cands:
+            groups = _apply_merges(labels, cands, accept_merge)
+            if groups:
+                ids = np.unique(labels)
+                ids = ids[ids > 0]
+                lut = np.zeros(int(labels.max()) + 1, dtype=np.int32)
+                lut[ids] = np.arange(1, ids.size + 1, dtype=np.int32)
+                labels = lut[labels]
+                merges = [Merge(int(lut[min(parts)]), parts, occ) for parts, occ in groups]
+    lap("merge")
+    return Segmentation(labels=labels, plane=plane, merges=merges, dropped=dropped, timings_ms=timings)
+

@@ -1,0 +1,148 @@
+"""The support plane: RANSAC over a subsampled back-projected cloud, then a least-squares refit.
+
+A plane is ``n . p + d = 0`` with ``|n| = 1``, oriented so that the camera (the origin) is on
+its positive side: ``height(p) = n . p + d`` is a point's height above the table, and ``d``
+the camera's.  Hypotheses are 3-point samples scored by inlier count; with ``up`` given only
+planes whose normal is within ``max_tilt_deg`` of it qualify, otherwise the largest plane wins.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from thor._validate import as_vector3
+from thor.camera import CameraIntrinsics
+from thor.errors import InvalidParameterError, SegmentationError
+from thor.segment.params import SegmentParams
+
+__all__ = ["Plane", "fit_plane", "height_map"]
+
+
+@dataclass(frozen=True)
+class Plane:
+    """``normal`` (3,) unit vector in the camera frame (OpenCV), ``offset`` metres: the
+    camera's height above the plane (> 0); ``inliers``: RANSAC inliers among the sampled points
+    (0 for a given plane)."""
+
+    normal: tuple[float, float, float]
+    offset: float
+    inliers: int = 0
+
+    @classmethod
+    def from_coefficients(cls, coefficients: ArrayLike) -> Plane:
+        """A plane from ``(a, b, c, d)`` with ``a x + b y + c z + d = 0`` (camera frame, metres),
+        normalized and oriented to the camera's side."""
+        try:
+            co = np.asarray(coefficients, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            co = np.empty(0)
+        if co.shape != (4,) or not np.isfinite(co).all():
+            raise InvalidParameterError(
+                f"plane coefficients {coefficients!r:.80}: must be 4 finite numbers a, b, c, d (a x + b y + c z + d = 0)"
+            )
+        n = as_vector3(co[:3], "plane normal (a, b, c)", "plane")
+        norm = float(np.linalg.norm(n))
+        if norm < 1e-12:
+            raise InvalidParameterError(f"plane coefficients {co.tolist()}: the normal (a, b, c) is zero")
+        n, d = n / norm, float(co[3]) / norm
+        if d < 0:
+            n, d = -n, -d
+        if d == 0:
+            raise InvalidParameterError(
+                f"plane coefficients {co.tolist()}: the plane passes through the camera; a support plane "
+                "is seen from one side"
+            )
+        return cls((float(n[0]), float(n[1]), float(n[2])), d)
+
+    def coefficients(self) -> list[float]:
+        """``[a, b, c, d]`` (camera frame, metres)."""
+        return [*self.normal, self.offset]
+
+
+def _sample_cloud(z: NDArray[np.float32], intrinsics: CameraIntrinsics, params: SegmentParams) -> NDArray[np.float64]:
+    """Points (n, 3) of a strided pixel grid with valid depth, at most ``plane_points``."""
+    s = params.plane_stride
+    zs = z[::s, ::s].astype(np.float64)
+    rows = np.arange(0, z.shape[0], s, dtype=np.float64)
+    cols = np.arange(0, z.shape[1], s, dtype=np.float64)
+    xs = ((cols - intrinsics.cx) / intrinsics.fx)[None, :] * zs
+    ys = ((rows - intrinsics.cy) / intrinsics.fy)[:, None] * zs
+    valid = np.isfinite(zs)
+    pts = np.stack([xs[valid], ys[valid], zs[valid]], axis=1)
+    if pts.shape[0] > params.plane_points:  # an even thinning keeps the grid's spread
+        keep = np.linspace(0, pts.shape[0] - 1, params.plane_points).astype(np.intp)
+        pts = pts[keep]
+    return pts
+
+
+def fit_plane(z: NDArray[np.float32], intrinsics: CameraIntrinsics, params: SegmentParams) -> Plane:
+    """The support plane of depth ``z`` (H, W) metres, NaN where invalid (module docstring).
+
+    Raises :class:`~thor.errors.SegmentationError` when too few pixels have depth or no plane
+    holds ``plane_min_inliers`` of the sampled points."""
+    pts = _sample_cloud(z, intrinsics, params)
+    n = pts.shape[0]
+    if n < 10:
+        raise SegmentationError(
+            f"depth frame: only {n} sampled pixels have a valid depth in {params.depth_range} m "
+            f"(depth_unit {params.depth_unit} m); check the depth unit and range, or pass the labels"
+        )
+    rng = np.random.default_rng(params.random_state)
+    idx = rng.integers(0, n, size=(params.plane_iterations, 3))
+    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-9
+    normals = normals[ok] / norms[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+    if params.up is not None:
+        up = np.asarray(params.up) / np.linalg.norm(params.up)
+        cos = np.abs(normals @ up)
+        tilt_ok = cos >= math.cos(math.radians(params.max_tilt_deg))
+        normals, offsets = normals[tilt_ok], offsets[tilt_ok]
+    if normals.shape[0] == 0:
+        raise SegmentationError(
+            f"depth frame: none of {params.plane_iterations} RANSAC planes is within {params.max_tilt_deg} degrees "
+            f"of up = {params.up}; raise max_tilt_deg or plane_iterations, set up=None, or give the plane"
+        )
+    dist = np.abs(normals @ pts.T + offsets[:, None])  # (hypotheses, points)
+    counts = np.count_nonzero(dist < params.plane_threshold_m, axis=1)
+    best = int(np.argmax(counts))
+    inl = pts[dist[best] < params.plane_threshold_m]
+    # Least-squares refit on the inliers (smallest principal direction), then re-score once.
+    centre = inl.mean(axis=0)
+    _, _, vt = np.linalg.svd(inl - centre, full_matrices=False)
+    normal = vt[2]
+    if params.up is not None and abs(float(normal @ up)) < math.cos(math.radians(params.max_tilt_deg)):
+        normal = normals[best]  # the refit tilted out of the allowed cone: keep the hypothesis
+    offset = -float(normal @ centre)
+    refit = np.abs(pts @ normal + offset) < params.plane_threshold_m
+    n_in = int(np.count_nonzero(refit))
+    if n_in < int(counts[best]):
+        normal, offset, n_in = normals[best], float(offsets[best]), int(counts[best])
+    if n_in < params.plane_min_inliers * n:
+        raise SegmentationError(
+            f"depth frame: the best support plane holds {n_in} of {n} sampled points "
+            f"(< plane_min_inliers {params.plane_min_inliers}); is a table in view? raise plane_threshold_m "
+            "or lower plane_min_inliers, or give the plane"
+        )
+    if offset < 0:
+        normal, offset = -normal, -offset
+    return Plane((float(normal[0]), float(normal[1]), float(normal[2])), float(offset), n_in)
+
+
+def height_map(z: NDArray[np.float32], intrinsics: CameraIntrinsics, plane: Plane) -> NDArray[np.float32]:
+    """(H, W) float32 height of every pixel's point above ``plane`` (metres; NaN where ``z`` is).
+
+    ``height = z * (n . ray) + d`` with one ray per pixel, without building the cloud."""
+    nx, ny, nz = plane.normal
+    col = ((np.arange(z.shape[1]) - intrinsics.cx) / intrinsics.fx * nx).astype(np.float32)
+    row = ((np.arange(z.shape[0]) - intrinsics.cy) / intrinsics.fy * ny + nz).astype(np.float32)
+    out: NDArray[Any] = z * (row[:, None] + col[None, :])
+    out += np.float32(plane.offset)
+    return out
