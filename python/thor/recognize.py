@@ -21,8 +21,8 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from functools import partial
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
@@ -43,7 +43,7 @@ from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud
 from thor.synthetic.views import GROUPS
 
 if TYPE_CHECKING:
-    from thor.segment import SegmentParams, Segmentation
+    from thor.segment import Segmentation, SegmentParams
 
 __all__ = [
     "FrameRecognition",

@@ -25,6 +25,7 @@ from thor.cli._common import (
     _print_json,
     _progress,
     _read_cloud,
+    _read_image,
     _recognizer_params,
     log,
 )
@@ -167,10 +168,13 @@ def _recognize_jobs(args: argparse.Namespace, lib: Any) -> list[Any]:
         if not args.folder.is_dir():
             raise CommandError(f"folder {args.folder}: no such folder")
         return list(folder_jobs(args.folder, args.kind, lib.classes_))
-    if len(args.depth) != len(args.labels):
-        raise UsageError(f"{len(args.depth)} --depth but {len(args.labels)} --labels; give them in pairs")
+    if args.labels and len(args.depth) != len(args.labels):
+        raise UsageError(
+            f"{len(args.depth)} --depth but {len(args.labels)} --labels; give them in pairs, or no --labels "
+            "to segment the depth first"
+        )
     if not args.depth:
-        raise UsageError("give --depth and --labels (repeat the pair for several frames), or --folder")
+        raise UsageError("give --depth (with --labels, or without to segment it first), or --folder")
     if args.rgb and len(args.rgb) != len(args.depth):
         raise UsageError(f"{len(args.rgb)} --rgb for {len(args.depth)} frames; give one per frame or none")
     if args.intrinsics is None:
@@ -181,10 +185,64 @@ def _recognize_jobs(args: argparse.Namespace, lib: Any) -> list[Any]:
         depth_unit = 0.001 if stated is None else stated
     log.info("depth unit %g m per raw unit", depth_unit)
     rgbs = args.rgb or [None] * len(args.depth)
+    if not args.labels:  # segmented from depth (thor.segment): the label image is made per frame
+        return [_depth_job(d, c, intr, str(args.intrinsics), depth_unit) for d, c in zip(args.depth, rgbs, strict=True)]
     return [
         file_job(d, lab, c, intr, str(args.intrinsics), depth_unit, args.background)
         for d, lab, c in zip(args.depth, args.labels, rgbs, strict=True)
     ]
+
+
+def _depth_job(depth_path: Path, rgb_path: Path | None, intr: Any, intr_name: str, depth_unit: float) -> Any:
+    """A frame without labels: its depth (and colour), checked as :func:`file_job` checks them;
+    ``labels`` is ``None`` until segmentation."""
+    from thor.cli.serve import FrameJob
+
+    depth = _read_image(depth_path, "depth")
+    if depth.ndim != 2:
+        raise CommandError(f"depth image {depth_path}: expected one channel (H, W), got shape {depth.shape}")
+    if (intr.height, intr.width) != depth.shape:
+        raise CommandError(
+            f"intrinsics {intr_name} are for {intr.width}x{intr.height} images but depth image "
+            f"{depth_path} is {depth.shape[1]}x{depth.shape[0]}"
+        )
+    rgb = None
+    if rgb_path is not None:
+        rgb = _read_image(rgb_path, "colour")
+        if rgb.ndim != 3 or rgb.shape[2] < 3 or rgb.shape[:2] != depth.shape:
+            raise CommandError(
+                f"colour image {rgb_path}: expected RGB of the depth image's size {depth.shape[1]}x{depth.shape[0]}, "
+                f"got shape {rgb.shape}"
+            )
+        rgb = np.ascontiguousarray(rgb[:, :, :3])
+    return FrameJob(str(depth_path), depth, None, rgb, intr, depth_unit, (0,))  # type: ignore[arg-type]
+
+
+def _segment_params(args: argparse.Namespace, depth_unit: float) -> Any:
+    """The SegmentParams of the segmentation options (``parser._add_segment_options``)."""
+    from thor.segment import SegmentParams
+
+    return SegmentParams(
+        depth_unit=depth_unit,
+        min_pixels=args.min_pixels,
+        max_pixels=args.max_pixels,
+        plane_threshold_m=args.plane_threshold,
+        min_height_m=args.min_height,
+        max_height_m=args.max_height,
+        merge=not args.no_merge,
+        random_state=args.seed,
+    )
+
+
+def _recognize_segmented(rec: Any, job: Any, args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """Segment a depth-only job, recognize its segments: (the job with its labels, the JSON document)."""
+    from dataclasses import asdict
+
+    seg, result = rec.recognize_depth(
+        job.depth, job.intrinsics, _segment_params(args, job.depth_unit), job.rgb, confident_merges=not args.no_merge
+    )
+    doc = {**asdict(result), "segmentation": seg.to_dict()}
+    return replace(job, labels=seg.labels), {"result": result, "doc": doc}
 
 
 def cmd_recognize(args: argparse.Namespace) -> int:
@@ -201,13 +259,18 @@ def cmd_recognize(args: argparse.Namespace) -> int:
         raise UsageError(f"--overlay draws one frame; {len(jobs)} frames were given")
     params = _recognizer_params(args)
     with Recognizer(lib, params) as rec:
-        if len(jobs) == 1:  # one frame: one JSON document, as before
-            (job,) = jobs
-            result = recognize_job(rec, job)
-            sys.stdout.write(result.to_json() + "\n")
-        else:  # several: JSON Lines, one frame per line, as soon as each is done
-            for job in jobs:
-                sys.stdout.write(json.dumps(result_doc(recognize_job(rec, job), job.frame)) + "\n")
+        for job in jobs:
+            if job.labels is None:
+                job, out = _recognize_segmented(rec, job, args)
+                result, doc = out["result"], out["doc"]
+            else:
+                result = recognize_job(rec, job)
+                doc = result_doc(result, job.frame)
+            if len(jobs) == 1:  # one frame: one JSON document, as before
+                doc.pop("frame", None)
+                sys.stdout.write(json.dumps(doc, indent=1) + "\n")
+            else:  # several: JSON Lines, one frame per line, as soon as each is done
+                sys.stdout.write(json.dumps({"frame": job.frame, **doc}) + "\n")
                 sys.stdout.flush()
     if args.overlay is not None:
         from thor.figures import depth_to_rgb, save_overlay
@@ -215,6 +278,48 @@ def cmd_recognize(args: argparse.Namespace) -> int:
         base = job.rgb if job.rgb is not None else depth_to_rgb(job.depth)
         save_overlay(base, job.labels, result, args.overlay)
         log.info("overlay written to %s", args.overlay)
+    return 0
+
+
+# --------------------------------------------------------------------------- segment
+def cmd_segment(args: argparse.Namespace) -> int:
+    from PIL import Image
+
+    from thor._io import atomic_write
+    from thor.cli.serve import read_intrinsics
+    from thor.segment import segment_depth
+
+    if args.output.suffix.lower() != ".png":
+        raise UsageError(f"-o {args.output}: the label image is written as a 16-bit PNG; give a .png path")
+    check_output_path(args.output, "label image", kind="file")
+    if args.overlay is not None:
+        check_output_path(args.overlay, "overlay", kind="file")
+    intr, stated = read_intrinsics(args.intrinsics)
+    depth_unit = args.depth_unit if args.depth_unit is not None else (0.001 if stated is None else stated)
+    job = _depth_job(args.depth, args.rgb, intr, str(args.intrinsics), depth_unit)
+    seg = segment_depth(job.depth, intr, _segment_params(args, depth_unit))
+    if seg.n_instances > np.iinfo(np.uint16).max:
+        raise CommandError(f"depth image {args.depth}: {seg.n_instances} segments do not fit a 16-bit label PNG")
+    labels16 = seg.labels.astype(np.uint16)
+    atomic_write(args.output, lambda tmp: Image.fromarray(labels16).save(tmp, format="PNG"))
+    if args.overlay is not None:
+        from thor.figures import depth_to_rgb, overlay_labels
+        from thor.recognize import InstanceRecognition
+
+        base = job.rgb if job.rgb is not None else depth_to_rgb(job.depth)
+        marks = [InstanceRecognition(i, "ok", label=f"segment {i}") for i in range(1, seg.n_instances + 1)]
+        arr = overlay_labels(base, seg.labels, marks)
+        atomic_write(args.overlay, lambda tmp: Image.fromarray(arr).save(tmp, format="PNG"))
+    doc = {"depth": str(args.depth), "labels": str(args.output), **seg.to_dict()}
+    if args.json:
+        _print_json(doc)
+        return 0
+    merged = "; ".join(f"{list(m.parts)} -> {m.into} (behind {m.occluder})" for m in seg.merges)
+    print(
+        f"{args.depth}: {seg.n_instances} instances written to {args.output} in {sum(seg.timings_ms.values()):.1f} ms; "
+        f"plane {', '.join(f'{c:.3f}' for c in seg.plane.coefficients())} (camera {seg.plane.offset:.3f} m above it)"
+        + (f"; merged {merged}" if merged else "")
+    )
     return 0
 
 
@@ -266,6 +371,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             f"dataset {args.dataset}: no attribute {args.fold_by!r} to fold by; it has {ds.attribute_names()}"
         )
     modes = [True, False] if args.both else [not args.no_heuristics]
+    if args.segment:
+        return _evaluate_segmented(args, lib, ds, modes)
     runs = _evaluate_runs(lib, [ds], modes, args.workers, args.fold_by, args.limit, not args.no_size_check)
     order = {"occlusion": ["none", "low", "high"]}
     summaries = {h: summarize(r, lib.classes_, value_order=order) for h, r in runs.items() if r}
@@ -496,4 +603,58 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"report: {md} (confusion.png, overlay.png, describe.png, instances.csv); "
         f"total {time.perf_counter() - t_all:.0f} s"
     )
+    return 0
+
+
+def _evaluate_segmented(args: argparse.Namespace, lib: Any, ds: Any, modes: Sequence[bool]) -> int:
+    """``thor evaluate --segment``: every frame segmented from its depth, every ground-truth
+    instance scored by the segment matching it (IoU >= 0.5), plus the segmentation report."""
+    from thor.evaluation.report import format_table, write_report
+    from thor.evaluation.segmentation import (
+        evaluate_segmented,
+        summarize_segmentation,
+        write_segmentation_report,
+    )
+    from thor.evaluation.summary import summarize
+    from thor.recognize import Recognizer, RecognizerParams
+
+    order = {"occlusion": ["none", "low", "high"]}
+    seg_params = _segment_params(args, 0.001)  # each frame's own depth unit replaces this one
+    runs: dict[bool, Any] = {}
+    with Recognizer(lib, RecognizerParams(max_workers=args.workers, size_check=not args.no_size_check)).start() as rec:
+        for heur in modes:
+            runs[heur] = evaluate_segmented(
+                rec, ds, seg_params, use_heuristics=heur, fold_by=args.fold_by, limit=args.limit
+            )
+    outcomes = runs[modes[0]]
+    records = [r for o in outcomes for r in o.records]
+    if not records:
+        raise CommandError(
+            f"dataset {args.dataset}: {len(ds)} frames but no instance with ground truth of a library class"
+        )
+    summary = summarize(records, lib.classes_, value_order=order)
+    attrs = {o.frame.frame_id: {i: g.attributes for i, g in o.frame.instances.items()} for o in outcomes}
+    quality = summarize_segmentation([o.score for o in outcomes], attrs)
+    path = write_report(
+        summary, records, args.output, title=f"THOR evaluation of {args.dataset} with {lib.path}, segmented from depth"
+    )
+    seg_path = write_segmentation_report([o.score for o in outcomes], quality, args.output)
+    if args.json:
+        _print_json({"recognition": summary.to_dict(), "segmentation": quality})
+        return 0
+    print(format_table(summary))
+    print(
+        f"segmentation: {quality['matched']} of {quality['truth']} instances matched at IoU >= 0.5 "
+        f"(precision {quality['precision']:.3f}, recall {quality['recall']:.3f}); "
+        f"{quality['false_positives']} false-positive segments, {quality['over_segmented']} over-, "
+        f"{quality['under_segmented']} under-segmented, {quality['merges']} merges; "
+        f"boundary F {quality['boundary_f']:.3f}"
+    )
+    if len(modes) > 1:
+        other = summarize([r for o in runs[modes[1]] for r in o.records], lib.classes_, value_order=order)
+        print(
+            f"without heuristics: mean per-class accuracy {100 * other.accuracy.mean:.1f} ± "
+            f"{100 * other.accuracy.std:.1f} %"
+        )
+    print(f"report: {path}; segmentation: {seg_path}")
     return 0

@@ -17,6 +17,7 @@ from thor.cli.commands import (
     cmd_inspect,
     cmd_recognize,
     cmd_scenes,
+    cmd_segment,
 )
 from thor.cli.serve import cmd_serve
 
@@ -93,6 +94,21 @@ def _add_recognition_options(p: argparse.ArgumentParser, workers: int) -> None:
     p.add_argument("--reject-below", type=_probability, default=None, help="answer 'unknown' below this probability")
     p.add_argument("--top-k", type=_positive_int, default=3, help="(class, probability) pairs per instance")
     p.add_argument("--workers", type=_positive_int, default=workers, help="worker processes over instances")
+
+
+def _add_segment_options(p: argparse.ArgumentParser) -> None:
+    """The segmentation options (``thor segment``, ``recognize`` without ``--labels``,
+    ``evaluate --segment``); the rest of :class:`thor.segment.SegmentParams` keeps its defaults."""
+    g = p.add_argument_group("segmentation from depth (thor.segment)")
+    g.add_argument("--min-pixels", type=_positive_int, default=150, help="smallest instance (pixels)")
+    g.add_argument("--max-pixels", type=_positive_int, default=None, help="largest instance (pixels) [no limit]")
+    g.add_argument(
+        "--plane-threshold", type=_positive_float, default=0.01, help="RANSAC inlier distance to the support plane (m)"
+    )
+    g.add_argument("--min-height", type=float, default=0.008, help="lowest object point above the plane (m)")
+    g.add_argument("--max-height", type=_positive_float, default=0.5, help="highest object point above the plane (m)")
+    g.add_argument("--no-merge", action="store_true", help="do not merge segments split by an occluder")
+    g.add_argument("--seed", type=_seed, default=0, help="RANSAC random state")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -202,7 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         action="append",
         default=[],
-        help="instance label image (PNG or .npy), same size as depth; one per --depth",
+        help="instance label image (PNG or .npy), same size as depth; one per --depth, or none: the "
+        "depth is segmented first (thor segment)",
     )
     p.add_argument(
         "--intrinsics",
@@ -219,8 +236,33 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--kind", choices=["auto", "uwis", "ocid", "ycbv", "thor"], default="auto", help="--folder layout")
     _add_recognition_options(p, workers=1)
+    _add_segment_options(p)
     p.add_argument("--overlay", type=Path, default=None, help="write a PNG with the labels drawn on the image")
     p.set_defaults(func=cmd_recognize)
+
+    p = sub.add_parser(
+        "segment",
+        parents=[common],
+        formatter_class=fmt,
+        help="segment a depth frame into tabletop object instances (label PNG)",
+        description="Find the support plane (RANSAC), keep what stands on it, cluster it into instances on "
+        "the image grid (depth jumps and concave creases separate objects), merge parts of one object split by "
+        "an occluder, and write the instance label image (uint16 PNG, 0 = background).  No learned model.",
+    )
+    p.add_argument("--depth", type=Path, required=True, help="depth image (PNG uint16 or .npy), raw units")
+    p.add_argument("--intrinsics", type=Path, required=True, help="camera file (as for thor recognize)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="label image to write (.png)")
+    p.add_argument("--rgb", type=Path, default=None, help="colour image for --overlay (default: the depth in grey)")
+    p.add_argument("--overlay", type=Path, default=None, help="write a PNG with the segments drawn on the image")
+    p.add_argument(
+        "--depth-unit",
+        type=_positive_float,
+        default=None,
+        help="metres per raw depth unit (default: 1/depth_scale of the intrinsics JSON, else 0.001: mm)",
+    )
+    _add_segment_options(p)
+    p.add_argument("--json", action="store_true", help="print the plane, merges and timings as JSON")
+    p.set_defaults(func=cmd_segment)
 
     p = sub.add_parser(
         "serve",
@@ -263,6 +305,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-size-check", action="store_true", help="keep classes no training view fits in size (see RecognizerParams)"
     )
     p.add_argument("--both", action="store_true", help="run with and without heuristics (report: with)")
+    p.add_argument(
+        "--segment",
+        action="store_true",
+        help="segment each frame from its depth instead of using its masks; score instances by the segment "
+        "matching them (IoU >= 0.5) and write the segmentation report (segmentation.csv/.json)",
+    )
+    _add_segment_options(p)
     p.add_argument("--limit", type=_positive_int, default=None, help="only the first N frames")
     p.add_argument("--workers", type=_positive_int, default=2, help="worker processes over instances")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -39,7 +39,7 @@ from thor.datasets import Dataset, DatasetFrame
 from thor.errors import FrameError, InvalidParameterError
 from thor.evaluation.records import InstanceRecord
 from thor.recognize import Recognizer
-from thor.segment import SegmentParams, Segmentation, segment_depth
+from thor.segment import Segmentation, SegmentParams
 
 __all__ = [
     "IOU_THRESHOLD",
@@ -305,7 +305,11 @@ def evaluate_segmented_frame(
         )
     seg, result = rec
     score = score_segmentation(
-        frame.frame_id, seg.labels, frame.labels, frame.background_ids, tolerance_px=tolerance_px,
+        frame.frame_id,
+        seg.labels,
+        frame.labels,
+        frame.background_ids,
+        tolerance_px=tolerance_px,
         merges=len(seg.merges),
     )
     answers = {r.instance_id: r for r in result.instances}

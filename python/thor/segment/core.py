@@ -14,7 +14,7 @@ from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError
 
 from thor.camera import CameraIntrinsics
-from thor.errors import FrameError, SegmentationError
+from thor.errors import FrameError
 from thor.segment.params import SegmentParams
 from thor.segment.plane import Plane, fit_plane, height_map
 
@@ -119,9 +119,7 @@ def _far_side(z: NDArray[np.float32], fg: NDArray[np.bool_], params: SegmentPara
     return far
 
 
-def _reattach(
-    labels: NDArray[np.int32], z: NDArray[np.float32], far: NDArray[np.bool_], params: SegmentParams
-) -> None:
+def _reattach(labels: NDArray[np.int32], z: NDArray[np.float32], far: NDArray[np.bool_], params: SegmentParams) -> None:
     """Give each removed far-side pixel the label of a 4-neighbour on its own surface (depth
     within the jump threshold), in place; one without such a neighbour stays background."""
     h, w = labels.shape
@@ -187,41 +185,51 @@ def _plane_basis(plane: Plane) -> NDArray[np.float64]:
     return np.stack([u, np.cross(n, u)])
 
 
-def _off_support(
-    labels: NDArray[np.int32],
-    ids: NDArray[np.intp],
-    z: NDArray[np.float32],
-    heights: NDArray[np.float32],
-    intrinsics: CameraIntrinsics,
-    plane: Plane,
-    params: SegmentParams,
-) -> NDArray[np.bool_]:
-    """For each segment id: True if under ``on_support`` of its points have their foot (the
-    point dropped onto the plane) inside the convex hull of the plane's visible pixels."""
-    s = params.plane_stride
+def _support_hull(
+    z: NDArray[np.float32], heights: NDArray[np.float32], intrinsics: CameraIntrinsics, plane: Plane, s: int, thr: float
+) -> NDArray[np.float64] | None:
+    """The (k, 3) half-plane equations (``a . x + b <= 0`` inside) of the convex hull of the
+    plane's visible pixels in plane coordinates (:func:`_plane_basis`), or ``None`` if degenerate."""
     with np.errstate(invalid="ignore"):
-        on = np.abs(heights[::s, ::s]) < np.float32(params.plane_threshold_m)
+        on = np.abs(heights[::s, ::s]) < np.float32(thr)
     rows, cols = np.nonzero(on)
     pix = (rows * s) * intrinsics.width + cols * s
-    basis = _plane_basis(plane)
-    flat = np.zeros(ids.size, dtype=bool)
     if pix.size < 3:
-        return flat
+        return None
     try:
-        hull = ConvexHull(_points(pix, z, intrinsics, limit=4000) @ basis.T)
+        hull = ConvexHull(_points(pix, z, intrinsics, limit=4000) @ _plane_basis(plane).T)
     except QhullError:  # a degenerate (collinear) visible plane: no footprint to test against
-        return flat
-    eq = hull.equations  # a . x + b <= 0 inside
+        return None
+    eq: NDArray[np.float64] = hull.equations
+    return eq
+
+
+def _segment_pixels(labels: NDArray[np.int32], box: Any, i: int) -> NDArray[np.intp]:
+    """Flat pixel indices of segment ``i`` inside its ``find_objects`` box."""
+    rr, cc = np.nonzero(labels[box] == i)
+    out: NDArray[np.intp] = (rr + box[0].start) * labels.shape[1] + (cc + box[1].start)
+    return out
+
+
+def _off_support(
+    labels: NDArray[np.int32],
+    z: NDArray[np.float32],
+    intrinsics: CameraIntrinsics,
+    plane: Plane,
+    hull: NDArray[np.float64],
+    fraction: float,
+) -> NDArray[np.bool_]:
+    """For each segment 1..K: True if under ``fraction`` of its points have their foot (the
+    point dropped onto the plane) inside ``hull`` (plus 2 cm)."""
+    basis = _plane_basis(plane)
     margin = 0.02  # metres: a segment's foot may overhang the visible table edge a little
-    flat_l = labels.reshape(-1)
-    order = np.argsort(flat_l, kind="stable")
-    sorted_l = flat_l[order]
-    for k, i in enumerate(ids):
-        lo, hi = np.searchsorted(sorted_l, [i, i + 1])
-        foot = _points(order[lo:hi], z, intrinsics, limit=200) @ basis.T
-        inside = (foot @ eq[:, :2].T + eq[:, 2] <= margin).all(axis=1)
-        flat[k] = float(inside.mean()) < params.on_support
-    return flat
+    boxes = ndimage.find_objects(labels)
+    off = np.zeros(len(boxes), dtype=bool)
+    for k, box in enumerate(boxes):
+        foot = _points(_segment_pixels(labels, box, k + 1), z, intrinsics, limit=200) @ basis.T
+        inside = (foot @ hull[:, :2].T + hull[:, 2] <= margin).all(axis=1)
+        off[k] = float(inside.mean()) < fraction
+    return off
 
 
 def merge_candidates(
@@ -240,31 +248,41 @@ def merge_candidates(
     if pairs.shape[0] < 2:
         return []
     touching = {(int(a), int(b)) for a, b in pairs} | {(int(b), int(a)) for a, b in pairs}
-    n = int(labels.max())
-    ids = np.arange(1, n + 1)
-    tops = np.asarray(ndimage.maximum(np.nan_to_num(heights, nan=-np.inf), labels, ids), dtype=np.float64)
     by_occluder: dict[int, list[int]] = {}
     for far, near in pairs:
         by_occluder.setdefault(int(near), []).append(int(far))
-    grown = {}
+    by_occluder = {o: p for o, p in by_occluder.items() if len(p) >= 2}
+    if not by_occluder:
+        return []
+    boxes = ndimage.find_objects(labels)
+    tops: dict[int, float] = {}
+    for i in {i for p in by_occluder.values() for i in p}:
+        hv = heights.reshape(-1)[_segment_pixels(labels, boxes[i - 1], i)]
+        tops[i] = float(np.nanmax(hv)) if np.isfinite(hv).any() else -np.inf
+    h, w = labels.shape
     out: list[tuple[float, int, int, int]] = []
     for occ, parts in sorted(by_occluder.items()):
-        if len(parts) < 2:
-            continue
-        if occ not in grown:  # the occluder's 4-neighbourhood: where its occluded neighbours face it
-            grown[occ] = ndimage.binary_dilation(labels == occ, _FOUR)
-        ring = grown[occ]
+        # The occluder's 4-neighbourhood (in its box grown by one): where its occluded neighbours face it.
+        b = boxes[occ - 1]
+        r0, r1 = max(b[0].start - 1, 0), min(b[0].stop + 1, h)
+        c0, c1 = max(b[1].start - 1, 0), min(b[1].stop + 1, w)
+        sub = labels[r0:r1, c0:c1]
+        ring = ndimage.binary_dilation(sub == occ, _FOUR) & (sub != occ)
+
+        def facing(i: int, sub: NDArray[np.int32] = sub, ring: NDArray[np.bool_] = ring, r0: int = r0, c0: int = c0):
+            rr, cc = np.nonzero(ring & (sub == i))
+            return _points((rr + r0) * w + (cc + c0), z, intrinsics)
+
         for i, a in enumerate(parts):
-            for b in parts[i + 1 :]:
-                if (a, b) in touching or abs(tops[a - 1] - tops[b - 1]) > params.merge_height_m:
+            for b_ in parts[i + 1 :]:
+                if (a, b_) in touching or abs(tops[a] - tops[b_]) > params.merge_height_m:
                     continue
-                pa = _points(np.flatnonzero(ring.reshape(-1) & (labels.reshape(-1) == a)), z, intrinsics)
-                pb = _points(np.flatnonzero(ring.reshape(-1) & (labels.reshape(-1) == b)), z, intrinsics)
+                pa, pb = facing(a), facing(b_)
                 if pa.shape[0] == 0 or pb.shape[0] == 0:
                     continue
                 gap = float(np.sqrt(((pa[:, None, :] - pb[None, :, :]) ** 2).sum(axis=2).min()))
                 if gap <= params.merge_gap_m:
-                    out.append((gap, a, b, occ))
+                    out.append((gap, a, b_, occ))
     out.sort()
     return [(a, b, occ) for _, a, b, occ in out]
 
@@ -307,7 +325,7 @@ def _apply_merges(
 def segment_depth(
     depth: NDArray[Any],
     intrinsics: CameraIntrinsics,
-    params: SegmentParams = SegmentParams(),
+    params: SegmentParams | None = None,
     *,
     plane: Plane | None = None,
     accept_merge: MergeCheck | None = None,
@@ -315,11 +333,13 @@ def segment_depth(
     """Segment a depth frame into tabletop object instances (see :mod:`thor.segment`).
 
     ``depth`` (H, W) raw (metres = raw x ``params.depth_unit``), the shape of ``intrinsics``.
-    ``plane``: the support plane, if known (else RANSAC).  ``accept_merge``: a check every
-    split-mask merge candidate must also pass (``None``: the geometric rule alone).
+    ``params``: :class:`SegmentParams` (``None``: the defaults).  ``plane``: the support plane,
+    if known (else RANSAC).  ``accept_merge``: a check every split-mask merge candidate must
+    also pass (``None``: the geometric rule alone).
     Raises :class:`~thor.errors.FrameError` for a malformed depth image and
     :class:`~thor.errors.SegmentationError` when no support plane is found.
     """
+    params = SegmentParams() if params is None else params
     timings: dict[str, float] = {}
     t = time.perf_counter()
 
@@ -339,11 +359,26 @@ def segment_depth(
     with np.errstate(invalid="ignore"):
         fg = (heights > np.float32(params.min_height_m)) & (heights < np.float32(params.max_height_m))
     lap("height")
-    far = _far_side(z, fg, params)
-    labels, n = ndimage.label(fg & ~far, structure=_FOUR, output=np.int32)
-    _reattach(labels, z, far, params)
-    lap("cluster")
+    # Everything below works in the bounding box of the band (plus the crease reach), with the
+    # intrinsics shifted to it: objects cover a part of the frame.
+    full = np.zeros(z.shape, dtype=np.int32)
+    rows, cols = np.flatnonzero(fg.any(axis=1)), np.flatnonzero(fg.any(axis=0))
     dropped = {"small": 0, "large": 0, "floating": 0, "off_support": 0}
+    if rows.size == 0:
+        lap("cluster")
+        return Segmentation(labels=full, plane=plane, dropped=dropped, timings_ms=timings)
+    m = params.crease_px + 1
+    r0, r1 = max(int(rows[0]) - m, 0), min(int(rows[-1]) + m + 1, z.shape[0])
+    c0, c1 = max(int(cols[0]) - m, 0), min(int(cols[-1]) + m + 1, z.shape[1])
+    crop = CameraIntrinsics(
+        intrinsics.fx, intrinsics.fy, intrinsics.cx - c0, intrinsics.cy - r0, width=c1 - c0, height=r1 - r0
+    )
+    zc, hc, fgc = z[r0:r1, c0:c1], heights[r0:r1, c0:c1], fg[r0:r1, c0:c1]
+    far = _far_side(zc, fgc, params)
+    labels = np.zeros(zc.shape, dtype=np.int32)
+    n = int(ndimage.label(fgc & ~far, structure=_FOUR, output=labels))
+    _reattach(labels, zc, far, params)
+    lap("cluster")
     sizes = np.bincount(labels.reshape(-1), minlength=n + 1)
     keep = sizes >= params.min_pixels
     dropped["small"] = int(np.count_nonzero(~keep[1:]))
@@ -353,26 +388,29 @@ def segment_depth(
         keep &= ~big
     keep[0] = False
     if params.max_base_height_m is not None and keep.any():
-        cand = np.flatnonzero(keep)
-        base = np.asarray(ndimage.minimum(np.nan_to_num(heights, nan=np.inf), labels, cand), dtype=np.float64)
-        floating = base > params.max_base_height_m
+        with np.errstate(invalid="ignore"):
+            low = labels[hc <= np.float32(params.max_base_height_m)]
+        rests = np.zeros(n + 1, dtype=bool)
+        rests[low] = True
+        floating = keep & ~rests
         dropped["floating"] = int(np.count_nonzero(floating))
-        keep[cand[floating]] = False
+        keep &= rests
     lut = np.zeros(n + 1, dtype=np.int32)
     lut[keep] = np.arange(1, int(np.count_nonzero(keep)) + 1, dtype=np.int32)
     labels = lut[labels]
     if params.on_support is not None and labels.max() > 0:
-        ids = np.arange(1, int(labels.max()) + 1)
-        off = _off_support(labels, ids, z, heights, intrinsics, plane, params)
-        dropped["off_support"] = int(np.count_nonzero(off))
-        if off.any():
-            lut = np.zeros(ids.size + 1, dtype=np.int32)
-            lut[1:][~off] = np.arange(1, int(np.count_nonzero(~off)) + 1, dtype=np.int32)
-            labels = lut[labels]
+        hull = _support_hull(z, heights, intrinsics, plane, params.plane_stride, params.plane_threshold_m)
+        if hull is not None:
+            off = _off_support(labels, zc, crop, plane, hull, params.on_support)
+            dropped["off_support"] = int(np.count_nonzero(off))
+            if off.any():
+                lut = np.zeros(off.size + 1, dtype=np.int32)
+                lut[1:][~off] = np.arange(1, int(np.count_nonzero(~off)) + 1, dtype=np.int32)
+                labels = lut[labels]
     lap("filter")
     merges: list[Merge] = []
     if params.merge and labels.max() > 2:
-        cands = merge_candidates(labels, z, heights, intrinsics, params)
+        cands = merge_candidates(labels, zc, hc, crop, params)
         if cands:
             groups = _apply_merges(labels, cands, accept_merge)
             if groups:
@@ -382,6 +420,7 @@ def segment_depth(
                 lut[ids] = np.arange(1, ids.size + 1, dtype=np.int32)
                 labels = lut[labels]
                 merges = [Merge(int(lut[min(parts)]), parts, occ) for parts, occ in groups]
+    full[r0:r1, c0:c1] = labels
+    labels = full
     lap("merge")
     return Segmentation(labels=labels, plane=plane, merges=merges, dropped=dropped, timings_ms=timings)
-

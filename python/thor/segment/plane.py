@@ -43,7 +43,8 @@ class Plane:
             co = np.empty(0)
         if co.shape != (4,) or not np.isfinite(co).all():
             raise InvalidParameterError(
-                f"plane coefficients {coefficients!r:.80}: must be 4 finite numbers a, b, c, d (a x + b y + c z + d = 0)"
+                f"plane coefficients {coefficients!r:.80}: must be 4 finite numbers a, b, c, d "
+                "(a x + b y + c z + d = 0)"
             )
         n = as_vector3(co[:3], "plane normal (a, b, c)", "plane")
         norm = float(np.linalg.norm(n))

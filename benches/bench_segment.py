@@ -1,0 +1,87 @@
+"""Benchmark: segmentation of 1280x720 depth frames from depth alone (thor.segment), per step.
+
+Renders ``--scenes`` synthetic tabletop scenes once (YCB meshes when ``../shared/data/ycb`` is
+there, else the embedded procedural objects; both cameras; sensor noise on; UW-IS 1280x720
+intrinsics), then times :func:`thor.segment.segment_depth` on every frame ``--repeat`` times
+and prints the median and p95 of the whole call and of each step, and the segmentation
+quality against the exact masks.  Target (issue 17): <= 15 ms per frame on one core:
+
+    taskset -c 0 env OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benches/bench_segment.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from _common import YCB, median_p95, ycb_meshes
+from thor.datasets import UWIS_INTRINSICS, open_dataset
+from thor.evaluation.segmentation import score_segmentation, summarize_segmentation
+from thor.segment import SegmentParams, segment_depth
+from thor.synthetic.procedural import default_objects
+from thor.synthetic.scenes import SceneParams, generate_scenes
+
+YCB_OBJECTS = (
+    "mustard_bottle",
+    "cracker_box",
+    "mug",
+    "power_drill",
+    "bleach_cleanser",
+    "banana",
+    "tomato_soup_can",
+    "pitcher_base",
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=4, help="scenes (each seen by 2 cameras)")
+    ap.add_argument("--repeat", type=int, default=10, help="timed calls per frame")
+    ap.add_argument("--seed", type=int, default=17)
+    ap.add_argument("--frames", type=Path, default=None, help="segment this scene folder instead of rendering")
+    args = ap.parse_args()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.frames
+        if folder is None:
+            meshes = ycb_meshes(YCB_OBJECTS) if YCB.is_dir() else dict(default_objects())
+            params = SceneParams(n_objects=(4, 6), region_m=(0.6, 0.45), intrinsics=UWIS_INTRINSICS)
+            folder = Path(tmp) / "scenes"
+            generate_scenes(meshes, folder, n=args.scenes, seed=args.seed, params=params)  # type: ignore[arg-type]
+        frames = list(open_dataset(folder, "thor"))
+    total: list[float] = []
+    steps: dict[str, list[float]] = {}
+    scores = []
+    for f in frames:
+        p = SegmentParams(depth_unit=f.depth_unit)
+        seg = segment_depth(f.depth, f.intrinsics, p)  # warm-up, and the one that is scored
+        scores.append(score_segmentation(f.frame_id, seg.labels, f.labels, f.background_ids, merges=len(seg.merges)))
+        for _ in range(args.repeat):
+            seg = segment_depth(f.depth, f.intrinsics, p)
+            total.append(sum(seg.timings_ms.values()))
+            for k, v in seg.timings_ms.items():
+                steps.setdefault(k, []).append(v)
+    h, w = frames[0].depth.shape
+    print(f"{len(frames)} frames {w}x{h}, {args.repeat} calls each")
+    print(f"{'step':<10}{'median ms':>12}{'p95 ms':>10}")
+    for k, v in steps.items():
+        med, p95 = median_p95(v)
+        print(f"{k:<10}{med:>12.2f}{p95:>10.2f}")
+    med, p95 = median_p95(total)
+    print(f"{'total':<10}{med:>12.2f}{p95:>10.2f}")
+    attrs = {f.frame_id: {i: g.attributes for i, g in f.instances.items()} for f in frames}
+    q = summarize_segmentation(scores, attrs)
+    print(
+        f"quality: P {q['precision']:.3f} R {q['recall']:.3f} at IoU 0.5 ({q['matched']}/{q['truth']}, "
+        f"{q['false_positives']} FP), over {q['over_segmented']}, under {q['under_segmented']}, "
+        f"merges {q['merges']}, boundary F {q['boundary_f']:.3f}"
+    )
+    by = q.get("recall_by", {}).get("occlusion", {})
+    print("recall by occlusion: " + ", ".join(f"{k} {v['recall']:.2f} ({v['matched']}/{v['truth']})" for k, v in by.items()))
+
+
+if __name__ == "__main__":
+    main()
