@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
-
-import numpy as np
 
 from _common import YCB, median_p95, ycb_meshes
 from thor.datasets import UWIS_INTRINSICS, open_dataset
@@ -50,9 +49,10 @@ def main() -> None:
             meshes = ycb_meshes(YCB_OBJECTS) if YCB.is_dir() else dict(default_objects())
             params = SceneParams(n_objects=(4, 6), region_m=(0.6, 0.45), intrinsics=UWIS_INTRINSICS)
             folder = Path(tmp) / "scenes"
-            generate_scenes(meshes, folder, n=args.scenes, seed=args.seed, params=params)  # type: ignore[arg-type]
+            generate_scenes(meshes, folder, n=args.scenes, seed=args.seed, params=params)
         frames = list(open_dataset(folder, "thor"))
     total: list[float] = []
+    cpu: list[float] = []
     steps: dict[str, list[float]] = {}
     scores = []
     for f in frames:
@@ -60,18 +60,22 @@ def main() -> None:
         seg = segment_depth(f.depth, f.intrinsics, p)  # warm-up, and the one that is scored
         scores.append(score_segmentation(f.frame_id, seg.labels, f.labels, f.background_ids, merges=len(seg.merges)))
         for _ in range(args.repeat):
+            t = time.thread_time()
             seg = segment_depth(f.depth, f.intrinsics, p)
+            cpu.append((time.thread_time() - t) * 1e3)
             total.append(sum(seg.timings_ms.values()))
             for k, v in seg.timings_ms.items():
                 steps.setdefault(k, []).append(v)
     h, w = frames[0].depth.shape
     print(f"{len(frames)} frames {w}x{h}, {args.repeat} calls each")
     print(f"{'step':<10}{'median ms':>12}{'p95 ms':>10}")
-    for k, v in steps.items():
-        med, p95 = median_p95(v)
+    for k, vals in steps.items():
+        med, p95 = median_p95(vals)
         print(f"{k:<10}{med:>12.2f}{p95:>10.2f}")
     med, p95 = median_p95(total)
     print(f"{'total':<10}{med:>12.2f}{p95:>10.2f}")
+    med, p95 = median_p95(cpu)
+    print(f"{'total CPU':<10}{med:>12.2f}{p95:>10.2f}   (thread CPU time: what the call costs a core, not waits)")
     attrs = {f.frame_id: {i: g.attributes for i, g in f.instances.items()} for f in frames}
     q = summarize_segmentation(scores, attrs)
     print(
@@ -80,7 +84,10 @@ def main() -> None:
         f"merges {q['merges']}, boundary F {q['boundary_f']:.3f}"
     )
     by = q.get("recall_by", {}).get("occlusion", {})
-    print("recall by occlusion: " + ", ".join(f"{k} {v['recall']:.2f} ({v['matched']}/{v['truth']})" for k, v in by.items()))
+    print(
+        "recall by occlusion: "
+        + ", ".join(f"{k} {v['recall']:.2f} ({v['matched']}/{v['truth']})" for k, v in by.items())
+    )
 
 
 if __name__ == "__main__":

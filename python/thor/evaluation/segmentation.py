@@ -3,10 +3,11 @@
 The metrics are those of the tabletop instance-segmentation literature (OCID / OSD), per frame
 and overall:
 
-- **Matching**: a predicted segment and a ground-truth instance match when their IoU is >= 0.5
-  (at that threshold a match is unique: two segments cannot each cover more than half of the
-  union with one instance).  Precision = matched / predicted segments, recall = matched /
-  ground-truth instances; unmatched segments are false positives, unmatched instances misses.
+- **Matching**: a predicted segment and a ground-truth instance match when their IoU is >= 0.5,
+  one to one (above 0.5 a match is unique; at exactly 0.5 two instances can tie for one
+  segment, and the pairs are then taken in decreasing IoU, each side once).  Precision =
+  matched / predicted segments, recall = matched / ground-truth instances; unmatched segments
+  are false positives, unmatched instances misses.
 - **Over-segmentation**: a ground-truth instance that is the majority (> 50 % of the pixels) of
   two or more predicted segments.  **Under-segmentation**: a predicted segment holding the
   majority of two or more ground-truth instances.
@@ -132,12 +133,14 @@ def match_segments(
     t_ids, p_ids, table, t_size, p_size = _contingency(pred, truth, background)
     union = t_size[:, None] + p_size[None, :] - table
     iou = np.where(union > 0, table / np.maximum(union, 1), 0.0)
-    matches, best = {}, {}
-    for k, t in enumerate(t_ids):
-        j = int(np.argmax(iou[k])) if p_ids.size else -1
-        best[int(t)] = float(iou[k, j]) if j >= 0 else 0.0
-        if j >= 0 and iou[k, j] >= IOU_THRESHOLD:
-            matches[int(t)] = int(p_ids[j])
+    best = {int(t): float(iou[k].max()) if p_ids.size else 0.0 for k, t in enumerate(t_ids)}
+    matches: dict[int, int] = {}
+    used: set[int] = set()
+    ks, js = np.nonzero(iou >= IOU_THRESHOLD)
+    for k, j in sorted(zip(ks.tolist(), js.tolist(), strict=True), key=lambda kj: (-iou[kj], kj)):
+        if int(t_ids[k]) not in matches and j not in used:
+            matches[int(t_ids[k])] = int(p_ids[j])
+            used.add(j)
     return matches, best
 
 

@@ -75,11 +75,16 @@ def _metres(depth: NDArray[Any], intrinsics: CameraIntrinsics, params: SegmentPa
             f"depth image shape {depth.shape} differs from the intrinsics' (height, width) "
             f"{intrinsics.shape}; pass the intrinsics of this image (CameraIntrinsics.scaled)"
         )
+    lo, hi = max(params.depth_range[0], 1e-6), params.depth_range[1]
+    if depth.dtype == np.uint16:  # raw sensor depth: one gather through a 64k-entry table
+        table = np.arange(65536, dtype=np.float32) * np.float32(params.depth_unit)
+        table[~((table >= lo) & (table <= hi))] = np.nan
+        out: NDArray[np.float32] = table[depth]
+        return out
     z = depth.astype(np.float32)
     z *= np.float32(params.depth_unit)
-    lo, hi = params.depth_range
     with np.errstate(invalid="ignore"):
-        z[~((z >= max(lo, 1e-6)) & (z <= hi))] = np.nan  # 0, negative, NaN, out of range: no depth
+        z[~((z >= lo) & (z <= hi))] = np.nan  # 0, negative, NaN, out of range: no depth
     return z
 
 
@@ -124,9 +129,23 @@ def _reattach(labels: NDArray[np.int32], z: NDArray[np.float32], far: NDArray[np
     within the jump threshold), in place; one without such a neighbour stays background."""
     h, w = labels.shape
     idx = np.flatnonzero(far)
-    if idx.size == 0:
-        return
     flat_l, flat_z = labels.reshape(-1), z.reshape(-1)
+    for _ in range(params.crease_px + 1):  # a crease band is up to ~crease_px wide: peel it from both sides
+        if idx.size == 0:
+            return
+        got = _reattach_once(flat_l, flat_z, idx, h, w, params)
+        idx = idx[~got]
+
+
+def _reattach_once(
+    flat_l: NDArray[np.int32],
+    flat_z: NDArray[np.float32],
+    idx: NDArray[np.intp],
+    h: int,
+    w: int,
+    params: SegmentParams,
+) -> NDArray[np.bool_]:
+    """One pass of :func:`_reattach` over the pixels ``idx``; returns which got a label."""
     zi = flat_z[idx]
     thr = zi * np.float32(params.jump_rel) + np.float32(params.jump_m)
     r, c = idx // w, idx % w
@@ -143,6 +162,8 @@ def _reattach(labels: NDArray[np.int32], z: NDArray[np.float32], far: NDArray[np
         best = np.where(better, lab, best)
         best_dz = np.where(better, dz, best_dz)
     flat_l[idx] = best
+    got: NDArray[np.bool_] = best > 0
+    return got
 
 
 def _neighbour_pairs(labels: NDArray[np.int32], z: NDArray[np.float32]) -> NDArray[np.int64]:
@@ -269,7 +290,9 @@ def merge_candidates(
         sub = labels[r0:r1, c0:c1]
         ring = ndimage.binary_dilation(sub == occ, _FOUR) & (sub != occ)
 
-        def facing(i: int, sub: NDArray[np.int32] = sub, ring: NDArray[np.bool_] = ring, r0: int = r0, c0: int = c0):
+        def facing(
+            i: int, sub: NDArray[np.int32] = sub, ring: NDArray[np.bool_] = ring, r0: int = r0, c0: int = c0
+        ) -> NDArray[np.float64]:
             rr, cc = np.nonzero(ring & (sub == i))
             return _points((rr + r0) * w + (cc + c0), z, intrinsics)
 
@@ -392,6 +415,9 @@ def segment_depth(
             low = labels[hc <= np.float32(params.max_base_height_m)]
         rests = np.zeros(n + 1, dtype=bool)
         rests[low] = True
+        # An occluded segment may hide its base behind its occluder: it is not floating.
+        pairs = _neighbour_pairs(np.where(keep[labels], labels, 0), zc)
+        rests[pairs[:, 0]] = True
         floating = keep & ~rests
         dropped["floating"] = int(np.count_nonzero(floating))
         keep &= rests

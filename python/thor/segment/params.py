@@ -38,8 +38,9 @@ class SegmentParams:
             the pixels ``crease_px`` to either side (along a row or a column) lies in a concave
             crease -- where two touching objects meet -- and separates them like a depth jump
             (metres, pixels; ``crease_m`` 0: off).
-        max_base_height_m: a segment whose lowest point is higher than this above the plane does
-            not rest on it and is dropped (metres; ``None`` keeps every segment).
+        max_base_height_m: a segment whose lowest point is higher than this above the plane, and
+            that no nearer segment occludes (which could hide its base), does not rest on the
+            plane and is dropped (metres; ``None`` keeps every segment).
         on_support: a segment is kept only if at least this fraction of its points stand over
             the convex hull of the plane's visible pixels (plus 2 cm): clutter beyond the table's
             edge is not on the table (0-1; ``None``: no footprint test).
