@@ -133,6 +133,39 @@ def test_thor_recognize_runs_without_the_extras(built: tuple[Path, Path], tmp_pa
     assert len(json.loads(out.stdout)["instances"]) == 3
 
 
+def test_segmentation_runs_without_the_extras(built: tuple[Path, Path], tmp_path: Path) -> None:
+    """``thor segment`` and ``thor recognize`` without ``--labels`` (thor.segment) on the base install."""
+    lib, scenes = built
+    frame = read_frame(sorted(scenes.glob("*.json"))[0])
+    np.save(tmp_path / "depth.npy", frame.depth)
+    frame.intrinsics.save(tmp_path / "camera.json")
+    out = _run(
+        """
+        import contextlib, io, json, sys
+        from thor.cli import main
+        depth, cam, labels, lib = sys.argv[1:5]
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert main(["segment", "--depth", depth, "--intrinsics", cam, "-o", labels, "--json"]) == 0
+            assert main(["recognize", lib, "--depth", depth, "--intrinsics", cam]) == 0
+        seg_doc, _, rec_doc = buf.getvalue().partition("\\n{")
+        heavy = sorted(m for m in sys.modules if m.partition(".")[0] in ("open3d", "trimesh", "matplotlib"))
+        print(json.dumps({"segments": json.loads(seg_doc)["n_instances"],
+                          "instances": len(json.loads("{" + rec_doc)["instances"]),
+                          "refused": BLOCKER.refused, "heavy": heavy}))
+        """,
+        str(tmp_path / "depth.npy"),
+        str(tmp_path / "camera.json"),
+        str(tmp_path / "labels.png"),
+        str(lib),
+    )
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
+    assert doc["refused"] == [] and doc["heavy"] == []
+    assert doc["segments"] >= 2 and doc["instances"] == doc["segments"]
+    assert (tmp_path / "labels.png").is_file()
+
+
 @pytest.mark.parametrize(
     ("args", "extra"),
     [
