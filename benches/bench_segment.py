@@ -7,6 +7,12 @@ and prints the median and p95 of the whole call and of each step, and the segmen
 quality against the exact masks.  Target (issue 17): <= 15 ms per frame on one core:
 
     taskset -c 0 env OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benches/bench_segment.py
+
+``--library LIB --data DIR [DIR ...]`` instead scores datasets (any ``thor evaluate`` layout):
+segmentation quality per dataset and by occlusion level, and recognition accuracy (mean
+per-class and instance top-1) from depth alone -- without split-mask merging, with the
+geometric rule, with the geometric rule and the confidence check -- next to the accuracy with
+the dataset's own masks on the same frames.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ import argparse
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from _common import YCB, median_p95, ycb_meshes
 from thor.datasets import UWIS_INTRINSICS, open_dataset
@@ -41,7 +48,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=10, help="timed calls per frame")
     ap.add_argument("--seed", type=int, default=17)
     ap.add_argument("--frames", type=Path, default=None, help="segment this scene folder instead of rendering")
+    ap.add_argument("--library", type=Path, default=None, help="score recognition from depth alone with this library")
+    ap.add_argument("--data", type=Path, nargs="+", default=[], help="datasets to score (with --library)")
     args = ap.parse_args()
+    if args.library is not None:
+        accuracy(args.library, args.data)
+        return
 
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.frames
@@ -88,6 +100,60 @@ def main() -> None:
         "recall by occlusion: "
         + ", ".join(f"{k} {v['recall']:.2f} ({v['matched']}/{v['truth']})" for k, v in by.items())
     )
+
+
+def _quality(q: dict[str, Any]) -> str:
+    by = q.get("recall_by", {}).get("occlusion", {})
+    occ = ", ".join(f"{k} {v['recall']:.2f} ({v['matched']}/{v['truth']})" for k, v in by.items())
+    return (
+        f"P {q['precision']:.3f} R {q['recall']:.3f} ({q['matched']}/{q['truth']}, {q['false_positives']} FP), "
+        f"over {q['over_segmented']}, under {q['under_segmented']}, merges {q['merges']}, "
+        f"boundary F {q['boundary_f']:.3f}" + (f"; recall by occlusion: {occ}" if occ else "")
+    )
+
+
+def _accuracy(records: list[Any], classes: list[str]) -> str:
+    from thor.evaluation.summary import summarize
+
+    s = summarize(records, classes)
+    top1 = sum(r.status == "ok" and r.predicted == r.truth for r in records)
+    return f"mean per-class {100 * s.accuracy.mean:.1f} %, top-1 {top1}/{len(records)}"
+
+
+def accuracy(library: Path, datasets: list[Path]) -> None:
+    """Segmentation quality and recognition accuracy from depth alone vs the dataset's masks."""
+    from thor.evaluation.run import evaluate_dataset
+    from thor.evaluation.segmentation import evaluate_segmented
+    from thor.library import Library
+    from thor.recognize import Recognizer, RecognizerParams
+
+    lib = Library.load(library)
+    with Recognizer(lib, RecognizerParams(max_workers=1)) as rec:
+        for folder in datasets:
+            ds = open_dataset(folder, classes=lib.classes_)
+            truth = evaluate_dataset(rec, ds, progress=False)
+            print(f"{folder} ({len(ds)} frames): with the dataset's masks: {_accuracy(truth, lib.classes_)}")
+            variants: list[tuple[str, SegmentParams, bool]] = [
+                ("no merging", SegmentParams(merge=False), False),
+                ("geometric merges", SegmentParams(), False),
+                ("geometric + confidence merges", SegmentParams(), True),
+            ]
+            for name, params, confident in variants:
+                outs = evaluate_segmented(_Confident(rec, confident), ds, params)  # type: ignore[arg-type]
+                attrs = {o.frame.frame_id: {i: g.attributes for i, g in o.frame.instances.items()} for o in outs}
+                q = summarize_segmentation([o.score for o in outs], attrs)
+                records = [r for o in outs for r in o.records]
+                print(f"  from depth, {name}: {_accuracy(records, lib.classes_)}; segmentation {_quality(q)}")
+
+
+class _Confident:
+    """A recognizer whose ``recognize_depth`` uses the confidence check or not."""
+
+    def __init__(self, rec: Any, confident: bool) -> None:
+        self.rec, self.confident = rec, confident
+
+    def recognize_depth(self, *args: Any, **kwargs: Any) -> Any:
+        return self.rec.recognize_depth(*args, confident_merges=self.confident, **kwargs)
 
 
 if __name__ == "__main__":

@@ -168,6 +168,15 @@ def test_a_box_split_by_an_occluder_is_merged_and_reported() -> None:
     assert matches.get(1) == m.into and best[1] > 0.9
     refused = segment_depth(depth, CAM, accept_merge=lambda labels, a, b: False)
     np.testing.assert_array_equal(refused.labels, split.labels)
+    seen: list[tuple[tuple[int, ...], int, int]] = []
+
+    def accept(labels: np.ndarray, a: int, b: int) -> bool:
+        seen.append((labels.shape, a, b))
+        return bool((labels == a).any() and (labels == b).any())
+
+    accepted = segment_depth(depth, CAM, accept_merge=accept)
+    assert [s[0] for s in seen] == [depth.shape]  # the check sees the whole frame, both parts in it
+    np.testing.assert_array_equal(accepted.labels, seg.labels)
 
 
 def test_size_limits_and_the_height_band_drop_segments() -> None:

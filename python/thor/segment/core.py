@@ -437,8 +437,15 @@ def segment_depth(
     merges: list[Merge] = []
     if params.merge and labels.max() > 2:
         cands = merge_candidates(labels, zc, hc, crop, params)
+        check = accept_merge
+        if accept_merge is not None:
+
+            def check(lab: NDArray[np.int32], a: int, b: int, accept: MergeCheck = accept_merge) -> bool:
+                full[r0:r1, c0:c1] = lab  # the check sees the whole frame, as the caller gave it
+                return accept(full, a, b)
+
         if cands:
-            groups = _apply_merges(labels, cands, accept_merge)
+            groups = _apply_merges(labels, cands, check)
             if groups:
                 ids = np.unique(labels)
                 ids = ids[ids > 0]
