@@ -25,6 +25,9 @@ class SegmentParams:
         plane_iterations: RANSAC hypotheses (each 3 points).
         plane_threshold_m: inlier distance to a plane (metres).
         plane_min_inliers: fraction of the sampled points the chosen plane must hold (0-1).
+        max_camera_height_m: only planes at most this far from the camera are support planes
+            (metres; ``None``: any): a tabletop camera is well under 1.2 m above the table, and
+            a larger floor further away is not the table (two of the five real frames).
         up: a camera-frame direction the plane normal must be near (e.g. ``(0, -1, 0)``: the
             camera's "up" for an upright camera); ``None`` takes the largest plane.
         max_tilt_deg: the largest angle between the normal and ``up`` (degrees).
@@ -60,7 +63,8 @@ class SegmentParams:
     plane_points: int = 3000
     plane_iterations: int = 150
     plane_threshold_m: float = 0.01
-    plane_min_inliers: float = 0.1
+    plane_min_inliers: float = 0.05
+    max_camera_height_m: float | None = 1.2
     up: tuple[float, float, float] | None = None
     max_tilt_deg: float = 45.0
     random_state: int = 0
@@ -93,6 +97,16 @@ class SegmentParams:
             if norm == 0.0:
                 raise InvalidParameterError(f"{owner}.up = {self.up!r}: must be a non-zero direction, or None")
             object.__setattr__(self, "up", tuple(float(v) for v in up))
+        if self.max_camera_height_m is not None:
+            check_number(
+                owner,
+                "max_camera_height_m",
+                self.max_camera_height_m,
+                lo=0,
+                lo_open=True,
+                hi=100,
+                unit="metres, or None",
+            )
         check_number(owner, "max_tilt_deg", self.max_tilt_deg, lo=0, hi=90, lo_open=True, unit="degrees")
         check_int(owner, "random_state", self.random_state, lo=0, hi=2**63 - 1)
         check_number(owner, "min_height_m", self.min_height_m, lo=0, hi=1, unit="metres")

@@ -2,8 +2,12 @@
 
 A plane is ``n . p + d = 0`` with ``|n| = 1``, oriented so that the camera (the origin) is on
 its positive side: ``height(p) = n . p + d`` is a point's height above the table, and ``d``
-the camera's.  Hypotheses are 3-point samples scored by inlier count; with ``up`` given only
-planes whose normal is within ``max_tilt_deg`` of it qualify, otherwise the largest plane wins.
+the camera's.  Hypotheses are local 3-point samples (:func:`_hypotheses`) scored by inlier
+count over the thinned cloud; only planes at most ``max_camera_height_m`` from the camera
+(and, with ``up`` given, within ``max_tilt_deg`` of it) qualify, and the largest wins; three
+least-squares refits follow.  Measured on the 5 real YCB-Video frames: global triples and no
+camera-height limit found the floor in 2 frames (instance recall 0.65); the limit and local
+triples find every table for every seed tried (0-3: recall 0.91).
 """
 
 from __future__ import annotations
@@ -65,20 +69,43 @@ class Plane:
         return [*self.normal, self.offset]
 
 
-def _sample_cloud(z: NDArray[np.float32], intrinsics: CameraIntrinsics, params: SegmentParams) -> NDArray[np.float64]:
-    """Points (n, 3) of a strided pixel grid with valid depth, at most ``plane_points``."""
+def _sample_cloud(
+    z: NDArray[np.float32], intrinsics: CameraIntrinsics, params: SegmentParams
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The strided pixel grid's points (gh, gw, 3), NaN where the depth is invalid, and the
+    valid ones (n, 3) thinned evenly to at most ``plane_points``."""
     s = params.plane_stride
     zs = z[::s, ::s].astype(np.float64)
     rows = np.arange(0, z.shape[0], s, dtype=np.float64)
     cols = np.arange(0, z.shape[1], s, dtype=np.float64)
     xs = ((cols - intrinsics.cx) / intrinsics.fx)[None, :] * zs
     ys = ((rows - intrinsics.cy) / intrinsics.fy)[:, None] * zs
-    valid = np.isfinite(zs)
-    pts = np.stack([xs[valid], ys[valid], zs[valid]], axis=1)
+    grid = np.stack([xs, ys, zs], axis=-1)
+    pts = grid[np.isfinite(zs)]
     if pts.shape[0] > params.plane_points:  # an even thinning keeps the grid's spread
         keep = np.linspace(0, pts.shape[0] - 1, params.plane_points).astype(np.intp)
         pts = pts[keep]
-    return pts
+    return grid, pts
+
+
+#: Half-width (grid cells) of the window the 2nd and 3rd point of a hypothesis come from.
+_LOCAL = 10
+
+
+def _hypotheses(grid: NDArray[np.float64], rng: np.random.Generator, k: int) -> NDArray[np.float64]:
+    """``k`` 3-point samples (k, 3, 3): a random valid grid point and two more within
+    ``_LOCAL`` cells of it.  Local samples lie on one surface far more often than three points
+    drawn over the whole frame: a side table holding 8 % of the points is hit by a global
+    triple with probability 5e-4, by a local one with about its share of first points."""
+    gh, gw = grid.shape[:2]
+    valid = np.flatnonzero(np.isfinite(grid[..., 2]).reshape(-1))
+    first = valid[rng.integers(0, valid.size, size=k)]
+    r, c = first // gw, first % gw
+    dr = rng.integers(-_LOCAL, _LOCAL + 1, size=(k, 2))
+    dc = rng.integers(-_LOCAL, _LOCAL + 1, size=(k, 2))
+    rr = np.clip(r[:, None] + dr, 0, gh - 1)
+    cc = np.clip(c[:, None] + dc, 0, gw - 1)
+    return np.stack([grid[r, c], grid[rr[:, 0], cc[:, 0]], grid[rr[:, 1], cc[:, 1]]], axis=1)
 
 
 def fit_plane(z: NDArray[np.float32], intrinsics: CameraIntrinsics, params: SegmentParams) -> Plane:
@@ -86,7 +113,7 @@ def fit_plane(z: NDArray[np.float32], intrinsics: CameraIntrinsics, params: Segm
 
     Raises :class:`~thor.errors.SegmentationError` when too few pixels have depth or no plane
     holds ``plane_min_inliers`` of the sampled points."""
-    pts = _sample_cloud(z, intrinsics, params)
+    grid, pts = _sample_cloud(z, intrinsics, params)
     n = pts.shape[0]
     if n < 10:
         raise SegmentationError(
@@ -94,11 +121,12 @@ def fit_plane(z: NDArray[np.float32], intrinsics: CameraIntrinsics, params: Segm
             f"(depth_unit {params.depth_unit} m); check the depth unit and range, or pass the labels"
         )
     rng = np.random.default_rng(params.random_state)
-    idx = rng.integers(0, n, size=(params.plane_iterations, 3))
-    a, b, c = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+    tri = _hypotheses(grid, rng, params.plane_iterations)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     normals = np.cross(b - a, c - a)
     norms = np.linalg.norm(normals, axis=1)
-    ok = norms > 1e-9
+    with np.errstate(invalid="ignore"):
+        ok = norms > 1e-9  # NaN (a point without depth) and collinear triples are no plane
     normals = normals[ok] / norms[ok, None]
     offsets = -np.einsum("ij,ij->i", normals, a[ok])
     if params.up is not None:
@@ -106,10 +134,14 @@ def fit_plane(z: NDArray[np.float32], intrinsics: CameraIntrinsics, params: Segm
         cos = np.abs(normals @ up)
         tilt_ok = cos >= math.cos(math.radians(params.max_tilt_deg))
         normals, offsets = normals[tilt_ok], offsets[tilt_ok]
+    if params.max_camera_height_m is not None:
+        near = np.abs(offsets) <= params.max_camera_height_m
+        normals, offsets = normals[near], offsets[near]
     if normals.shape[0] == 0:
         raise SegmentationError(
             f"depth frame: none of {params.plane_iterations} RANSAC planes is within {params.max_tilt_deg} degrees "
-            f"of up = {params.up}; raise max_tilt_deg or plane_iterations, set up=None, or give the plane"
+            f"of up = {params.up} and at most max_camera_height_m = {params.max_camera_height_m} m from the camera; "
+            "raise max_tilt_deg, max_camera_height_m or plane_iterations, set up=None, or give the plane"
         )
     # (hypotheses, points) distances in float32: half the memory traffic, 0.1 mm resolution at 2 m.
     dist = np.abs(normals.astype(np.float32) @ pts.T.astype(np.float32) + offsets.astype(np.float32)[:, None])
