@@ -135,8 +135,8 @@ def accuracy(library: Path, datasets: list[Path]) -> None:
             print(f"{folder} ({len(ds)} frames): with the dataset's masks: {_accuracy(truth, lib.classes_)}")
             variants: list[tuple[str, SegmentParams, bool]] = [
                 ("no merging", SegmentParams(merge=False), False),
-                ("geometric merges", SegmentParams(), False),
-                ("geometric + confidence merges", SegmentParams(), True),
+                ("geometric merges", SegmentParams(merge=True), False),
+                ("geometric + confidence merges", SegmentParams(merge=True), True),
             ]
             for name, params, confident in variants:
                 outs = evaluate_segmented(_Confident(rec, confident), ds, params)  # type: ignore[arg-type]

@@ -158,15 +158,16 @@ def test_a_box_split_by_an_occluder_is_merged_and_reported() -> None:
     # A long low box behind a narrow tall one: its two visible ends are one object.
     boxes = [Box((0.0, 0.08), (0.34, 0.06, 0.08)), Box((0.0, -0.06), (0.05, 0.05, 0.22))]
     depth, truth, _ = render(boxes, pitch_deg=35.0)
-    split = segment_depth(depth, CAM, SegmentParams(merge=False))
+    split = segment_depth(depth, CAM)  # merging is off by default
     assert split.n_instances == 3 and split.merges == []
-    seg = segment_depth(depth, CAM)
+    on = SegmentParams(merge=True)
+    seg = segment_depth(depth, CAM, on)
     assert seg.n_instances == 2
     (m,) = seg.merges
     assert len(m.parts) == 2
     matches, best = match_segments(seg.labels, truth)
     assert matches.get(1) == m.into and best[1] > 0.9
-    refused = segment_depth(depth, CAM, accept_merge=lambda labels, a, b: False)
+    refused = segment_depth(depth, CAM, on, accept_merge=lambda labels, a, b: False)
     np.testing.assert_array_equal(refused.labels, split.labels)
     seen: list[tuple[tuple[int, ...], int, int]] = []
 
@@ -174,7 +175,7 @@ def test_a_box_split_by_an_occluder_is_merged_and_reported() -> None:
         seen.append((labels.shape, a, b))
         return bool((labels == a).any() and (labels == b).any())
 
-    accepted = segment_depth(depth, CAM, accept_merge=accept)
+    accepted = segment_depth(depth, CAM, on, accept_merge=accept)
     assert [s[0] for s in seen] == [depth.shape]  # the check sees the whole frame, both parts in it
     np.testing.assert_array_equal(accepted.labels, seg.labels)
 
@@ -400,7 +401,7 @@ def test_thor_segment_writes_the_label_png_and_overlay(
     assert sorted(match_segments(labels, np.load(frame_files["truth"]))[0]) == [1, 2, 3]
     assert np.asarray(Image.open(ov)).shape == (240, 320, 3)
     assert set(doc) >= {"plane", "merges", "dropped", "timings_ms"}
-    assert main([*argv, "--no-merge"]) == 0
+    assert main([*argv, "--merge"]) == 0
     assert "3 instances written" in capsys.readouterr().out
 
 

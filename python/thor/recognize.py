@@ -356,9 +356,9 @@ class Recognizer:
         confident_merges: bool = True,
     ) -> tuple[Segmentation, FrameRecognition]:
         """Segment a depth frame (:func:`thor.segment.segment_depth`; depth unit and range from
-        ``segment``) and recognize every segment.  With ``confident_merges`` a split-mask merge
-        candidate is merged only if the union's answer is more confident than both parts'
-        (the paper's object unity, Sec. I).  Returns the segmentation and the recognition."""
+        ``segment``) and recognize every segment.  With ``segment.merge`` on and ``confident_merges``
+        a split-mask merge candidate is merged only if the union's answer is more confident than
+        both parts' (the paper's object unity, Sec. I).  Returns the segmentation and the recognition."""
         from thor.segment import SegmentParams, segment_depth
 
         sp = SegmentParams() if segment is None else segment

@@ -229,7 +229,7 @@ def _segment_params(args: argparse.Namespace, depth_unit: float) -> Any:
         plane_threshold_m=args.plane_threshold,
         min_height_m=args.min_height,
         max_height_m=args.max_height,
-        merge=not args.no_merge,
+        merge=args.merge,
         random_state=args.seed,
     )
 
@@ -239,7 +239,7 @@ def _recognize_segmented(rec: Any, job: Any, args: argparse.Namespace) -> tuple[
     from dataclasses import asdict
 
     seg, result = rec.recognize_depth(
-        job.depth, job.intrinsics, _segment_params(args, job.depth_unit), job.rgb, confident_merges=not args.no_merge
+        job.depth, job.intrinsics, _segment_params(args, job.depth_unit), job.rgb, confident_merges=True
     )
     doc = {**asdict(result), "segmentation": seg.to_dict()}
     return replace(job, labels=seg.labels), {"result": result, "doc": doc}

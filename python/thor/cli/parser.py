@@ -107,7 +107,12 @@ def _add_segment_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--min-height", type=float, default=0.008, help="lowest object point above the plane (m)")
     g.add_argument("--max-height", type=_positive_float, default=0.5, help="highest object point above the plane (m)")
-    g.add_argument("--no-merge", action="store_true", help="do not merge segments split by an occluder")
+    g.add_argument(
+        "--merge",
+        action="store_true",
+        help="merge segments split by an occluder (recognize/evaluate: only when the union is recognized more "
+        "confidently than both parts); off by default: measured neutral with that check, harmful without",
+    )
     g.add_argument("--seed", type=_seed, default=0, help="RANSAC random state")
 
 
@@ -246,8 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=fmt,
         help="segment a depth frame into tabletop object instances (label PNG)",
         description="Find the support plane (RANSAC), keep what stands on it, cluster it into instances on "
-        "the image grid (depth jumps and concave creases separate objects), merge parts of one object split by "
-        "an occluder, and write the instance label image (uint16 PNG, 0 = background).  No learned model.",
+        "the image grid (depth jumps and concave creases separate objects), optionally merge parts of one object "
+        "split by an occluder, and write the instance label image (uint16 PNG, 0 = background).  No learned model.",
     )
     p.add_argument("--depth", type=Path, required=True, help="depth image (PNG uint16 or .npy), raw units")
     p.add_argument("--intrinsics", type=Path, required=True, help="camera file (as for thor recognize)")

@@ -263,8 +263,9 @@ def merge_candidates(
     """Pairs ``(a, b, occluder)`` of segments that may be one object cut by a nearer segment
     (the paper's "object unity"): both are occluded by ``occluder`` (a 4-neighbour of each that
     is nearer), they do not touch each other, their highest points above the plane are within
-    ``merge_height_m``, and their pixels facing the occluder come within ``merge_gap_m`` of each
-    other in 3-D.  Sorted by gap, nearest first."""
+    ``merge_height_m``, their pixels facing the occluder come within ``merge_gap_m`` of each
+    other in 3-D, and the midpoint of those closest points projects onto the occluder (it lies
+    between them).  Sorted by gap, nearest first."""
     pairs = _neighbour_pairs(labels, z)
     if pairs.shape[0] < 2:
         return []
@@ -303,8 +304,16 @@ def merge_candidates(
                 pa, pb = facing(a), facing(b_)
                 if pa.shape[0] == 0 or pb.shape[0] == 0:
                     continue
-                gap = float(np.sqrt(((pa[:, None, :] - pb[None, :, :]) ** 2).sum(axis=2).min()))
-                if gap <= params.merge_gap_m:
+                d2 = ((pa[:, None, :] - pb[None, :, :]) ** 2).sum(axis=2)
+                ia, ib = np.unravel_index(int(np.argmin(d2)), d2.shape)
+                gap = float(np.sqrt(d2[ia, ib]))
+                # The occluder must lie between the two parts: the midpoint of their closest
+                # facing points projects onto it (two objects side by side behind it do not).
+                mid = (pa[ia] + pb[ib]) / 2
+                u = int(round(intrinsics.fx * mid[0] / mid[2] + intrinsics.cx))
+                v = int(round(intrinsics.fy * mid[1] / mid[2] + intrinsics.cy))
+                between = 0 <= v < h and 0 <= u < w and int(labels[v, u]) == occ
+                if gap <= params.merge_gap_m and between:
                     out.append((gap, a, b_, occ))
     out.sort()
     return [(a, b, occ) for _, a, b, occ in out]

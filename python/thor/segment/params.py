@@ -51,7 +51,10 @@ class SegmentParams:
             segments are dropped, larger ones too (``max_pixels`` ``None``: no upper limit).
 
     Split masks ("object unity", paper Sec. I and IV-D3):
-        merge: merge two segments that are parts of one object cut by a nearer segment.
+        merge: merge two segments that are parts of one object cut by a nearer segment.  Off by
+            default: on 16 dense synthetic frames 6 of 7 geometric merges joined two objects
+            (recall 0.97 -> 0.87); with the recognizer's confidence check
+            (:meth:`thor.recognize.Recognizer.recognize_depth`) merging was neutral on every set.
         merge_height_m: their highest points above the plane differ by at most this (metres).
         merge_gap_m: their facing ends are at most this far apart in 3-D (metres); the
             occluder lies between them.
@@ -78,7 +81,7 @@ class SegmentParams:
     on_support: float | None = 0.5
     min_pixels: int = 150
     max_pixels: int | None = None
-    merge: bool = True
+    merge: bool = False
     merge_height_m: float = 0.02
     merge_gap_m: float = 0.15
 
