@@ -1,5 +1,5 @@
 """The ``thor`` command line: ``thor demo``, ``build-library``, ``inspect``, ``recognize``,
-``evaluate``, ``scenes`` and ``describe``.
+``segment``, ``evaluate``, ``scenes`` and ``describe``.
 
 Every command has ``--help`` with units.  Exit codes: 0 ok, 1 failure (bad input files, a
 library or dataset that cannot be read: one line on stderr, no traceback), 2 usage (bad

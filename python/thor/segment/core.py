@@ -424,9 +424,9 @@ def segment_depth(
             low = labels[hc <= np.float32(params.max_base_height_m)]
         rests = np.zeros(n + 1, dtype=bool)
         rests[low] = True
-        # An occluded segment may hide its base behind its occluder: it is not floating.
-        pairs = _neighbour_pairs(np.where(keep[labels], labels, 0), zc)
-        rests[pairs[:, 0]] = True
+        if (keep & ~rests).any():  # an occluded segment may hide its base behind its occluder: not floating
+            pairs = _neighbour_pairs(np.where(keep[labels], labels, 0), zc)
+            rests[pairs[:, 0]] = True
         floating = keep & ~rests
         dropped["floating"] = int(np.count_nonzero(floating))
         keep &= rests
