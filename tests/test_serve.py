@@ -142,8 +142,9 @@ def test_recognize_several_frames_and_a_folder(setup: Setup) -> None:
 @pytest.mark.parametrize(
     ("extra", "phrase"),
     [
-        (["--depth", "{d}", "--intrinsics", "{c}"], "1 --depth but 0 --labels"),
-        (["--intrinsics", "{c}"], "give --depth and --labels"),
+        # (--depth without --labels segments the depth first: tests/test_segment.py)
+        (["--depth", "{d}", "--depth", "{d}", "--labels", "{l}", "--intrinsics", "{c}"], "2 --depth but 1 --labels"),
+        (["--intrinsics", "{c}"], "give --depth (with --labels"),
         (["--depth", "{d}", "--labels", "{l}"], "--intrinsics is required"),
         (["--folder", "{s}", "--depth", "{d}"], "--folder reads each frame's own"),
         (["--depth", "{d}", "--labels", "{l}", "--rgb", "{d}", "--rgb", "{d}", "--intrinsics", "{c}"], "2 --rgb"),
