@@ -38,9 +38,10 @@ a support surface:
    Every merge is reported (:class:`Merge`).
 
 Speed (``benches/bench_segment.py``, 1280x720 synthetic frames with 4-6 YCB objects, one core
-shared with other jobs): 15.9 ms median CPU time per frame (p95 21.4), 23.3 ms wall (p95 38).
-The band's bounding box bounds the work after the height map; per-label minima through
-``scipy.ndimage`` sorted the whole image and cost 118 ms before.
+shared with other jobs): 14.0 ms median per frame, p95 22.4 ms.  The band's bounding box
+bounds the work after the height map; per-label minima through ``scipy.ndimage`` sorted the
+whole image and cost 118 ms before; ``np.take`` gathers are twice as fast as indexing (depth
+table, relabelling).
 
 The label image (0 = background) goes to :func:`thor.frames.extract_instances` /
 :meth:`thor.recognize.Recognizer.recognize_frame` unchanged.  Quality metrics are in

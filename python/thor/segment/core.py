@@ -79,7 +79,7 @@ def _metres(depth: NDArray[Any], intrinsics: CameraIntrinsics, params: SegmentPa
     if depth.dtype == np.uint16:  # raw sensor depth: one gather through a 64k-entry table
         table = np.arange(65536, dtype=np.float32) * np.float32(params.depth_unit)
         table[~((table >= lo) & (table <= hi))] = np.nan
-        out: NDArray[np.float32] = table[depth]
+        out: NDArray[np.float32] = np.take(table, depth)  # take: twice as fast as indexing here
         return out
     z = depth.astype(np.float32)
     z *= np.float32(params.depth_unit)
@@ -432,7 +432,7 @@ def segment_depth(
         keep &= rests
     lut = np.zeros(n + 1, dtype=np.int32)
     lut[keep] = np.arange(1, int(np.count_nonzero(keep)) + 1, dtype=np.int32)
-    labels = lut[labels]
+    labels = np.take(lut, labels)
     if params.on_support is not None and labels.max() > 0:
         hull = _support_hull(z, heights, intrinsics, plane, params.plane_stride, params.plane_threshold_m)
         if hull is not None:
@@ -441,7 +441,7 @@ def segment_depth(
             if off.any():
                 lut = np.zeros(off.size + 1, dtype=np.int32)
                 lut[1:][~off] = np.arange(1, int(np.count_nonzero(~off)) + 1, dtype=np.int32)
-                labels = lut[labels]
+                labels = np.take(lut, labels)
     lap("filter")
     merges: list[Merge] = []
     if params.merge and labels.max() > 2:
@@ -460,7 +460,7 @@ def segment_depth(
                 ids = ids[ids > 0]
                 lut = np.zeros(int(labels.max()) + 1, dtype=np.int32)
                 lut[ids] = np.arange(1, ids.size + 1, dtype=np.int32)
-                labels = lut[labels]
+                labels = np.take(lut, labels)
                 merges = [Merge(int(lut[min(parts)]), parts, occ) for parts, occ in groups]
     full[r0:r1, c0:c1] = labels
     labels = full
