@@ -191,3 +191,14 @@ def test_workers_start_from_a_script_without_a_main_guard(setup: Setup, tmp_path
     r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, timeout=240)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["instances", str(n0)] and r.stderr == ""
+
+
+def test_a_job_without_labels_is_not_recognized_as_if_it_had_them() -> None:
+    from thor.camera import CameraIntrinsics
+    from thor.cli.serve import FrameJob, recognize_job
+    from thor.errors import UsageError
+
+    intr = CameraIntrinsics(fx=100.0, fy=100.0, cx=2.0, cy=2.0, width=4, height=4)
+    job = FrameJob("f.png", np.zeros((4, 4), np.uint16), None, None, intr, 1e-3, (0,))
+    with pytest.raises(UsageError, match="f.png has no labels: segment it first"):
+        recognize_job(object(), job)

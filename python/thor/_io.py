@@ -188,8 +188,11 @@ def recover_output(target: str | os.PathLike[str]) -> list[str]:
     target = Path(target).absolute()
     parent = target.parent
     prefix = f".{target.name}."
+    # The swap marker's own atomic-write temporary (``..<name>.swap.*.tmp``): a writer
+    # killed while writing the marker, before the swap was decided, leaves it behind.
+    marker_tmp = f".{_swap_marker(target).name}."
     try:
-        leftovers = [e for e in os.listdir(parent) if e.startswith(prefix)]
+        leftovers = [e for e in os.listdir(parent) if e.startswith((prefix, marker_tmp))]
     except OSError:
         return []
     if not leftovers or not os.access(parent, os.W_OK | os.X_OK):
@@ -214,6 +217,11 @@ def recover_output(target: str | os.PathLike[str]) -> list[str]:
                 # no marker (finished above), so this is a deleted old folder's remains
                 _rmtree(path)
                 notes.append(f"removed {path}, the remains of a replaced folder")
+            elif entry.startswith(marker_tmp) and entry.endswith(".tmp") and path.is_file():
+                # markers are written under the parent's lock, which we hold: this one's
+                # writer is gone, and the swap it was about to decide never started
+                path.unlink(missing_ok=True)
+                notes.append(f"removed {path}, a swap marker its writer never finished")
         legacy = [
             parent / e for e in os.listdir(parent) if (m2 := _LEGACY_OLD_RE.fullmatch(e)) and m2["name"] == target.name
         ]

@@ -215,7 +215,7 @@ def _depth_job(depth_path: Path, rgb_path: Path | None, intr: Any, intr_name: st
                 f"got shape {rgb.shape}"
             )
         rgb = np.ascontiguousarray(rgb[:, :, :3])
-    return FrameJob(str(depth_path), depth, None, rgb, intr, depth_unit, (0,))  # type: ignore[arg-type]
+    return FrameJob(str(depth_path), depth, None, rgb, intr, depth_unit, (0,))
 
 
 def _segment_params(args: argparse.Namespace, depth_unit: float) -> Any:

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from thor.cli._common import _load_library, _read_image, _recognizer_params, log
-from thor.errors import CommandError, ThorError
+from thor.errors import CommandError, ThorError, UsageError
 
 __all__ = ["FrameJob", "MAX_REQUEST_BYTES", "cmd_serve", "file_job", "folder_jobs", "result_doc"]
 
@@ -64,11 +64,12 @@ REQUEST_KEYS = frozenset(
 
 @dataclass(frozen=True, eq=False)
 class FrameJob:
-    """One frame to recognize: images, camera, how to read them, and what to call it."""
+    """One frame to recognize: images, camera, how to read them, and what to call it;
+    ``labels`` is ``None`` for a frame that is segmented from its depth first."""
 
     frame: str
     depth: NDArray[Any]
-    labels: NDArray[Any]
+    labels: NDArray[Any] | None
     rgb: NDArray[Any] | None
     intrinsics: Any  # thor.camera.CameraIntrinsics (imported lazily)
     depth_unit: float
@@ -140,8 +141,11 @@ def read_intrinsics(path: Path) -> tuple[Any, float | None]:
 
 
 def recognize_job(rec: Any, job: FrameJob, use_heuristics: bool | None = None) -> Any:
-    """``rec.recognize_frame`` of a job (a :class:`~thor.recognize.FrameRecognition`)."""
+    """``rec.recognize_frame`` of a job with labels (a :class:`~thor.recognize.FrameRecognition`)."""
     from thor.frames import FrameParams
+
+    if job.labels is None:
+        raise UsageError(f"frame {job.frame} has no labels: segment it first (thor.segment)")
 
     fp = FrameParams(depth_unit=job.depth_unit, background_ids=job.background)
     return rec.recognize_frame(
