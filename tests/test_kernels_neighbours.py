@@ -161,6 +161,25 @@ def test_graph_and_offset_moments_equal_the_oracle(pts: np.ndarray, r: float) ->
     assert (np.abs(second - second_ref) <= 1e-12 * scale * max(1.0, 1.0 / r) ** 2).all()
 
 
+@settings(max_examples=150, deadline=None)
+@given(clouds(), radii)
+def test_moments_without_the_graph_equal_the_graph_and_the_oracle(pts: np.ndarray, r: float) -> None:
+    counts, first, second = _tops.radius_moments(pts, r)
+    offsets, _, first_g, second_g = _tops.radius_graph(pts, r)
+    np.testing.assert_array_equal(counts, np.diff(offsets))  # the same closed balls
+    if pts.shape[0] == 0:
+        assert first.shape == (0, 3) and second.shape == (0, 6)
+        return
+    degree, first_ref, second_ref = scipy_offset_moments(pts, r)
+    np.testing.assert_array_equal(counts, degree)
+    # Half-stencil pair sums run in another order than the graph's rows: rounding only.
+    scale = (degree[:, None] + 1.0) * r * r
+    assert (np.abs(first - first_g) <= 1e-13 * scale * max(1.0, 1.0 / r)).all()
+    assert (np.abs(second - second_g) <= 1e-13 * scale * max(1.0, 1.0 / r) ** 2).all()
+    assert (np.abs(first - first_ref) <= 1e-12 * scale * max(1.0, 1.0 / r)).all()
+    assert (np.abs(second - second_ref) <= 1e-12 * scale * max(1.0, 1.0 / r) ** 2).all()
+
+
 @settings(max_examples=100, deadline=None)
 @given(clouds(), radii, st.integers(1, 14), st.integers(0, 2**32 - 1))
 def test_neighbour_sums_equal_the_sparse_products(pts: np.ndarray, r: float, k: int, seed: int) -> None:
@@ -263,6 +282,7 @@ def test_non_finite_points_are_refused_naming_the_input(bad: float) -> None:
     for call, name in (
         (lambda: _tops.radius_counts(pts, 1.0, name="instance 3"), "instance 3"),
         (lambda: _tops.radius_graph(pts, 1.0), "points"),
+        (lambda: _tops.radius_moments(pts, 1.0, name="view 7"), "view 7"),
         (lambda: _tops.nearest_within(pts, np.zeros((1, 3)), 1.0), "targets"),
         (lambda: _tops.nearest_within(np.zeros((1, 3)), pts, 1.0), "queries"),
         (lambda: _tops.voxel_downsample(pts, 0.1), "points"),
@@ -277,6 +297,7 @@ def test_bad_radius_and_voxel_size_are_refused(r: float) -> None:
     for call in (
         lambda: _tops.radius_counts(pts, r),
         lambda: _tops.radius_graph(pts, r),
+        lambda: _tops.radius_moments(pts, r),
         lambda: _tops.nearest_within(pts, pts, r),
     ):
         with pytest.raises(InvalidParameterError, match="radius = .*finite number > 0"):
@@ -299,6 +320,7 @@ def test_wrong_dtype_or_shape_is_refused(array: object, match: str) -> None:
     for call in (
         lambda: _tops.radius_counts(array, 1.0),  # type: ignore[arg-type]
         lambda: _tops.radius_graph(array, 1.0),  # type: ignore[arg-type]
+        lambda: _tops.radius_moments(array, 1.0),  # type: ignore[arg-type]
         lambda: _tops.nearest_within(array, np.zeros((1, 3)), 1.0),  # type: ignore[arg-type]
         lambda: _tops.voxel_downsample(array, 0.1),  # type: ignore[arg-type]
     ):
@@ -314,6 +336,8 @@ def test_non_contiguous_points_give_the_same_results() -> None:
     assert not strided.flags.c_contiguous
     np.testing.assert_array_equal(_tops.radius_counts(strided, 0.2), _tops.radius_counts(dense, 0.2))
     for a, b in zip(_tops.radius_graph(strided, 0.2), _tops.radius_graph(dense, 0.2), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(_tops.radius_moments(strided, 0.2), _tops.radius_moments(dense, 0.2), strict=True):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(_tops.nearest_within(strided, dense, 0.2), _tops.nearest_within(dense, strided, 0.2))
     for a, b in zip(_tops.voxel_downsample(strided, 0.1)[:2], _tops.voxel_downsample(dense, 0.1)[:2], strict=True):

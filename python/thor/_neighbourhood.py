@@ -5,17 +5,19 @@ its gradient), so the neighbourhood statistics are computed once per cloud.
 
 - **Neighbourhood** of point i: every point within Euclidean distance ``radius`` (closed
   ball, ``d2 <= radius**2`` with ``d2`` summed x, y, z; the point itself included) -- the
-  kd-tree neighbourhood of paper Sec. IV-D1, a fixed-radius ball here.  One call of the
-  Rust grid kernel ``thor._tops.radius_graph`` (crates/thor-kernels: a uniform grid of
-  cell edge ~radius, points sorted by cell key once, the 27-cell block as 9 contiguous runs)
-  returns the neighbour graph in CSR form and, in the same pass, every ball's first and
-  second moments of the offsets ``p_j - p_i``.  On 16 rendered views (2.3k-7.5k points
-  after 3 mm voxels, scaled) that is 2.5 ms per view against 6.5-10 ms for the SciPy
-  ``cKDTree.query_pairs`` + two sparse COO x dense products it replaced
-  (:func:`thor.reference.scipy_offset_moments`, the oracle of the tests;
-  ``benches/bench_neighbours.py``).  Other per-point neighbour sums (the curvature
-  gradient's) are one ``thor._tops.csr_sums`` over the stored graph: 0.8 ms for 14 columns
-  against 2.1 ms for the sparse products.
+  kd-tree neighbourhood of paper Sec. IV-D1, a fixed-radius ball here.  The Rust grid
+  kernels (crates/thor-kernels: a uniform grid of cell edge ~radius, points sorted by cell
+  key once, the 27-cell block as 9 contiguous runs) give every ball's count and first and
+  second moments of the offsets ``p_j - p_i`` -- ``thor._tops.radius_moments``, each pair
+  tested once on the half stencil, without neighbour lists -- and, only when asked for
+  (:attr:`LocalGeometry.offsets`: the curvature flow, which most views never reach), the
+  neighbour graph in CSR form (``thor._tops.radius_graph``, full stencil).  On 16 rendered
+  views (2.3k-7.5k points after 3 mm voxels, scaled) the graph with its moments took
+  2.5 ms per view against 6.5-10 ms for the SciPy ``cKDTree.query_pairs`` + two sparse
+  COO x dense products it replaced (:func:`thor.reference.scipy_offset_moments`, the
+  oracle of the tests; ``benches/bench_neighbours.py``).  Other per-point neighbour sums
+  (the curvature gradient's) are one ``thor._tops.csr_sums`` over the graph: 0.8 ms for
+  14 columns against 2.1 ms for the sparse products.
 - **Covariance**: the (biased, 1/count) covariance of the neighbourhood, from the sums of
   the offsets ``p_j - p_i`` and their products: no cancellation from the cloud's extent
   (sums of ``p p^T`` about the cloud's centroid, as before, lost ~(cloud size / radius)^2
@@ -39,7 +41,7 @@ invalid points get NaN normals.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,34 +75,59 @@ COV_ENTRIES = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 class LocalGeometry:
     """Ball-neighbourhood statistics of a cloud of n points.
 
-    - ``radius``: the ball radius (cloud units); ``centre`` (3,): the cloud's centroid;
-      ``centred`` (n, 3): the points minus ``centre`` (moments are taken in this frame).
-    - ``offsets`` (n + 1,) and ``indices`` (m,) int64: the neighbour graph in CSR form --
-      point i's neighbours (itself excluded) are ``indices[offsets[i]:offsets[i + 1]]``.
+    - ``radius``: the ball radius (cloud units); ``points`` (n, 3): the cloud;
+      ``centre`` (3,): its centroid; ``centred`` (n, 3): the points minus ``centre``.
     - ``counts`` (n,) int: points in each ball, the point itself included.
     - ``eigenvalues`` (n, 3): covariance eigenvalues, ascending (cloud units squared).
     - ``normals`` (n, 3): unit normals towards the camera; NaN rows where not ``valid``.
     - ``valid`` (n,) bool: enough neighbours and a non-collinear neighbourhood.
+    - ``offsets`` (n + 1,) and ``indices`` (m,) int64 (computed on first use): the neighbour
+      graph in CSR form -- point i's neighbours (itself excluded) are
+      ``indices[offsets[i]:offsets[i + 1]]``.  Only the curvature flow needs the lists, and
+      most views never get there (their face relation decides), so the normals come from
+      the counts and moments alone (``thor._tops.radius_moments``) and the graph is built
+      when asked for.
     """
 
     radius: float
+    points: Float64Array
     centre: Float64Array
     centred: Float64Array
-    offsets: NDArray[np.int64]
-    indices: NDArray[np.int64]
     counts: NDArray[np.int64]
     eigenvalues: Float64Array
     normals: Float64Array
     valid: NDArray[np.bool_]
+    _csr: tuple[NDArray[np.int64], NDArray[np.int64]] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        for name in ("centre", "centred", "offsets", "indices", "counts", "eigenvalues", "normals", "valid"):
+        for name in ("points", "centre", "centred", "counts", "eigenvalues", "normals", "valid"):
             getattr(self, name).setflags(write=False)
 
     @property
     def n_points(self) -> int:
         """Number of points n."""
         return int(self.counts.shape[0])
+
+    def _graph(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        if self._csr is None:
+            offsets, indices, _, _ = _tops.radius_graph(self.points, self.radius)
+            # The same closed ball and the same (symmetric) distance as the moments.
+            assert np.array_equal(np.diff(offsets) + 1, self.counts), "graph and moments disagree"
+            offsets.setflags(write=False)
+            indices.setflags(write=False)
+            object.__setattr__(self, "_csr", (offsets, indices))
+        assert self._csr is not None
+        return self._csr
+
+    @property
+    def offsets(self) -> NDArray[np.int64]:
+        """CSR row offsets (n + 1,) of the neighbour graph."""
+        return self._graph()[0]
+
+    @property
+    def indices(self) -> NDArray[np.int64]:
+        """CSR neighbour indices (m,) of the neighbour graph."""
+        return self._graph()[1]
 
 
 def cov6_to_matrix(cov6: Float64Array) -> Float64Array:
@@ -218,12 +245,12 @@ def local_geometry(
 
     ``radius`` in the points' unit; ``camera_position`` (3,) orients the normals:
     ``normal . (camera - p) >= 0``.  Moments are sums of neighbour offsets ``p_j - p_i``
-    (``thor._tops.radius_graph``), so their precision does not depend on the cloud's size.
+    (``thor._tops.radius_moments``), so their precision does not depend on the cloud's size.
     """
-    offsets, indices, first, m2 = _tops.radius_graph(points, radius)
+    degree, first, m2 = _tops.radius_moments(points, radius)
     centre = points.mean(axis=0)
     centred = points - centre
-    counts = np.diff(offsets) + 1
+    counts = degree + 1
     mean = first / counts[:, None]
     cov6 = m2 / counts[:, None]
     for k, (a, b) in enumerate(COV_ENTRIES):
@@ -237,10 +264,9 @@ def local_geometry(
     normals[towards < 0.0] *= -1.0
     return LocalGeometry(
         radius=float(radius),
+        points=points,
         centre=centre,
         centred=centred,
-        offsets=offsets,
-        indices=indices,
         counts=counts,
         eigenvalues=lam,
         normals=normals,

@@ -16,6 +16,7 @@ __all__ = [
     "radius_counts",
     "nearest_within",
     "radius_graph",
+    "radius_moments",
     "csr_sums",
     "sym3_eigen",
     "voxel_downsample",
@@ -101,6 +102,12 @@ def radius_graph(
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
     """(offsets (n + 1,), indices (m,), sum of offsets (n, 3), sum of offset products (n, 6)
     xx, xy, xz, yy, yz, zz) of the closed-ball neighbour graph, self excluded."""
+
+def radius_moments(
+    points: NDArray[np.float64], radius: float, *, name: str = "points"
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """(counts (n,), sum of offsets (n, 3), sum of offset products (n, 6)) of the closed-ball
+    neighbourhoods, self excluded, without the graph (half stencil)."""
 
 def csr_sums(
     offsets: NDArray[np.int64], indices: NDArray[np.int64], weights: NDArray[np.float64]

@@ -168,6 +168,71 @@ pub fn radius_graph(input: &str, points: &[[f64; 3]], radius: f64) -> Result<Rad
     Ok(RadiusGraph { offsets, indices, first, second })
 }
 
+/// The closed-ball neighbour counts and offset moments of every point, without the graph.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RadiusMoments {
+    /// Per point, the number of other points within the radius.
+    pub counts: Vec<u32>,
+    /// Per point, `sum_j (p_j - p_i)` over its neighbours j.
+    pub first: Vec<[f64; 3]>,
+    /// Per point, `sum_j d_a d_b` with `d = p_j - p_i`, entries xx, xy, xz, yy, yz, zz.
+    pub second: Vec<[f64; 6]>,
+}
+
+/// What [`radius_graph`] gives less the graph itself, for normals (the faces of a view need
+/// no neighbour lists): each unordered pair is tested once on the half stencil, as in
+/// [`radius_counts`], and its offset `d = q - p` and products are added to both points
+/// (`+d` to p, `-d` to q, the same products to both).  Half the distance tests and
+/// products of the full-stencil graph, and no index lists.  The same neighbour sets as
+/// [`radius_graph`] (the distance is symmetric bit for bit); the moments' sums run in
+/// another order, so they agree with the graph's to rounding.
+pub fn radius_moments(input: &str, points: &[[f64; 3]], radius: f64) -> Result<RadiusMoments> {
+    check_points(input, points)?;
+    check_radius(radius)?;
+    let grid = Grid::new(points, radius)?;
+    let r2 = radius * radius;
+    let n = points.len();
+    let mut counts = vec![0u32; n];
+    let mut first = vec![[0.0f64; 3]; n];
+    let mut second = vec![[0.0f64; 6]; n];
+    for c in 0..grid.n_cells() {
+        let [x, y, z] = grid.cell_coords(c);
+        let own = grid.column(x, y, z);
+        let others = HALF_COLUMNS.map(|(dx, dy)| grid.column(x + dx, y + dy, z));
+        for a in grid.cell_range(c) {
+            let p = grid.sorted[a];
+            for run in std::iter::once(a + 1..own.end).chain(others.iter().cloned()) {
+                for b in run {
+                    let q = &grid.sorted[b];
+                    if dist2(&p, q) > r2 {
+                        continue;
+                    }
+                    let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                    let prod = [d[0] * d[0], d[0] * d[1], d[0] * d[2], d[1] * d[1], d[1] * d[2], d[2] * d[2]];
+                    counts[a] += 1;
+                    counts[b] += 1;
+                    for k in 0..3 {
+                        first[a][k] += d[k];
+                        first[b][k] -= d[k];
+                    }
+                    for k in 0..6 {
+                        second[a][k] += prod[k];
+                        second[b][k] += prod[k];
+                    }
+                }
+            }
+        }
+    }
+    // Sorted positions back to input order.
+    let mut out = RadiusMoments { counts: vec![0; n], first: vec![[0.0; 3]; n], second: vec![[0.0; 6]; n] };
+    for (pos, &i) in grid.order.iter().enumerate() {
+        out.counts[i as usize] = counts[pos];
+        out.first[i as usize] = first[pos];
+        out.second[i as usize] = second[pos];
+    }
+    Ok(out)
+}
+
 /// Sums over every point's neighbours of per-point weights: `out[i] = sum over j in row i
 /// of weights[j]`, for a CSR graph of n rows (`offsets` n + 1, `indices`) and `weights`
 /// row-major (n, k).  Rows are summed in their stored order.

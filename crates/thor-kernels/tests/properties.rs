@@ -3,7 +3,7 @@
 
 use proptest::prelude::*;
 use thor_kernels::{
-    csr_sums, nearest_within, radius_counts, radius_graph, sym3_eigen, voxel_downsample, KernelError,
+    csr_sums, nearest_within, radius_counts, radius_graph, radius_moments, sym3_eigen, voxel_downsample, KernelError,
     MAX_CELLS_PER_AXIS,
 };
 
@@ -40,6 +40,30 @@ proptest! {
         let counts = radius_counts("points", &points, r).unwrap();
         let brute: Vec<u32> = brute_neighbours(&points, r).iter().map(|v| v.len() as u32).collect();
         prop_assert_eq!(counts, brute);
+    }
+
+    #[test]
+    fn moments_match_brute_force(points in cloud(), r in radius()) {
+        let m = radius_moments("points", &points, r).unwrap();
+        let brute = brute_neighbours(&points, r);
+        for (i, want) in brute.iter().enumerate() {
+            prop_assert_eq!(m.counts[i] as usize, want.len());
+            let p = points[i];
+            let mut s1 = [0.0; 3];
+            let mut s2 = [0.0; 6];
+            for &j in want {
+                let q = points[j as usize];
+                let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                for a in 0..3 { s1[a] += d[a]; }
+                for (k, (a, b)) in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)].into_iter().enumerate() {
+                    s2[k] += d[a] * d[b];
+                }
+            }
+            let tol = 1e-12 * (want.len() as f64 + 1.0) * r * r;
+            for (got, want) in m.first[i].iter().zip(&s1).chain(m.second[i].iter().zip(&s2)) {
+                prop_assert!((got - want).abs() <= tol, "{got} vs {want}");
+            }
+        }
     }
 
     #[test]

@@ -156,7 +156,9 @@ mod _tops {
     const __version__: &str = env!("CARGO_PKG_VERSION");
 
     #[pymodule_export]
-    use crate::neighbours::{csr_sums, nearest_within, radius_counts, radius_graph, sym3_eigen, voxel_downsample};
+    use crate::neighbours::{
+        csr_sums, nearest_within, radius_counts, radius_graph, radius_moments, sym3_eigen, voxel_downsample,
+    };
 
     /// Most slices a cloud may have (after the alpha rotation); more is a SliceCountError
     /// raised from the extents, before anything is allocated.

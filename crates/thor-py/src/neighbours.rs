@@ -17,6 +17,9 @@ type PyGraph<'py> =
 /// A voxelized cloud as returned to Python: centroids (m, 3), flags (m,), colours (m, 3) or None.
 type PyVoxels<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<bool>>, Option<Bound<'py, PyArray2<f64>>>);
 
+/// Counts (n,), first (n, 3) and second (n, 6) moments as returned to Python.
+type PyMoments<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+
 /// Eigenvalues (n, 3) and smallest-eigenvalue unit vectors (n, 3) as returned to Python.
 type PyEigen<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
 
@@ -87,6 +90,26 @@ pub fn radius_graph<'py>(
         g.indices.into_iter().map(i64::from).collect::<Vec<_>>().into_pyarray(py),
         rows_to_py(py, g.first),
         rows_to_py(py, g.second),
+    ))
+}
+
+/// Neighbour counts (n,) int64 and offset moments (n, 3) / (n, 6) of the closed-ball
+/// neighbourhoods, without the graph: ``(counts, first, second)``.
+#[pyfunction]
+#[pyo3(signature = (points, radius, *, name = "points"))]
+pub fn radius_moments<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    radius: f64,
+    name: &str,
+) -> PyResult<PyMoments<'py>> {
+    let pts = points_of(points, name)?;
+    let view = pts.as_slice();
+    let m = py.detach(|| thor_kernels::radius_moments(name, view, radius)).map_err(kernel_err)?;
+    Ok((
+        m.counts.into_iter().map(i64::from).collect::<Vec<_>>().into_pyarray(py),
+        rows_to_py(py, m.first),
+        rows_to_py(py, m.second),
     ))
 }
 
