@@ -181,6 +181,34 @@ def test_moments_without_the_graph_equal_the_graph_and_the_oracle(pts: np.ndarra
 
 
 @settings(max_examples=100, deadline=None)
+@given(clouds(), radii, st.integers(1, 17), st.integers(0, 2**32 - 1))
+def test_pair_sums_without_the_graph_equal_the_graph_sums(pts: np.ndarray, r: float, k: int, seed: int) -> None:
+    w = np.random.default_rng(seed).normal(size=(pts.shape[0], k))
+    got = _tops.radius_sums(pts, r, w)
+    assert got.shape == (pts.shape[0], k)
+    if pts.shape[0] == 0:
+        return
+    offsets, indices, _, _ = _tops.radius_graph(pts, r)
+    want = _tops.csr_sums(offsets, indices, w)
+    ref = scipy_pair_sums(scipy_radius_pairs(pts, r), w)
+    scale = np.abs(w).max() * (np.diff(offsets)[:, None] + 1.0)
+    assert (np.abs(got - want) <= 1e-13 * scale).all()
+    assert (np.abs(got - ref) <= 1e-13 * scale).all()
+
+
+def test_pair_sums_refuse_mismatched_or_non_finite_weights() -> None:
+    pts = np.zeros((4, 3))
+    with pytest.raises(InvalidCloudError, match="weights: has 6 values: expected 4 rows"):
+        _tops.radius_sums(pts, 1.0, np.zeros((3, 2)))
+    bad = np.zeros((4, 2))
+    bad[2, 1] = np.nan
+    with pytest.raises(InvalidCloudError, match="weights: row 2, column 1 is not finite"):
+        _tops.radius_sums(pts, 1.0, bad)
+    with pytest.raises(InvalidCloudError, match="weights must be a float64 array"):
+        _tops.radius_sums(pts, 1.0, np.zeros((4, 2), dtype=np.float32))  # type: ignore[arg-type]
+
+
+@settings(max_examples=100, deadline=None)
 @given(clouds(), radii, st.integers(1, 14), st.integers(0, 2**32 - 1))
 def test_neighbour_sums_equal_the_sparse_products(pts: np.ndarray, r: float, k: int, seed: int) -> None:
     w = np.random.default_rng(seed).standard_normal((pts.shape[0], k))
@@ -283,6 +311,7 @@ def test_non_finite_points_are_refused_naming_the_input(bad: float) -> None:
         (lambda: _tops.radius_counts(pts, 1.0, name="instance 3"), "instance 3"),
         (lambda: _tops.radius_graph(pts, 1.0), "points"),
         (lambda: _tops.radius_moments(pts, 1.0, name="view 7"), "view 7"),
+        (lambda: _tops.radius_sums(pts, 1.0, np.zeros((4, 1))), "points"),
         (lambda: _tops.nearest_within(pts, np.zeros((1, 3)), 1.0), "targets"),
         (lambda: _tops.nearest_within(np.zeros((1, 3)), pts, 1.0), "queries"),
         (lambda: _tops.voxel_downsample(pts, 0.1), "points"),
@@ -298,6 +327,7 @@ def test_bad_radius_and_voxel_size_are_refused(r: float) -> None:
         lambda: _tops.radius_counts(pts, r),
         lambda: _tops.radius_graph(pts, r),
         lambda: _tops.radius_moments(pts, r),
+        lambda: _tops.radius_sums(pts, r, np.zeros((3, 1))),
         lambda: _tops.nearest_within(pts, pts, r),
     ):
         with pytest.raises(InvalidParameterError, match="radius = .*finite number > 0"):

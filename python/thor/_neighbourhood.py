@@ -7,17 +7,17 @@ its gradient), so the neighbourhood statistics are computed once per cloud.
   ball, ``d2 <= radius**2`` with ``d2`` summed x, y, z; the point itself included) -- the
   kd-tree neighbourhood of paper Sec. IV-D1, a fixed-radius ball here.  The Rust grid
   kernels (crates/thor-kernels: a uniform grid of cell edge ~radius, points sorted by cell
-  key once, the 27-cell block as 9 contiguous runs) give every ball's count and first and
-  second moments of the offsets ``p_j - p_i`` -- ``thor._tops.radius_moments``, each pair
-  tested once on the half stencil, without neighbour lists -- and, only when asked for
-  (:attr:`LocalGeometry.offsets`: the curvature flow, which most views never reach), the
-  neighbour graph in CSR form (``thor._tops.radius_graph``, full stencil).  On 16 rendered
-  views (2.3k-7.5k points after 3 mm voxels, scaled) the graph with its moments took
-  2.5 ms per view against 6.5-10 ms for the SciPy ``cKDTree.query_pairs`` + two sparse
-  COO x dense products it replaced (:func:`thor.reference.scipy_offset_moments`, the
-  oracle of the tests; ``benches/bench_neighbours.py``).  Other per-point neighbour sums
-  (the curvature gradient's) are one ``thor._tops.csr_sums`` over the graph: 0.8 ms for
-  14 columns against 2.1 ms for the sparse products.
+  key once, the 27-cell block as 9 contiguous runs) test each pair of points once (half
+  stencil) and add to both: ``thor._tops.radius_moments`` gives every ball's count and
+  first and second moments of the offsets ``p_j - p_i`` (the normals), and
+  ``thor._tops.radius_sums`` any other per-point neighbour sums (the curvature gradient's
+  14 columns); no neighbour lists are built.  On 36 instance views of rendered 1280x720
+  frames (3.4k points, 56 neighbours each, median), one core, interleaved: moments
+  1.34 ms against 2.0 ms for the full-stencil graph with its moments
+  (``thor._tops.radius_graph``), and 14-column sums 1.47 ms against 2.7 ms for the graph
+  plus ``thor._tops.csr_sums``; the graph in turn replaced SciPy's ``cKDTree.query_pairs``
+  and two sparse COO x dense products (6.5-10 ms per view; :func:`thor.reference.scipy_offset_moments`
+  is the tests' oracle, ``benches/bench_neighbours.py``).
 - **Covariance**: the (biased, 1/count) covariance of the neighbourhood, from the sums of
   the offsets ``p_j - p_i`` and their products: no cancellation from the cloud's extent
   (sums of ``p p^T`` about the cloud's centroid, as before, lost ~(cloud size / radius)^2
@@ -41,7 +41,7 @@ invalid points get NaN normals.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -81,12 +81,6 @@ class LocalGeometry:
     - ``eigenvalues`` (n, 3): covariance eigenvalues, ascending (cloud units squared).
     - ``normals`` (n, 3): unit normals towards the camera; NaN rows where not ``valid``.
     - ``valid`` (n,) bool: enough neighbours and a non-collinear neighbourhood.
-    - ``offsets`` (n + 1,) and ``indices`` (m,) int64 (computed on first use): the neighbour
-      graph in CSR form -- point i's neighbours (itself excluded) are
-      ``indices[offsets[i]:offsets[i + 1]]``.  Only the curvature flow needs the lists, and
-      most views never get there (their face relation decides), so the normals come from
-      the counts and moments alone (``thor._tops.radius_moments``) and the graph is built
-      when asked for.
     """
 
     radius: float
@@ -97,7 +91,6 @@ class LocalGeometry:
     eigenvalues: Float64Array
     normals: Float64Array
     valid: NDArray[np.bool_]
-    _csr: tuple[NDArray[np.int64], NDArray[np.int64]] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("points", "centre", "centred", "counts", "eigenvalues", "normals", "valid"):
@@ -107,27 +100,6 @@ class LocalGeometry:
     def n_points(self) -> int:
         """Number of points n."""
         return int(self.counts.shape[0])
-
-    def _graph(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        if self._csr is None:
-            offsets, indices, _, _ = _tops.radius_graph(self.points, self.radius)
-            # The same closed ball and the same (symmetric) distance as the moments.
-            assert np.array_equal(np.diff(offsets) + 1, self.counts), "graph and moments disagree"
-            offsets.setflags(write=False)
-            indices.setflags(write=False)
-            object.__setattr__(self, "_csr", (offsets, indices))
-        assert self._csr is not None
-        return self._csr
-
-    @property
-    def offsets(self) -> NDArray[np.int64]:
-        """CSR row offsets (n + 1,) of the neighbour graph."""
-        return self._graph()[0]
-
-    @property
-    def indices(self) -> NDArray[np.int64]:
-        """CSR neighbour indices (m,) of the neighbour graph."""
-        return self._graph()[1]
 
 
 def cov6_to_matrix(cov6: Float64Array) -> Float64Array:
@@ -206,7 +178,7 @@ def tangent_basis(normals: Float64Array) -> tuple[Float64Array, Float64Array]:
 
 def neighbour_sums(geo: LocalGeometry, weights: Float64Array) -> Float64Array:
     """Sums (n, k) over each point's neighbours (itself excluded) of per-point ``weights`` (n, k)."""
-    return _tops.csr_sums(geo.offsets, geo.indices, weights)
+    return _tops.radius_sums(geo.points, geo.radius, weights)
 
 
 def second_moments(

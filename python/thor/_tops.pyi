@@ -17,6 +17,7 @@ __all__ = [
     "nearest_within",
     "radius_graph",
     "radius_moments",
+    "radius_sums",
     "csr_sums",
     "sym3_eigen",
     "voxel_downsample",
@@ -108,6 +109,12 @@ def radius_moments(
 ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
     """(counts (n,), sum of offsets (n, 3), sum of offset products (n, 6)) of the closed-ball
     neighbourhoods, self excluded, without the graph (half stencil)."""
+
+def radius_sums(
+    points: NDArray[np.float64], radius: float, weights: NDArray[np.float64], *, name: str = "points"
+) -> NDArray[np.float64]:
+    """Sums (n, k) over every point's closed-ball neighbours (self excluded) of ``weights``
+    (n, k), without the graph (half stencil)."""
 
 def csr_sums(
     offsets: NDArray[np.int64], indices: NDArray[np.int64], weights: NDArray[np.float64]

@@ -24,7 +24,7 @@ mod voxel;
 pub use error::{KernelError, Result};
 pub use grid::MAX_CELLS_PER_AXIS;
 pub use neighbours::{
-    csr_sums, nearest_within, radius_counts, radius_graph, radius_moments, RadiusGraph, RadiusMoments,
+    csr_sums, nearest_within, radius_counts, radius_graph, radius_moments, radius_sums, RadiusGraph, RadiusMoments,
 };
 pub use sym3::{sym3_eigen, Eigen};
 pub use voxel::{voxel_downsample, Voxels};

@@ -233,6 +233,100 @@ pub fn radius_moments(input: &str, points: &[[f64; 3]], radius: f64) -> Result<R
     Ok(out)
 }
 
+/// Sums over every point's closed-ball neighbours (itself excluded) of per-point weights
+/// (n, k) row-major, without the graph: each unordered pair is tested once on the half
+/// stencil, as in [`radius_counts`], and adds each point's row to the other's.  The same
+/// neighbour sets as [`radius_graph`]; the sums run in another order than [`csr_sums`]
+/// over the graph, so they agree with them to rounding.
+pub fn radius_sums(input: &str, points: &[[f64; 3]], radius: f64, weights: &[f64], k: usize) -> Result<Vec<f64>> {
+    check_points(input, points)?;
+    check_radius(radius)?;
+    let n = points.len();
+    if weights.len() != n * k {
+        return Err(KernelError::InvalidInput {
+            input: "weights".into(),
+            problem: format!("has {} values: expected {n} rows (one per point) of {k}", weights.len()),
+        });
+    }
+    if let Some(bad) = weights.iter().position(|w| !w.is_finite()) {
+        return Err(KernelError::InvalidInput {
+            input: "weights".into(),
+            problem: format!("row {}, column {} is not finite: weights must be finite", bad / k.max(1), bad % k.max(1)),
+        });
+    }
+    let grid = Grid::new(points, radius)?;
+    let r2 = radius * radius;
+    // Weights in sorted order, so both rows of a pair are near each other in memory.
+    let mut w = vec![0.0f64; n * k];
+    for (pos, &i) in grid.order.iter().enumerate() {
+        w[pos * k..(pos + 1) * k].copy_from_slice(&weights[i as usize * k..(i as usize + 1) * k]);
+    }
+    let mut sums = vec![0.0f64; n * k];
+    // A fixed row width keeps the loop over columns unrolled (as in csr_sums).
+    macro_rules! fixed {
+        ($($w:literal)*) => {
+            match k {
+                $($w => pair_sums_fixed::<$w>(&grid, r2, &w, &mut sums),)*
+                _ => pair_sums_any(&grid, r2, &w, k, &mut sums),
+            }
+        };
+    }
+    fixed!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16);
+    let mut out = vec![0.0f64; n * k];
+    for (pos, &i) in grid.order.iter().enumerate() {
+        out[i as usize * k..(i as usize + 1) * k].copy_from_slice(&sums[pos * k..(pos + 1) * k]);
+    }
+    Ok(out)
+}
+
+fn pair_sums_fixed<const K: usize>(grid: &Grid, r2: f64, w: &[f64], sums: &mut [f64]) {
+    let (w, _) = w.as_chunks::<K>();
+    let (s, _) = sums.as_chunks_mut::<K>();
+    for c in 0..grid.n_cells() {
+        let [x, y, z] = grid.cell_coords(c);
+        let own = grid.column(x, y, z);
+        let others = HALF_COLUMNS.map(|(dx, dy)| grid.column(x + dx, y + dy, z));
+        for a in grid.cell_range(c) {
+            let p = grid.sorted[a];
+            let mut acc = s[a];
+            for run in std::iter::once(a + 1..own.end).chain(others.iter().cloned()) {
+                for b in run {
+                    if dist2(&p, &grid.sorted[b]) > r2 {
+                        continue;
+                    }
+                    for col in 0..K {
+                        acc[col] += w[b][col];
+                        s[b][col] += w[a][col];
+                    }
+                }
+            }
+            s[a] = acc;
+        }
+    }
+}
+
+fn pair_sums_any(grid: &Grid, r2: f64, w: &[f64], k: usize, sums: &mut [f64]) {
+    for c in 0..grid.n_cells() {
+        let [x, y, z] = grid.cell_coords(c);
+        let own = grid.column(x, y, z);
+        let others = HALF_COLUMNS.map(|(dx, dy)| grid.column(x + dx, y + dy, z));
+        for a in grid.cell_range(c) {
+            let p = grid.sorted[a];
+            for run in std::iter::once(a + 1..own.end).chain(others.iter().cloned()) {
+                for b in run {
+                    if dist2(&p, &grid.sorted[b]) > r2 {
+                        continue;
+                    }
+                    for col in 0..k {
+                        sums[a * k + col] += w[b * k + col];
+                        sums[b * k + col] += w[a * k + col];
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Sums over every point's neighbours of per-point weights: `out[i] = sum over j in row i
 /// of weights[j]`, for a CSR graph of n rows (`offsets` n + 1, `indices`) and `weights`
 /// row-major (n, k).  Rows are summed in their stored order.

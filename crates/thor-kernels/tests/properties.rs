@@ -3,8 +3,8 @@
 
 use proptest::prelude::*;
 use thor_kernels::{
-    csr_sums, nearest_within, radius_counts, radius_graph, radius_moments, sym3_eigen, voxel_downsample, KernelError,
-    MAX_CELLS_PER_AXIS,
+    csr_sums, nearest_within, radius_counts, radius_graph, radius_moments, radius_sums, sym3_eigen, voxel_downsample,
+    KernelError, MAX_CELLS_PER_AXIS,
 };
 
 fn d2(p: &[f64; 3], q: &[f64; 3]) -> f64 {
@@ -40,6 +40,18 @@ proptest! {
         let counts = radius_counts("points", &points, r).unwrap();
         let brute: Vec<u32> = brute_neighbours(&points, r).iter().map(|v| v.len() as u32).collect();
         prop_assert_eq!(counts, brute);
+    }
+
+    #[test]
+    fn pair_sums_match_brute_force(points in cloud(), r in radius(), k in 1usize..4) {
+        let w: Vec<f64> = (0..points.len() * k).map(|i| (i % 7) as f64 - 3.0).collect();
+        let got = radius_sums("points", &points, r, &w, k).unwrap();
+        for (i, nb) in brute_neighbours(&points, r).iter().enumerate() {
+            for col in 0..k {
+                let want: f64 = nb.iter().map(|&j| w[j as usize * k + col]).sum();
+                prop_assert!((got[i * k + col] - want).abs() <= 1e-12 * (nb.len() as f64 + 1.0) * 3.0);
+            }
+        }
     }
 
     #[test]

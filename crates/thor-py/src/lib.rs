@@ -157,7 +157,8 @@ mod _tops {
 
     #[pymodule_export]
     use crate::neighbours::{
-        csr_sums, nearest_within, radius_counts, radius_graph, radius_moments, sym3_eigen, voxel_downsample,
+        csr_sums, nearest_within, radius_counts, radius_graph, radius_moments, radius_sums, sym3_eigen,
+        voxel_downsample,
     };
 
     /// Most slices a cloud may have (after the alpha rotation); more is a SliceCountError

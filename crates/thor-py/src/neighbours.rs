@@ -113,6 +113,33 @@ pub fn radius_moments<'py>(
     ))
 }
 
+/// Sums (n, k) over every point's closed-ball neighbours (itself excluded) of ``weights``
+/// (n, k) float64, without the graph (half stencil).
+#[pyfunction]
+#[pyo3(signature = (points, radius, weights, *, name = "points"))]
+pub fn radius_sums<'py>(
+    py: Python<'py>,
+    points: &Bound<'py, PyAny>,
+    radius: f64,
+    weights: &Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let pts = points_of(points, name)?;
+    let view = pts.as_slice();
+    let w: PyReadonlyArray2<'py, f64> = weights.extract().map_err(|_| {
+        InvalidCloudError::new_err(format!(
+            "weights must be a float64 array of shape (n, k), got {}; convert with \
+             np.asarray(weights, dtype=np.float64)",
+            describe(weights)
+        ))
+    })?;
+    let k = w.shape()[1];
+    let flat: Vec<f64> = w.as_array().iter().copied().collect();
+    let out = py.detach(|| thor_kernels::radius_sums(name, view, radius, &flat, k)).map_err(kernel_err)?;
+    let n = out.len() / k.max(1);
+    Ok(Array2::from_shape_vec((if k == 0 { view.len() } else { n }, k), out).expect("n x k").into_pyarray(py))
+}
+
 /// Sums (n, k) over every point's neighbours of ``weights`` (n, k) float64, for the CSR
 /// graph ``offsets`` (n + 1,) / ``indices`` (m,) int64.
 #[pyfunction]
