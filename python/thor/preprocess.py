@@ -191,6 +191,23 @@ def voxel_downsample(
     return _tops.voxel_downsample(pts, voxel_size, flags, cols, name=name)
 
 
+def _outliers(
+    pts: Float64Array, radius: float, min_neighbours: int, flags: BoolArray, transfer_boundary: bool, name: str
+) -> tuple[NDArray[np.intp], BoolArray]:
+    """:func:`remove_radius_outliers` on arrays already checked by :func:`_check`."""
+    if pts.shape[0] == 0:
+        return np.zeros(0, dtype=np.intp), flags
+    counts = _tops.radius_counts(pts, radius, name=name)
+    keep = counts >= min_neighbours  # counts exclude the point itself
+    kept = np.flatnonzero(keep)
+    out_flags = flags[kept].copy()
+    lost = np.flatnonzero(flags & ~keep)
+    if transfer_boundary and lost.size and kept.size:
+        nearest = _tops.nearest_within(pts[kept], pts[lost], radius)
+        out_flags[nearest[nearest >= 0]] = True
+    return kept, out_flags
+
+
 def remove_radius_outliers(
     points: ArrayLike,
     radius: float,
@@ -212,17 +229,7 @@ def remove_radius_outliers(
     if isinstance(min_neighbours, bool) or not isinstance(min_neighbours, int) or min_neighbours < 1:
         raise InvalidParameterError(f"{name}: min_neighbours={min_neighbours!r} must be an int >= 1")
     pts, flags, _ = _check(points, boundary, None, name)
-    if pts.shape[0] == 0:
-        return np.zeros(0, dtype=np.intp), flags
-    counts = _tops.radius_counts(pts, radius, name=name)
-    keep = counts >= min_neighbours  # counts exclude the point itself
-    kept = np.flatnonzero(keep)
-    out_flags = flags[kept].copy()
-    lost = np.flatnonzero(flags & ~keep)
-    if transfer_boundary and lost.size and kept.size:
-        nearest = _tops.nearest_within(pts[kept], pts[lost], radius)
-        out_flags[nearest[nearest >= 0]] = True
-    return kept, out_flags
+    return _outliers(pts, radius, min_neighbours, flags, transfer_boundary, name)
 
 
 def preprocess_cloud(
@@ -238,18 +245,18 @@ def preprocess_cloud(
     ``points`` (n, 3) metres.  The scale is about the frame's origin, so a cloud in the
     camera frame keeps the camera at the origin.  Raises :class:`InvalidCloudError` for
     an empty input or when outlier removal removes every point.
+    The input is checked once here (the steps' public functions check theirs again: 0.05 ms
+    per check of a frame cloud of 4k-21k points; it ran three times per instance before).
     """
     pts, flags, cols = _check(points, boundary, colors, name)
     n_input = pts.shape[0]
     if n_input == 0:
         raise InvalidCloudError(f"{name}: the cloud is empty (0 points); nothing to preprocess")
-    if params.voxel_size is not None:
-        pts, flags, cols = voxel_downsample(pts, params.voxel_size, flags, cols, name=name)
+    if params.voxel_size is not None:  # PreprocessParams validated the sizes
+        pts, flags, cols = _tops.voxel_downsample(pts, params.voxel_size, flags, cols, name=name)
     n_voxel = pts.shape[0]
     if params.outlier_radius is not None:
-        kept, flags = remove_radius_outliers(
-            pts, params.outlier_radius, params.outlier_min_neighbours, flags, name=name
-        )
+        kept, flags = _outliers(pts, params.outlier_radius, params.outlier_min_neighbours, flags, True, name)
         if kept.size == 0:
             raise InvalidCloudError(
                 f"{name}: radius outlier removal (>= {params.outlier_min_neighbours} neighbours "
