@@ -32,6 +32,7 @@ __all__ = [
     "LibraryIntegrityError",
     "LibraryParamsError",
     "UntrustedModelError",
+    "CalibrationError",
     "DatasetError",
     "InputFileError",
     "WorkerError",
@@ -143,6 +144,11 @@ class LibraryParamsError(LibraryError):
 
 class UntrustedModelError(LibraryError):
     """A model file holding types outside the explicit trusted list (it is not loaded)."""
+
+
+class CalibrationError(ThorValueError):
+    """Calibration data a temperature cannot be fitted on (no instance a model group can
+    score, mismatched logits and labels)."""
 
 
 class DatasetError(ThorValueError):

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
@@ -35,7 +35,7 @@ from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
 from thor.descriptor import diagrams, stack_diagrams
 from thor.errors import FrameError, InvalidParameterError, WorkerError
-from thor.faces import FaceParams, analyze_faces, model_sets
+from thor.faces import FaceParams, FaceRelation, analyze_faces, model_sets
 from thor.frames import FrameParams, InstanceResult, extract_instances
 from thor.library import Library
 from thor.normalize import NormalizedView, mirror, normalize_view, occluded_end_is_low
@@ -65,6 +65,8 @@ class RecognizerParams:
             ``False`` uses all three groups, as the ablation of paper Sec. VI-C does.
         reject_below: open-set threshold: a best probability below it answers
             ``"unknown"`` (``None``: off, the paper's behaviour).
+        max_novelty: open-set threshold on the novelty score (see :class:`InstanceRecognition`;
+            a number in [0, 1]): a novelty above it answers ``"unknown"`` (``None``: off).
         top_k: how many (class, probability) pairs to report.
         end_bin: width of the x bins that locate the occluded end (scaled units; 0.01).
         end_bins: how many bins at each end of x count as that end (5 -> 0.05 = 2 cm).
@@ -92,10 +94,14 @@ class RecognizerParams:
         size_tolerance: relative slack of the size check (0.15 = 15 %: segmentation
             bleed, sensor noise and voxelization make real views larger or smaller).
         size_margin_m: absolute slack of the size check (metres, 0.005).
+        calibrated: divide each model group's logits by the temperature the library's
+            calibration stored (:mod:`thor.library.calibration`; a library without one is
+            used as it is); ``False``: the models' own probabilities.
     """
 
     use_heuristics: bool = True
     reject_below: float | None = None
+    max_novelty: float | None = None
     top_k: int = 3
     end_bin: float = 0.01
     end_bins: int = 5
@@ -109,18 +115,21 @@ class RecognizerParams:
     size_check: bool = True
     size_tolerance: float = 0.15
     size_margin_m: float = 0.005
+    calibrated: bool = True
 
     def __post_init__(self) -> None:
         owner = "RecognizerParams"
         if self.reject_below is not None:
             check_number(owner, "reject_below", self.reject_below, lo=0, hi=1, unit="a probability, or None")
+        if self.max_novelty is not None:
+            check_number(owner, "max_novelty", self.max_novelty, lo=0, hi=1, unit="a novelty in [0, 1], or None")
         check_int(owner, "top_k", self.top_k, lo=1)
         check_number(owner, "end_bin", self.end_bin, lo=0, lo_open=True, unit="scaled units")
         check_int(owner, "end_bins", self.end_bins, lo=1)
         check_int(owner, "max_workers", self.max_workers, lo=1)
         check_choice(owner, "executor", self.executor, ("process", "thread"))
         check_choice(owner, "decision", self.decision, ("max", "product"))
-        for name in ("use_heuristics", "size_check"):
+        for name in ("use_heuristics", "size_check", "calibrated"):
             check_bool(owner, name, getattr(self, name))
         check_number(owner, "size_tolerance", self.size_tolerance, lo=0, hi=1, hi_open=True, unit="a fraction")
         check_number(owner, "size_margin_m", self.size_margin_m, lo=0, hi=1, unit="metres")
@@ -132,12 +141,20 @@ class RecognizerParams:
 class InstanceRecognition:
     """The answer for one instance.  ``status`` is ``"ok"``, ``"unknown"`` (open-set
     rejection; ``label`` None, ``top_k`` still filled) or ``"failed"`` (``reason`` says
-    why, ``stage`` where).  Timings in milliseconds per stage."""
+    why, ``stage`` where).  Timings in milliseconds per stage.
+
+    ``novelty`` (in [0, 1]; higher: less like anything in the library) is one minus the
+    mean probability the selected model groups give the answer (see
+    :mod:`thor.library.calibration` for the measurements behind it); ``energy`` is the
+    mean over the selected groups of each model's ``logsumexp`` of logits (``None`` for
+    models without logits, the SVM)."""
 
     instance_id: int
     status: Status
     label: str | None = None
     probability: float | None = None
+    novelty: float | None = None
+    energy: float | None = None
     top_k: list[tuple[str, float]] = field(default_factory=list)
     groups: list[str] = field(default_factory=list)
     n_slices: int | None = None
@@ -171,6 +188,28 @@ def _restrict(proba: NDArray[np.float64], allowed: NDArray[np.bool_]) -> NDArray
     model gives the allowed classes no mass at all (it has nothing to say about them)."""
     kept = np.where(allowed, proba, 0.0)
     return kept if float(kept.sum()) > 0 else proba
+
+
+@dataclass(frozen=True, eq=False)
+class _Evidence:
+    """One instance as the models see it: descriptor ``x`` of ``n`` slices, the selected
+    model ``groups``, the face relation, and the (possibly flipped) view."""
+
+    x: NDArray[np.floating]
+    n: int
+    groups: list[str]
+    relation: FaceRelation
+    occluded: bool
+    flipped: bool
+    view: NormalizedView
+
+
+def _novelty(probas: dict[str, NDArray[np.float64]], groups: list[str], label_index: int) -> float:
+    """One minus the mean probability the selected groups give class ``label_index``, in [0, 1]:
+    low when every selected model agrees on the answer with confidence, high when they
+    disagree or none is sure."""
+    support = float(np.mean([probas[g][label_index] for g in groups]))
+    return min(1.0, max(0.0, 1.0 - support))
 
 
 #: Environment variables that set the BLAS / OpenMP thread counts of a worker process.
@@ -415,8 +454,14 @@ class Recognizer:
     ) -> InstanceRecognition:
         """Recognize one view-normalized cloud (scaled units, boundary flags set)."""
         heur = self.params.use_heuristics if use_heuristics is None else use_heuristics
-        lib, p = self.library, self.params
         timings = dict(timings or {})
+        ev = self._evidence(view, instance_id, heur, timings)
+        return self._decide(ev, instance_id, timings)
+
+    def _evidence(self, view: NormalizedView, instance_id: int, heur: bool, timings: dict[str, float]) -> _Evidence:
+        """The descriptor and face stages of :meth:`recognize_view`: what the models see
+        (also what :func:`thor.library.calibration.calibrate_library` fits on)."""
+        lib, p = self.library, self.params
         with _timed(timings, "descriptor"):
             occluded = bool(view.boundary.any())
             flipped = occluded and occluded_end_is_low(view, p.end_bin, p.end_bins)
@@ -434,13 +479,34 @@ class Recognizer:
                 groups = list(model_sets(relation, flows))
             else:
                 groups = list(GROUPS)
+        return _Evidence(x=x, n=n, groups=groups, relation=relation, occluded=occluded, flipped=flipped, view=view)
 
+    def _decide(
+        self,
+        ev: _Evidence,
+        instance_id: int,
+        timings: dict[str, float],
+        temperatures: Mapping[str, float] | None = None,
+    ) -> InstanceRecognition:
+        """The classify stage of :meth:`recognize_view`: model scores (divided by the group's
+        temperature: ``temperatures``, else the library's calibration when ``params.calibrated``),
+        the decision, the novelty."""
+        lib, p = self.library, self.params
+        x, n, groups, relation, view = ev.x, ev.n, ev.groups, ev.relation, ev.view
+        occluded, flipped = ev.occluded, ev.flipped
+        temps: Mapping[str, float] = {}
+        if temperatures is not None:
+            temps = temperatures
+        elif p.calibrated and lib.calibration_ is not None:
+            temps = lib.calibration_.temperatures
         with _timed(timings, "classify"):
             if p.blas_threads is None:
-                probas = {g: lib.predict_proba(g, n, x.reshape(1, -1))[0] for g in groups}
+                scores = {g: lib.predict_scores(g, n, x.reshape(1, -1), temps.get(g, 1.0)) for g in groups}
             else:
                 with _blas().limit(limits=p.blas_threads, user_api="blas"):
-                    probas = {g: lib.predict_proba(g, n, x.reshape(1, -1))[0] for g in groups}
+                    scores = {g: lib.predict_scores(g, n, x.reshape(1, -1), temps.get(g, 1.0)) for g in groups}
+            probas = {g: pr[0] for g, (pr, _) in scores.items()}
+            energies = [float(e[0]) for _, e in scores.values() if e is not None]
             excluded = None
             if p.size_check and lib.view_extents_ is not None:
                 fits = lib.view_extents_.plausible(
@@ -468,12 +534,17 @@ class Recognizer:
         order = np.argsort(-pr, kind="stable")[: p.top_k]
         top = [(lib.classes_[i], float(pr[i])) for i in order]
         prob = float(pr[label_index])
-        rejected = p.reject_below is not None and prob < p.reject_below
+        novelty = _novelty(probas, groups, label_index)
+        rejected = (p.reject_below is not None and prob < p.reject_below) or (
+            p.max_novelty is not None and novelty > p.max_novelty
+        )
         return InstanceRecognition(
             instance_id=instance_id,
             status="unknown" if rejected else "ok",
             label=None if rejected else lib.classes_[label_index],
             probability=prob,
+            novelty=novelty,
+            energy=float(np.mean(energies)) if len(energies) == len(groups) else None,
             top_k=top,
             groups=groups,
             n_slices=n,

@@ -51,9 +51,10 @@ class MlpForward:
         """The dtype the products are computed in (the first layer's)."""
         return self.weights[0].dtype
 
-    def predict_proba(self, x: NDArray[np.floating]) -> NDArray[np.floating]:
-        """Class probabilities (m, n_model_classes) for inputs ``x`` (m, n_features),
-        already of :attr:`dtype` and the model's full input width."""
+    def logits(self, x: NDArray[np.floating]) -> NDArray[np.floating]:
+        """The output layer's pre-activations (m, n_outputs) for inputs ``x`` (m, n_features),
+        already of :attr:`dtype` and the model's full input width (a two-class logistic
+        model has one output).  Used by the open-set novelty (:mod:`thor.library.calibration`)."""
         h = x if self.support is None else x[:, self.support]
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -61,6 +62,10 @@ class MlpForward:
             h += b
             if k < last:
                 np.maximum(h, 0, out=h)
+        return h
+
+    def proba_from_logits(self, h: NDArray[np.floating]) -> NDArray[np.floating]:
+        """Class probabilities (m, n_model_classes) from :meth:`logits` (``h`` is overwritten)."""
         if self.logistic:
             p = 1.0 / (1.0 + np.exp(-h[:, 0]))
             return np.stack([1.0 - p, p], axis=1)
@@ -68,6 +73,11 @@ class MlpForward:
         np.exp(h, out=h)
         h /= h.sum(axis=1, keepdims=True)
         return h
+
+    def predict_proba(self, x: NDArray[np.floating]) -> NDArray[np.floating]:
+        """Class probabilities (m, n_model_classes) for inputs ``x`` (m, n_features),
+        already of :attr:`dtype` and the model's full input width."""
+        return self.proba_from_logits(self.logits(x))
 
 
 def compile_forward(model: Pipeline) -> MlpForward | None:

@@ -27,6 +27,7 @@ from sklearn.pipeline import Pipeline
 
 from thor._files import brief
 from thor.errors import InvalidParameterError, LibraryFormatError, ThorValueError
+from thor.library.calibration import Calibration
 from thor.library.config import LibraryConfig
 from thor.library.format import MANIFEST_NAME, load_library
 from thor.library.forward import MlpForward, compile_forward
@@ -58,6 +59,9 @@ class Library:
         except ThorValueError as exc:
             raise LibraryFormatError(f"{where}: 'config': {exc}; rebuild the library") from None
         self.rule_codes_: dict[str, frozenset[int]] = _rule_codes(manifest["rule_codes"], self.classes_, where)
+        self.calibration_: Calibration | None = (
+            Calibration.from_dict(manifest["calibration"], where) if "calibration" in manifest else None
+        )
         self.view_extents_: ViewExtents | None = (
             _view_extents(manifest["view_extents_mm"], self.classes_, where) if "view_extents_mm" in manifest else None
         )
@@ -136,6 +140,49 @@ class Library:
             path, expected_params=expected_params.to_dict() if expected_params is not None else None
         )
         return cls(Path(path), manifest, models)
+
+    def logits(
+        self, group: str, n: int, x: NDArray[np.floating]
+    ) -> tuple[NDArray[np.float64], NDArray[np.intp]] | None:
+        """Raw logits (k, m) of model (group, n) for descriptors ``x`` (k, n * pi_size) and the
+        library class index of each of its m outputs (a two-class logistic model: the logits
+        ``[0, z]``); ``None`` for a model without a compiled forward pass (the SVM)."""
+        key = (group, int(n))
+        forward = self._forward.get(key)
+        if forward is None:
+            return None
+        x = np.asarray(x, dtype=forward.dtype).reshape(-1, n * self.params_.pi_size)
+        h = np.asarray(forward.logits(x), dtype=np.float64)
+        z = np.concatenate([np.zeros_like(h), h], axis=1) if forward.logistic else h
+        return z, self.models_[key].classes_.astype(np.intp)
+
+    def predict_scores(
+        self, group: str, n: int, x: NDArray[np.floating], temperature: float = 1.0
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """Class probabilities (k, n_classes) of model (group, n), as :meth:`predict_proba`,
+        with the logits divided by ``temperature`` (temperature scaling; 1: the model's own),
+        and the model's energy score (k,): ``logsumexp`` of its raw logits (a two-class
+        logistic model's logits are ``[0, z]``), large for inputs like the training views.
+        ``None`` energy (and no temperature) for a model without a compiled forward pass
+        (the SVM)."""
+        key = (group, int(n))
+        forward = self._forward.get(key)
+        if forward is None or key not in self.models_:
+            return self.predict_proba(group, n, x), None
+        x = np.asarray(x, dtype=forward.dtype).reshape(-1, n * self.params_.pi_size)
+        if not np.isfinite(x).all():
+            raise InvalidParameterError(
+                f"model {group}/{n} of library {self.path}: the descriptor holds NaN/inf; "
+                "persistence images are finite, so check the input"
+            )
+        h = np.asarray(forward.logits(x), dtype=np.float64)
+        z = np.concatenate([np.zeros_like(h), h], axis=1) if forward.logistic else h
+        top = z.max(axis=1)
+        energy = top + np.log(np.exp(z - top[:, None]).sum(axis=1))
+        proba = forward.proba_from_logits(h / temperature)
+        out = np.zeros((x.shape[0], len(self.classes_)))
+        out[:, self.models_[key].classes_.astype(int)] = proba
+        return out, energy
 
     def predict_proba(self, group: str, n: int, x: NDArray[np.floating]) -> NDArray[np.float64]:
         """Class probabilities (k, n_classes) from model (group, n) for descriptors

@@ -1,0 +1,341 @@
+"""Calibrated probabilities for recognition in clutter: temperature scaling per model group,
+fitted on held-out scenes and stored in the library's manifest; ECE and reliability bins.
+
+A library's MLPs are ~99 % sure on their own held-out *views*, but scenes are not views:
+occlusion, segmentation bleed and sensor noise make them wrong at high confidence.
+:func:`calibrate_library` therefore fits one temperature per model group (front / side /
+top; all slice counts of a group share it) on scenes generated from the library's own
+meshes with seeds of their own (:class:`CalibrationParams`; never the seeds an evaluation
+uses), by minimizing the negative log-likelihood of the true class over the instances the
+group's models saw (Guo et al., "On Calibration of Modern Neural Networks", ICML 2017).  The
+recognizer divides each group's logits by its temperature (``RecognizerParams(calibrated=
+True)``, the default); the ranking within a group is unchanged, the decision between groups
+(paper Sec. IV-D3, the most confident group) can change.
+
+The temperatures are stored in the manifest under ``"calibration"`` (:class:`Calibration`,
+versioned: ``version`` 1; a library without the key loads as uncalibrated, and the manifest's
+sha256 sidecar covers the key like every other).  ``calibrate_library`` rewrites the library
+through :func:`thor.library.format.write_library` (atomic, checksummed).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from thor._files import brief
+from thor._validate import check_int
+from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
+from thor.synthetic.views import GROUPS
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from thor.recognize import RecognizerParams
+    from thor.synthetic.scenes import SceneParams
+
+__all__ = [
+    "CALIBRATION_VERSION",
+    "Calibration",
+    "CalibrationParams",
+    "ReliabilityBins",
+    "calibrate_library",
+    "expected_calibration_error",
+    "fit_temperature",
+    "reliability_bins",
+]
+
+#: The version of the manifest's ``"calibration"`` object this thor writes and reads.
+CALIBRATION_VERSION = 1
+#: The temperatures a fit may return (below 0.05 or above 20 the data is degenerate).
+TEMPERATURE_RANGE = (0.05, 20.0)
+_KEYS = ("version", "temperatures", "n_instances", "seeds", "n_scenes", "ece_before", "ece_after")
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A library's calibration: ``temperatures`` (model group -> temperature, > 0; groups
+    without one use 1), the known instances each group was fitted on (``n_instances``), the
+    scene ``seeds`` and ``n_scenes`` per seed, and the ECE (15 bins) of the answers on those
+    scenes before and after (fractions)."""
+
+    temperatures: Mapping[str, float]
+    n_instances: Mapping[str, int]
+    seeds: tuple[int, ...]
+    n_scenes: int
+    ece_before: float
+    ece_after: float
+    version: int = CALIBRATION_VERSION
+
+    def to_dict(self) -> dict[str, Any]:
+        """The manifest's ``"calibration"`` object (plain JSON)."""
+        return {
+            "version": self.version,
+            "temperatures": {g: float(t) for g, t in self.temperatures.items()},
+            "n_instances": {g: int(k) for g, k in self.n_instances.items()},
+            "seeds": list(self.seeds),
+            "n_scenes": self.n_scenes,
+            "ece_before": self.ece_before,
+            "ece_after": self.ece_after,
+        }
+
+    @classmethod
+    def from_dict(cls, doc: object, where: str = "calibration") -> Calibration:
+        """Strictly parse the manifest's ``"calibration"`` object; raises
+        :class:`~thor.errors.LibraryFormatError` naming the field."""
+        fix = "recalibrate the library (thor.library.calibration.calibrate_library) or rebuild it"
+        if not isinstance(doc, dict) or set(doc) != set(_KEYS):
+            raise LibraryFormatError(
+                f"{where}: 'calibration' = {brief(doc)} must be an object with exactly the keys {list(_KEYS)}; {fix}"
+            )
+        if doc["version"] != CALIBRATION_VERSION or isinstance(doc["version"], bool):
+            raise LibraryFormatError(
+                f"{where}: calibration version {brief(doc['version'])} is not the version this thor reads "
+                f"({CALIBRATION_VERSION}); {fix}"
+            )
+        temps, counts = doc["temperatures"], doc["n_instances"]
+        lo, hi = TEMPERATURE_RANGE
+        if not (
+            isinstance(temps, dict)
+            and set(temps) <= set(GROUPS)
+            and all(_is_number(t) and lo <= t <= hi for t in temps.values())
+        ):
+            raise LibraryFormatError(
+                f"{where}: calibration temperatures = {brief(temps)} must map model groups {list(GROUPS)} to "
+                f"numbers in [{lo}, {hi}]; {fix}"
+            )
+        if not (isinstance(counts, dict) and set(counts) == set(temps) and all(_is_count(k) for k in counts.values())):
+            raise LibraryFormatError(
+                f"{where}: calibration n_instances = {brief(counts)} must give a count >= 0 for every group "
+                f"with a temperature; {fix}"
+            )
+        seeds = doc["seeds"]
+        if not (isinstance(seeds, list) and seeds and all(_is_count(s) for s in seeds) and _is_count(doc["n_scenes"])):
+            raise LibraryFormatError(
+                f"{where}: calibration seeds = {brief(seeds)} / n_scenes = {brief(doc['n_scenes'])} must be "
+                f"non-negative integers (a non-empty list of seeds); {fix}"
+            )
+        for key in ("ece_before", "ece_after"):
+            if not (_is_number(doc[key]) and 0 <= doc[key] <= 1):
+                raise LibraryFormatError(f"{where}: calibration {key} = {brief(doc[key])} must be in [0, 1]; {fix}")
+        return cls(
+            temperatures={g: float(t) for g, t in temps.items()},
+            n_instances={g: int(k) for g, k in counts.items()},
+            seeds=tuple(int(s) for s in seeds),
+            n_scenes=int(doc["n_scenes"]),
+            ece_before=float(doc["ece_before"]),
+            ece_after=float(doc["ece_after"]),
+        )
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _is_count(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def fit_temperature(logits: Sequence[ArrayLike], labels: Sequence[int]) -> float:
+    """The temperature T in :data:`TEMPERATURE_RANGE` minimizing the mean negative
+    log-likelihood of ``labels[i]`` (an index into row ``i``) under ``softmax(logits[i] / T)``.
+    Rows may differ in length (models of one group may know different classes).  Raises
+    :class:`~thor.errors.CalibrationError` for no rows or a label outside its row."""
+    from scipy.optimize import minimize_scalar
+
+    if len(logits) != len(labels) or not logits:
+        raise CalibrationError(
+            f"fit_temperature: {len(logits)} logit rows and {len(labels)} labels; need as many, at least one; "
+            "calibrate on scenes that show the library's classes"
+        )
+    rows = [np.asarray(z, dtype=np.float64).ravel() for z in logits]
+    for i, (row, label) in enumerate(zip(rows, labels, strict=True)):
+        if not (0 <= int(label) < row.size) or not np.isfinite(row).all():
+            raise CalibrationError(
+                f"fit_temperature: row {i}: label {label} is not an index into its {row.size} logits, or a logit is "
+                "not finite; pass each instance's logits and the index of its true class among them"
+            )
+    width = max(row.size for row in rows)
+    z = np.full((len(rows), width), -np.inf)
+    for i, r in enumerate(rows):
+        z[i, : r.size] = r
+    y = np.asarray(labels, dtype=np.intp)
+    picked = z[np.arange(len(rows)), y]
+
+    def nll(log_t: float) -> float:
+        s = z / math.exp(log_t)
+        top = s.max(axis=1)
+        lse = top + np.log(np.exp(s - top[:, None]).sum(axis=1))
+        return float(np.mean(lse - picked / math.exp(log_t)))
+
+    lo, hi = TEMPERATURE_RANGE
+    res = minimize_scalar(nll, bounds=(math.log(lo), math.log(hi)), method="bounded", options={"xatol": 1e-4})
+    return float(min(hi, max(lo, math.exp(float(res.x)))))
+
+
+@dataclass(frozen=True)
+class ReliabilityBins:
+    """``n_bins`` equal-width confidence bins on [0, 1]: per bin the instance ``count``, mean
+    ``confidence`` and ``accuracy`` (NaN for an empty bin)."""
+
+    edges: NDArray[np.float64]
+    count: NDArray[np.int64]
+    confidence: NDArray[np.float64]
+    accuracy: NDArray[np.float64]
+
+    @property
+    def ece(self) -> float:
+        """Expected calibration error: the count-weighted mean |accuracy - confidence|."""
+        used = self.count > 0
+        total = int(self.count.sum())
+        if total == 0:
+            return 0.0
+        gap = np.abs(self.accuracy[used] - self.confidence[used])
+        return float((gap * self.count[used]).sum() / total)
+
+
+def reliability_bins(confidence: ArrayLike, correct: ArrayLike, n_bins: int = 15) -> ReliabilityBins:
+    """Bin answers by ``confidence`` (probabilities in [0, 1]; bin ``k`` holds
+    ``k/n < c <= (k+1)/n``, 0 in the first) against ``correct`` (booleans)."""
+    check_int("reliability_bins", "n_bins", n_bins, lo=1)
+    c = np.asarray(confidence, dtype=np.float64).ravel()
+    ok = np.asarray(correct, dtype=bool).ravel()
+    if c.shape != ok.shape or not np.isfinite(c).all() or (c < 0).any() or (c > 1).any():
+        raise InvalidParameterError(
+            f"reliability_bins: confidence ({c.size} values) must be probabilities in [0, 1], as many as "
+            f"correct ({ok.size})"
+        )
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    idx = np.clip(np.ceil(c * n_bins).astype(np.int64) - 1, 0, n_bins - 1)
+    count = np.bincount(idx, minlength=n_bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        conf = np.bincount(idx, weights=c, minlength=n_bins) / count
+        acc = np.bincount(idx, weights=ok.astype(np.float64), minlength=n_bins) / count
+    return ReliabilityBins(edges=edges, count=count, confidence=conf, accuracy=acc)
+
+
+def expected_calibration_error(confidence: ArrayLike, correct: ArrayLike, n_bins: int = 15) -> float:
+    """ECE of answers with ``confidence`` against ``correct`` over ``n_bins`` equal bins."""
+    return reliability_bins(confidence, correct, n_bins).ece
+
+
+@dataclass(frozen=True)
+class CalibrationParams:
+    """The held-out scenes a library is calibrated on.
+
+    Attributes:
+        seeds: scene seeds (never the ones an evaluation uses; ``thor demo`` tests on
+            1000-1002, the open-set benchmark on 5000+).
+        n_scenes: scenes per seed (each seen by every camera of ``scenes``).
+        scenes: the scene configuration (``None``: the demo's, 4-6 objects on 0.9 x 0.6 m).
+        use_heuristics: model-set selection as at recognition (paper Sec. IV-D2).
+        recognizer: how instances are read and recognized (``None``: ``RecognizerParams()``;
+            run in this process whatever its ``max_workers``).
+    """
+
+    seeds: tuple[int, ...] = (9000, 9001)
+    n_scenes: int = 6
+    scenes: SceneParams | None = None
+    use_heuristics: bool = True
+    recognizer: RecognizerParams | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        owner = "CalibrationParams"
+        if not isinstance(self.seeds, tuple) or not self.seeds:
+            raise InvalidParameterError(f"{owner}.seeds = {self.seeds!r}: must be a non-empty tuple of seeds")
+        for s in self.seeds:
+            check_int(owner, "seeds", s, lo=0, what="numpy seeds are non-negative")
+        check_int(owner, "n_scenes", self.n_scenes, lo=1)
+
+
+@dataclass(frozen=True)
+class _Instance:
+    truth: int  # library class index
+    evidence: Any  # thor.recognize._Evidence
+    logits: dict[str, tuple[NDArray[np.float64], NDArray[np.intp]]]
+
+
+def calibrate_library(
+    path: str | Path,
+    meshes: Mapping[str, trimesh.Trimesh] | str | Path | None = None,
+    params: CalibrationParams = CalibrationParams(),
+) -> Calibration:
+    """Fit per-group temperatures for the library at ``path`` on scenes of ``meshes`` (the
+    library's own; ``None``: the embedded procedural objects, restricted to the library's
+    classes), store them in its manifest and return them.  Needs the ``train`` extra
+    (scenes are rendered).  Raises :class:`~thor.errors.CalibrationError` when the scenes
+    show no instance of the library's classes that a group's models can score."""
+    from thor.frames import FrameParams, extract_instances
+    from thor.library.format import _FORMAT_KEYS, write_library
+    from thor.library.load import Library
+    from thor.normalize import normalize_view
+    from thor.preprocess import preprocess_cloud
+    from thor.recognize import Recognizer, RecognizerParams
+    from thor.synthetic.procedural import default_objects
+    from thor.synthetic.scene_format import read_frame
+    from thor.synthetic.scenes import SceneParams, generate_scenes
+
+    lib = Library.load(path)
+    rp = replace(params.recognizer or RecognizerParams(), max_workers=1)
+    rec = Recognizer(lib, rp)
+    objects: Any = default_objects(lib.classes_) if meshes is None else meshes
+    scene_params = params.scenes or SceneParams(n_objects=(4, 6), region_m=(0.9, 0.6))
+    index = {c: i for i, c in enumerate(lib.classes_)}
+    data: list[_Instance] = []
+    with tempfile.TemporaryDirectory(prefix="thor-calibrate-") as tmp:
+        for seed in params.seeds:
+            folder = Path(tmp) / f"seed-{seed}"
+            for json_path in generate_scenes(objects, folder, n=params.n_scenes, seed=seed, params=scene_params):
+                frame = read_frame(json_path)
+                fp = FrameParams(depth_unit=frame.depth_unit)
+                for iid, res in extract_instances(frame.depth, frame.labels, frame.intrinsics, params=fp).items():
+                    truth = frame.instances[iid].class_name
+                    if res.cloud is None or truth not in index:
+                        continue
+                    try:
+                        pre = preprocess_cloud(res.cloud.points, rp.preprocess, res.cloud.boundary)
+                        view = normalize_view(pre.points, boundary=pre.boundary)
+                        ev = rec._evidence(view, iid, params.use_heuristics, {})
+                    except ValueError:  # an instance recognition would fail on: nothing to calibrate
+                        continue
+                    scored = {g: lib.logits(g, ev.n, ev.x.reshape(1, -1)) for g in ev.groups}
+                    logits = {g: (s[0][0], s[1]) for g, s in scored.items() if s is not None}
+                    data.append(_Instance(truth=index[truth], evidence=ev, logits=logits))
+    temps: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    for g in GROUPS:
+        rows = [(d.logits[g][0], np.flatnonzero(d.logits[g][1] == d.truth)) for d in data if g in d.logits]
+        usable = [(z, int(k[0])) for z, k in rows if k.size]
+        if usable:
+            temps[g] = fit_temperature([z for z, _ in usable], [k for _, k in usable])
+            counts[g] = len(usable)
+    if not temps:
+        raise CalibrationError(
+            f"library {path}: the calibration scenes (seeds {list(params.seeds)}) show no instance its models "
+            "can score; give the library's own meshes, or more scenes (n_scenes)"
+        )
+    before, after = [], []
+    for d in data:
+        plain = rec._decide(d.evidence, 0, {}, temperatures={})
+        scaled = rec._decide(d.evidence, 0, {}, temperatures=temps)
+        before.append((plain.probability or 0.0, plain.label == lib.classes_[d.truth]))
+        after.append((scaled.probability or 0.0, scaled.label == lib.classes_[d.truth]))
+    cal = Calibration(
+        temperatures=temps,
+        n_instances=counts,
+        seeds=params.seeds,
+        n_scenes=params.n_scenes,
+        ece_before=expected_calibration_error([p for p, _ in before], [c for _, c in before]),
+        ece_after=expected_calibration_error([p for p, _ in after], [c for _, c in after]),
+    )
+    manifest = {k: v for k, v in lib.manifest.items() if k not in _FORMAT_KEYS}
+    manifest["calibration"] = cal.to_dict()
+    write_library(path, manifest, lib.models_, overwrite=True)
+    return cal
