@@ -1,22 +1,38 @@
-"""Open-set recognition: the novelty score, ``max_novelty``, logits and energy of the models."""
+"""Open-set recognition: the novelty score, ``max_novelty``, logits and energy of the models;
+calibration (temperature fit, ECE, reliability bins, the manifest's ``calibration``)."""
 
 from __future__ import annotations
 
+import json
 import math
+import shutil
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from thor.errors import InvalidParameterError
+from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.library import Library, LibraryConfig, build_library
+from thor.library.calibration import (
+    TEMPERATURE_RANGE,
+    Calibration,
+    CalibrationParams,
+    calibrate_library,
+    expected_calibration_error,
+    fit_temperature,
+    reliability_bins,
+)
 from thor.library.classifiers import ClassifierConfig
 from thor.library.config import TrainsetConfig
+from thor.library.format import _FORMAT_KEYS, write_library
 from thor.library.forward import compile_forward
 from thor.normalize import NormalizedView
 from thor.recognize import Recognizer, RecognizerParams, _novelty
 from thor.synthetic.procedural import make_object
+from thor.synthetic.scenes import SceneParams
 from thor.synthetic.views import GROUPS
 
 CLASSES = ("cracker_box", "soup_can", "bottle")
@@ -131,3 +147,166 @@ def test_max_novelty_answers_unknown(library: Library) -> None:
 def test_max_novelty_is_validated(bad: object) -> None:
     with pytest.raises(InvalidParameterError, match="max_novelty"):
         RecognizerParams(max_novelty=bad)  # type: ignore[arg-type]
+
+
+# ------------------------------------------------------------------------------ calibration
+
+
+@pytest.mark.parametrize("t0", [0.3, 1.0, 3.0])
+def test_fit_temperature_recovers_the_temperature_labels_were_drawn_at(t0: float) -> None:
+    rng = np.random.default_rng(int(10 * t0))
+    z = rng.normal(0, 3, size=(4000, 5))
+    p = np.exp(z / t0)
+    p /= p.sum(axis=1, keepdims=True)
+    labels = [int(rng.choice(5, p=row)) for row in p]
+    assert fit_temperature(list(z), labels) == pytest.approx(t0, rel=0.1)
+
+
+def test_fit_temperature_takes_rows_of_different_lengths() -> None:
+    rows = [np.array([3.0, 0.0]), np.array([0.0, 3.0, 0.0]), np.array([3.0, 0.0, 0.0, 0.0])]
+    lo, hi = TEMPERATURE_RANGE
+    right = fit_temperature(rows, [0, 1, 0])  # always right: sharpen (the NLL is flat near 0 below ~0.1)
+    assert lo <= right < 0.2
+    wrong = fit_temperature(rows, [1, 0, 3])  # confidently wrong: flatten towards uniform
+    assert 5.0 < wrong <= hi
+
+
+@pytest.mark.parametrize(
+    ("logits", "labels"),
+    [([], []), ([np.zeros(3)], []), ([np.zeros(3)], [3]), ([np.zeros(3)], [-1]), ([np.array([0.0, np.nan])], [0])],
+)
+def test_fit_temperature_rejects_bad_data(logits: list[np.ndarray], labels: list[int]) -> None:
+    with pytest.raises(CalibrationError, match="fit_temperature"):
+        fit_temperature(logits, labels)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    conf=st.lists(st.floats(0, 1, allow_nan=False), min_size=1, max_size=60),
+    data=st.data(),
+    n_bins=st.integers(1, 20),
+)
+def test_reliability_bins_partition_the_answers(conf: list[float], data: st.DataObject, n_bins: int) -> None:
+    correct = data.draw(st.lists(st.booleans(), min_size=len(conf), max_size=len(conf)))
+    b = reliability_bins(conf, correct, n_bins)
+    assert b.count.sum() == len(conf) and b.edges.size == n_bins + 1
+    used = b.count > 0
+    assert (b.confidence[used] >= b.edges[:-1][used] - 1e-12).all()
+    assert (b.confidence[used] <= b.edges[1:][used] + 1e-12).all()
+    assert 0.0 <= b.ece <= 1.0
+    assert expected_calibration_error(conf, correct, n_bins) == b.ece
+
+
+def test_expected_calibration_error_of_known_cases() -> None:
+    assert expected_calibration_error([0.8] * 10, [True] * 8 + [False] * 2) == pytest.approx(0.0)
+    assert expected_calibration_error([1.0] * 4, [False] * 4) == pytest.approx(1.0)
+    assert expected_calibration_error([0.9, 0.1], [True, False]) == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize(
+    ("conf", "correct", "n_bins"),
+    [
+        ([1.5], [True], 15),
+        ([-0.1], [True], 15),
+        ([float("nan")], [True], 15),
+        ([0.5, 0.5], [True], 15),
+        ([0.5], [True], 0),
+    ],
+)
+def test_reliability_bins_reject_bad_input(conf: list[float], correct: list[bool], n_bins: int) -> None:
+    with pytest.raises(InvalidParameterError):
+        reliability_bins(conf, correct, n_bins)
+
+
+calibrations = st.builds(
+    Calibration,
+    temperatures=st.dictionaries(st.sampled_from(GROUPS), st.floats(*TEMPERATURE_RANGE), min_size=1),
+    n_instances=st.just({}),
+    seeds=st.lists(st.integers(0, 2**31), min_size=1, max_size=3).map(tuple),
+    n_scenes=st.integers(0, 100),
+    ece_before=st.floats(0, 1),
+    ece_after=st.floats(0, 1),
+).map(lambda c: replace(c, n_instances={g: 7 for g in c.temperatures}))
+
+
+@settings(max_examples=50, deadline=None)
+@given(cal=calibrations)
+def test_calibration_round_trips_through_json(cal: Calibration) -> None:
+    doc = json.loads(json.dumps(cal.to_dict()))
+    assert Calibration.from_dict(doc) == cal
+
+
+GOOD = Calibration({"front": 1.5}, {"front": 3}, (9000,), 2, 0.2, 0.05).to_dict()
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"version": 2},
+        {"version": True},
+        {"temperatures": {"back": 1.0}},
+        {"temperatures": {"front": 0.0}},
+        {"temperatures": {"front": "1"}},
+        {"temperatures": []},
+        {"n_instances": {}},
+        {"n_instances": {"front": -1}},
+        {"seeds": []},
+        {"seeds": [1.5]},
+        {"n_scenes": -1},
+        {"ece_before": 1.5},
+        {"ece_after": float("nan")},
+        {"extra": 1},
+    ],
+)
+def test_calibration_from_dict_is_strict(change: dict[str, object]) -> None:
+    with pytest.raises(LibraryFormatError, match="calibration"):
+        Calibration.from_dict({**GOOD, **change}, "library x")
+    with pytest.raises(LibraryFormatError, match="calibration"):
+        Calibration.from_dict({k: v for k, v in GOOD.items() if k != "version"})
+
+
+@pytest.mark.parametrize("kwargs", [{"seeds": ()}, {"seeds": [1]}, {"seeds": (-1,)}, {"n_scenes": 0}])
+def test_calibration_params_are_validated(kwargs: dict[str, object]) -> None:
+    with pytest.raises(InvalidParameterError):
+        CalibrationParams(**kwargs)  # type: ignore[arg-type]
+
+
+def test_calibrate_library_stores_temperatures_that_recognition_applies(library: Library, tmp_path: Path) -> None:
+    assert library.calibration_ is None  # a library built without calibration loads as before
+    path = tmp_path / "lib"
+    shutil.copytree(library.path, path)
+    params = CalibrationParams(seeds=(9000,), n_scenes=2, scenes=SceneParams(n_objects=(2, 3)))
+    cal = calibrate_library(path, {n: make_object(n) for n in CLASSES}, params)
+    lib = Library.load(path)  # checksums verify: the manifest was rewritten with its sidecar
+    assert lib.calibration_ == cal and set(cal.temperatures) <= set(GROUPS) and cal.temperatures
+    assert sum(cal.n_instances.values()) > 0 and cal.seeds == (9000,)
+    view = box_view()
+    on = Recognizer(lib, RecognizerParams(max_workers=1, use_heuristics=False)).recognize_view(view)
+    off = Recognizer(lib, RecognizerParams(max_workers=1, use_heuristics=False, calibrated=False)).recognize_view(view)
+    base = Recognizer(library, RecognizerParams(max_workers=1, use_heuristics=False)).recognize_view(view)
+    assert off.probability == base.probability and off.predictions == base.predictions
+    for g, (label, p) in on.predictions.items():  # same ranking per group, another confidence
+        assert label == off.predictions[g][0]
+        t = cal.temperatures.get(g, 1.0)
+        q = off.predictions[g][1]
+        assert p == pytest.approx(q, abs=1e-6) if abs(t - 1) < 1e-6 or q > 1 - 1e-6 else p != q
+
+
+def test_a_tampered_calibration_is_refused(library: Library, tmp_path: Path) -> None:
+    path = tmp_path / "lib"
+    shutil.copytree(library.path, path)
+    manifest = {k: v for k, v in library.manifest.items() if k not in _FORMAT_KEYS}
+    manifest["calibration"] = {**GOOD, "temperatures": {"front": -1.0}}
+    write_library(path, manifest, library.models_, overwrite=True)  # consistent checksums, bad field
+    with pytest.raises(LibraryFormatError, match="temperatures"):
+        Library.load(path)
+
+
+def test_calibrate_library_needs_instances_of_the_library_classes(library: Library, tmp_path: Path) -> None:
+    path = tmp_path / "lib"
+    shutil.copytree(library.path, path)
+    others = {n: make_object(n) for n in ("mug", "bowl")}
+    params = CalibrationParams(seeds=(9000,), n_scenes=1, scenes=SceneParams(n_objects=(2, 2)))
+    with pytest.raises(CalibrationError, match="no instance"):
+        calibrate_library(path, others, params)
+    assert Library.load(path).calibration_ is None  # nothing written
