@@ -14,7 +14,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from thor.cli.entry import main
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
+from thor.evaluation.openset import summarize_open_set
+from thor.evaluation.records import InstanceRecord
 from thor.library import Library, LibraryConfig, build_library
 from thor.library.calibration import (
     TEMPERATURE_RANGE,
@@ -32,7 +35,7 @@ from thor.library.forward import compile_forward
 from thor.normalize import NormalizedView
 from thor.recognize import Recognizer, RecognizerParams, _novelty
 from thor.synthetic.procedural import make_object
-from thor.synthetic.scenes import SceneParams
+from thor.synthetic.scenes import SceneParams, generate_scenes
 from thor.synthetic.views import GROUPS
 
 CLASSES = ("cracker_box", "soup_can", "bottle")
@@ -310,3 +313,75 @@ def test_calibrate_library_needs_instances_of_the_library_classes(library: Libra
     with pytest.raises(CalibrationError, match="no instance"):
         calibrate_library(path, others, params)
     assert Library.load(path).calibration_ is None  # nothing written
+
+
+# ------------------------------------------------------------------------------ open-set evaluation
+
+
+def _record(truth: str, status: str, predicted: str | None = None) -> InstanceRecord:
+    return InstanceRecord(frame_id="f", instance_id=1, truth=truth, predicted=predicted, status=status)
+
+
+def test_summarize_open_set_counts_and_confusion() -> None:
+    records = [
+        _record("a", "ok", "a"),
+        _record("a", "ok", "b"),
+        _record("b", "unknown"),
+        _record("b", "failed"),
+        _record("z", "unknown"),
+        _record("z", "ok", "a"),
+        _record("y", "unknown"),
+    ]
+    s = summarize_open_set(records, ["a", "b"])
+    assert (s.known.n, s.known.accepted, s.known.rejected, s.known.failed, s.known.correct) == (4, 2, 1, 1, 1)
+    assert (s.unknown.n, s.unknown.accepted, s.unknown.rejected, s.unknown.correct) == (3, 1, 2, 0)
+    assert s.accuracy_accepted_known == 0.5 and s.known_accepted == 0.5
+    assert s.unknown_rejected == pytest.approx(2 / 3) and s.open_set_accuracy == pytest.approx(3 / 7)
+    assert s.unknown_classes == ["y", "z"]
+    assert s.confusion.rows == ["a", "b", "unknown"] and s.confusion.columns == ["a", "b", "unknown", "failed"]
+    assert s.confusion.counts == [[1, 1, 0, 0], [0, 0, 1, 1], [1, 0, 2, 0]]
+    assert sum(map(sum, s.confusion.counts)) == len(records)
+    assert json.loads(json.dumps(s.to_dict()))["known"]["n"] == 4
+
+
+def test_summarize_open_set_rejects_bad_input() -> None:
+    with pytest.raises(InvalidParameterError):
+        summarize_open_set([], ["a"])
+    with pytest.raises(InvalidParameterError, match="classes"):
+        summarize_open_set([_record("a", "ok", "a")], [])
+    with pytest.raises(InvalidParameterError, match="not library classes"):
+        summarize_open_set([_record("a", "ok", "q")], ["a", "b"])
+
+
+def test_evaluate_open_set_command(library: Library, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scenes = tmp_path / "scenes"
+    meshes = {n: make_object(n) for n in (*CLASSES, "mug")}  # the mug is not in the library
+    generate_scenes(meshes, scenes, n=1, seed=7000, params=SceneParams(n_objects=(4, 4)))
+    out = tmp_path / "report"
+    argv = ["evaluate", str(library.path), str(scenes), "-o", str(out), "--workers", "1", "--open-set"]
+    assert main([*argv, "--max-novelty", "0.5", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)["open_set"]
+    assert doc["unknown_classes"] == ["mug"] and doc["unknown"]["n"] == 2  # both cameras see it
+    assert doc["known"]["n"] == 6 and doc["confusion"]["rows"][-1] == "unknown"
+    assert json.loads((out / "openset.json").read_text()) == doc
+    # Without --open-set the mug's ground truth is an error of the dataset (not a library class).
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", str(library.path), str(scenes), "-o", str(tmp_path / "r2"), "--workers", "1"])
+    assert exc.value.code == 1
+    assert "mug" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["--max-novelty", "0.5"],
+        ["--reject-below", "0.5"],
+        ["--open-set", "--max-novelty", "1.5"],
+        ["--open-set", "--segment"],
+    ],
+)
+def test_evaluate_open_set_usage_errors(tmp_path: Path, extra: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", str(tmp_path), str(tmp_path), "-o", str(tmp_path / "r"), *extra])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.strip()

@@ -88,6 +88,7 @@ def _recognizer_params(args: argparse.Namespace) -> Any:
         use_heuristics=not args.no_heuristics,
         size_check=not args.no_size_check,
         reject_below=args.reject_below,
+        max_novelty=args.max_novelty,
         top_k=args.top_k,
         max_workers=args.workers,
     )

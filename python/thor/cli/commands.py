@@ -332,12 +332,14 @@ def _evaluate_runs(
     fold_by: str | None,
     limit: int | None,
     size_check: bool = True,
+    open_set: dict[str, Any] | None = None,
 ) -> dict[bool, list[Any]]:
     from thor.evaluation.run import evaluate_dataset
     from thor.recognize import Recognizer, RecognizerParams
 
     out: dict[bool, list[Any]] = {}
-    with Recognizer(lib, RecognizerParams(max_workers=workers, size_check=size_check)).start() as rec:
+    params = RecognizerParams(max_workers=workers, size_check=size_check, **(open_set or {}))
+    with Recognizer(lib, params).start() as rec:
         for heur in modes:
             records: list[Any] = []
             for ds in datasets:
@@ -360,10 +362,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from thor.evaluation.report import format_table, write_report
     from thor.evaluation.summary import summarize
 
+    if not args.open_set and (args.max_novelty is not None or args.reject_below is not None):
+        raise UsageError("--max-novelty and --reject-below need --open-set")
+    if args.open_set and args.segment:
+        raise UsageError("--open-set cannot be combined with --segment")
     check_extra("report", "thor evaluate (the report's figures)")
     check_output_path(args.output, "report folder")
     lib = _load_library(args.library)
-    ds = open_dataset(args.dataset, args.kind, classes=lib.classes_, class_map=args.class_map)
+    # Open set: ground truth of classes the library does not know is kept (the unknowns).
+    ds = open_dataset(
+        args.dataset, args.kind, classes=None if args.open_set else lib.classes_, class_map=args.class_map
+    )
     if len(ds) == 0:
         raise CommandError(f"dataset {args.dataset}: no frames found")
     if args.fold_by is not None and args.fold_by not in ds.attribute_names():
@@ -373,7 +382,19 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     modes = [True, False] if args.both else [not args.no_heuristics]
     if args.segment:
         return _evaluate_segmented(args, lib, ds, modes)
-    runs = _evaluate_runs(lib, [ds], modes, args.workers, args.fold_by, args.limit, not args.no_size_check)
+    open_set = {"max_novelty": args.max_novelty, "reject_below": args.reject_below} if args.open_set else None
+    runs = _evaluate_runs(
+        lib, [ds], modes, args.workers, args.fold_by, args.limit, not args.no_size_check, open_set=open_set
+    )
+    open_summary = None
+    if args.open_set:
+        from thor.evaluation.openset import format_open_set, summarize_open_set, write_open_set
+
+        if not any(runs.values()):
+            raise CommandError(f"dataset {args.dataset}: {len(ds)} frames but no instance with ground truth")
+        open_summary = summarize_open_set(runs[modes[0]], lib.classes_)
+        known = set(lib.classes_)
+        runs = {h: [r for r in recs if r.truth in known] for h, recs in runs.items()}
     order = {"occlusion": ["none", "low", "high"]}
     summaries = {h: summarize(r, lib.classes_, value_order=order) for h, r in runs.items() if r}
     if not summaries:
@@ -383,10 +404,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     main_mode = modes[0]
     s = summaries[main_mode]
     path = write_report(s, runs[main_mode], args.output, title=f"THOR evaluation of {args.dataset} with {lib.path}")
+    if open_summary is not None:
+        write_open_set(open_summary, args.output)
     if args.json:
-        _print_json({("heuristics" if h else "no_heuristics"): v.to_dict() for h, v in summaries.items()})
+        doc = {("heuristics" if h else "no_heuristics"): v.to_dict() for h, v in summaries.items()}
+        if open_summary is not None:
+            doc["open_set"] = open_summary.to_dict()
+        _print_json(doc)
         return 0
     print(format_table(s))
+    if open_summary is not None:
+        print(format_open_set(open_summary))
     if len(summaries) > 1:
         other = summaries[not main_mode]
         print(

@@ -92,6 +92,12 @@ def _add_recognition_options(p: argparse.ArgumentParser, workers: int) -> None:
         "--no-size-check", action="store_true", help="keep classes no training view fits in size (see RecognizerParams)"
     )
     p.add_argument("--reject-below", type=_probability, default=None, help="answer 'unknown' below this probability")
+    p.add_argument(
+        "--max-novelty",
+        type=_probability,
+        default=None,
+        help="answer 'unknown' above this novelty (0-1: one minus the selected groups' mean support of the answer)",
+    )
     p.add_argument("--top-k", type=_positive_int, default=3, help="(class, probability) pairs per instance")
     p.add_argument("--workers", type=_positive_int, default=workers, help="worker processes over instances")
 
@@ -317,6 +323,25 @@ def build_parser() -> argparse.ArgumentParser:
         "matching them (IoU >= 0.5) and write the segmentation report (segmentation.csv/.json)",
     )
     _add_segment_options(p)
+    p.add_argument(
+        "--open-set",
+        action="store_true",
+        help="keep ground truth of classes the library does not know (unknowns: right when answered 'unknown'); "
+        "report accept/reject counts and a confusion matrix with an 'unknown' row (openset.json); the accuracy "
+        "report covers the known instances",
+    )
+    p.add_argument(
+        "--max-novelty",
+        type=_probability,
+        default=None,
+        help="with --open-set: answer 'unknown' above this novelty (0-1, see RecognizerParams.max_novelty)",
+    )
+    p.add_argument(
+        "--reject-below",
+        type=_probability,
+        default=None,
+        help="with --open-set: answer 'unknown' below this probability (0-1)",
+    )
     p.add_argument("--limit", type=_positive_int, default=None, help="only the first N frames")
     p.add_argument("--workers", type=_positive_int, default=2, help="worker processes over instances")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
