@@ -20,7 +20,27 @@ curve (AURC: mean error on the accepted known instances over all coverages).  Sc
 ``1 - probability`` (the softmax baseline, ``reject_below``), ``novelty``
 (:class:`thor.recognize.InstanceRecognition`), ``-energy`` and the disagreement of the
 selected groups.  The per-instance cost of the novelty (beside the classify stage it
-shares) is timed over the recognized instances of the first seed.
+shares) is timed in isolation (median of 2000 calls on three 12-class groups).  With
+``--report DIR`` the reliability diagram (15 bins, known instances, before/after the
+temperature scaling of :func:`thor.library.calibration.calibrate_library`, fitted on 6
+scenes of seed ``9000 + s`` per library) is written to ``DIR/reliability.png``.
+
+Measured (seeds 0, 1, 2; 8 scenes x 2 cameras each; 240 instances, 177 known, 63 unknown;
+2 cores shared; ``python benches/bench_openset.py --report report/``):
+
+=====================  ==============  ================  ===================  ==============
+score                  AUROC           acc. no reject.   acc. @95 % known     unknowns kept
+=====================  ==============  ================  ===================  ==============
+1 - probability (raw)  0.802 ± 0.027   0.923 ± 0.055     0.942 ± 0.041        0.857 ± 0.090
+novelty (raw)          0.831 ± 0.016   0.923 ± 0.055     0.942 ± 0.045        0.830 ± 0.064
+disagreement           0.821 ± 0.024   0.917 ± 0.047     0.948 ± 0.038        0.719 ± 0.137
+-energy                0.804 ± 0.056   0.917 ± 0.047     0.942 ± 0.030        0.872 ± 0.072
+novelty (calibrated)   0.814 ± 0.021   0.917 ± 0.047     0.942 ± 0.045        0.859 ± 0.023
+=====================  ==============  ================  ===================  ==============
+
+ECE of the known answers 0.075 ± 0.006 uncalibrated, 0.068 ± 0.037 calibrated; the novelty
+costs 4.3 us per instance.  The issue's goals (AUROC >= 0.90, ECE <= 0.05, +5 points at
+95 % coverage) are not met: the best score is +1.9 points at 95 % coverage and 0.83 AUROC.
 """
 
 from __future__ import annotations

@@ -5,6 +5,13 @@ analysis, model-set selection, and the decision by face-area relation then proba
 :class:`FrameRecognition` with one :class:`InstanceRecognition` per instance -- failed
 instances included, with their reason, never dropped.
 
+Open set (not in the paper, whose decision, Sec. IV-D3, always answers a library class):
+every answer carries a ``novelty`` in [0, 1] beside its probability, and
+``RecognizerParams(max_novelty=...)`` / ``reject_below`` answer ``"unknown"``; a library
+calibrated by :func:`thor.library.calibration.calibrate_library` has its groups' logits
+temperature-scaled (``RecognizerParams.calibrated``).  The measured choice of the score is
+recorded in :mod:`thor.library.calibration`.
+
 Parallelism: ``RecognizerParams(max_workers=2)`` spreads a frame's instances over a bounded
 pool.  The default executor is processes (started once per :class:`Recognizer`, each loading
 the library itself and pinned to ``blas_threads``): the per-instance work is mostly Python

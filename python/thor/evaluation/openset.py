@@ -1,6 +1,7 @@
 """Open-set evaluation: instances of classes the library does not know are *unknowns*, and
 the right answer for them is ``"unknown"`` (a rejection by ``RecognizerParams(max_novelty=...)``
-or ``reject_below``).  Open-set recognition is future work in the paper (Sec. VII).
+or ``reject_below``).  Not in the paper, whose decision (Sec. IV-D3) always answers a
+library class.
 
 :func:`summarize_open_set` counts, for the known and the unknown instances, how many were
 accepted (status ``"ok"``), rejected (``"unknown"``) or failed, the accuracy on the accepted

@@ -16,6 +16,28 @@ The temperatures are stored in the manifest under ``"calibration"`` (:class:`Cal
 versioned: ``version`` 1; a library without the key loads as uncalibrated, and the manifest's
 sha256 sidecar covers the key like every other).  ``calibrate_library`` rewrites the library
 through :func:`thor.library.format.write_library` (atomic, checksummed).
+
+Measured (``benches/bench_openset.py``: 12 procedural classes, 3 left out per seed, demo
+library config, calibration on 6 scenes of seed 9000 + s, test on 8 scenes of seed 5000 + s,
+demo scene configuration -- 4-6 objects on 0.9 x 0.6 m, both robot cameras, sensor noise;
+seeds 0, 1, 2): the fitted temperatures vary widely between libraries (0.05-1.73: the demo
+MLPs are as often under- as over-confident on scenes), and the ECE (15 bins) of the answers
+on the known test instances went from 0.075 ± 0.006 to 0.068 ± 0.037 (in-sample on the
+calibration scenes 0.071 -> 0.042): short of the 0.05 aimed at, with ~40 instances per group
+to fit on.  Temperature scaling also moved the no-rejection accuracy from 92.3 ± 5.5 to
+91.7 ± 4.7 % (the paper's decision picks the most confident group, and the groups' scales
+change relative to each other).
+
+The novelty score (:attr:`thor.recognize.InstanceRecognition.novelty`, one minus the mean
+probability the selected groups give the answer) was chosen on the same benchmark, AUROC of
+known vs left-out instances (mean ± std over the 3 seeds, uncalibrated models): 1 - probability
+(the softmax baseline, ``reject_below``) 0.802 ± 0.027, the novelty 0.831 ± 0.016, the groups'
+disagreement 0.821 ± 0.024, -energy (mean logsumexp of the logits) 0.804 ± 0.056.  Measured on
+seeds 0 and 1 only, a class-conditional Mahalanobis distance in the last hidden layer (class
+means and a shared covariance of the training views) scored 0.59 and 0.80 alone and 0.86 and
+0.91 summed by rank with the novelty; it needs per-model statistics stored at build time and
+is not in the library format yet.  The novelty costs ~4 us per instance beside the classify
+stage it shares.
 """
 
 from __future__ import annotations
