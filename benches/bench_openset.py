@@ -38,7 +38,9 @@ disagreement           0.821 ± 0.024   0.917 ± 0.047     0.948 ± 0.038       
 novelty (calibrated)   0.814 ± 0.021   0.917 ± 0.047     0.942 ± 0.045        0.859 ± 0.023
 =====================  ==============  ================  ===================  ==============
 
-ECE of the known answers 0.075 ± 0.006 uncalibrated, 0.068 ± 0.037 calibrated; the novelty
+ECE of the known answers 0.075 ± 0.006 uncalibrated, 0.068 ± 0.037 calibrated per seed, but
+pooled over the seeds (the reliability diagram) 0.039 -> 0.054: with ~40 instances per group
+the per-group fit overfits (seed 0's front temperature hit the 0.05 bound); the novelty
 costs 4.3 us per instance.  The issue's goals (AUROC >= 0.90, ECE <= 0.05, +5 points at
 95 % coverage) are not met: the best score is +1.9 points at 95 % coverage and 0.83 AUROC.
 """

@@ -23,8 +23,10 @@ demo scene configuration -- 4-6 objects on 0.9 x 0.6 m, both robot cameras, sens
 seeds 0, 1, 2): the fitted temperatures vary widely between libraries (0.05-1.73: the demo
 MLPs are as often under- as over-confident on scenes), and the ECE (15 bins) of the answers
 on the known test instances went from 0.075 ± 0.006 to 0.068 ± 0.037 (in-sample on the
-calibration scenes 0.071 -> 0.042): short of the 0.05 aimed at, with ~40 instances per group
-to fit on.  Temperature scaling also moved the no-rejection accuracy from 92.3 ± 5.5 to
+calibration scenes 0.071 -> 0.042), and pooled over the seeds 0.039 -> 0.054 (worse): with
+~40 instances per group the fit overfits (one temperature hit the 0.05 bound), so the 0.05
+aimed at is not reached; more calibration scenes or one temperature shared by the groups
+are the next things to measure.  Temperature scaling also moved the no-rejection accuracy from 92.3 ± 5.5 to
 91.7 ± 4.7 % (the paper's decision picks the most confident group, and the groups' scales
 change relative to each other).
 
