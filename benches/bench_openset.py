@@ -23,7 +23,8 @@ selected groups.  The per-instance cost of the novelty (beside the classify stag
 shares) is timed in isolation (median of 2000 calls on three 12-class groups).  With
 ``--report DIR`` the reliability diagram (15 bins, known instances, before/after the
 temperature scaling of :func:`thor.library.calibration.calibrate_library`, fitted on 6
-scenes of seed ``9000 + s`` per library) is written to ``DIR/reliability.png``.
+scenes of seed ``9000 + s`` per library; ``--per-group``: one temperature per model group)
+is written to ``DIR/reliability.png``.
 
 Measured (seeds 0, 1, 2; 8 scenes x 2 cameras each; 240 instances, 177 known, 63 unknown;
 2 cores shared; ``python benches/bench_openset.py --report report/``):
@@ -38,9 +39,12 @@ disagreement           0.821 ± 0.024   0.917 ± 0.047     0.948 ± 0.038       
 novelty (calibrated)   0.814 ± 0.021   0.917 ± 0.047     0.942 ± 0.045        0.859 ± 0.023
 =====================  ==============  ================  ===================  ==============
 
-ECE of the known answers 0.075 ± 0.006 uncalibrated, 0.068 ± 0.037 calibrated per seed, but
-pooled over the seeds (the reliability diagram) 0.039 -> 0.054: with ~40 instances per group
-the per-group fit overfits (seed 0's front temperature hit the 0.05 bound); the novelty
+The calibrated rows and this ECE were measured with one temperature per group (the first
+default): ECE of the known answers 0.075 ± 0.006 uncalibrated, 0.068 ± 0.037 calibrated per
+seed, but pooled over the seeds (the reliability diagram) 0.039 -> 0.054: with ~40 instances
+per group the fit overfits (seed 0's front temperature hit the 0.05 bound).  One shared
+temperature (now the default; measured on the same libraries and scenes) gives 0.062 ± 0.041
+per seed and 0.045 pooled, at unchanged accuracy (92.1 %); the novelty
 costs 4.3 us per instance.  The issue's goals (AUROC >= 0.90, ECE <= 0.05, +5 points at
 95 % coverage) are not met: the best score is +1.9 points at 95 % coverage and 0.83 AUROC.
 """
@@ -88,7 +92,7 @@ def aurc(score: np.ndarray, correct: np.ndarray) -> float:
 
 
 def run_seed(
-    seed: int, n_exclude: int, n_scenes: int, work: Path, quick: bool, cal_scenes: int
+    seed: int, n_exclude: int, n_scenes: int, work: Path, quick: bool, cal_scenes: int, per_group: bool
 ) -> list[dict[str, Any]]:
     rng = np.random.default_rng(seed)
     excluded = sorted(rng.choice(list(CLASS_NAMES), size=n_exclude, replace=False).tolist())
@@ -105,7 +109,9 @@ def run_seed(
     if lib.calibration_ is None:
         t = time.perf_counter()
         cal = calibrate_library(
-            lib_dir, default_objects(known), CalibrationParams(seeds=(9000 + seed,), n_scenes=cal_scenes)
+            lib_dir,
+            default_objects(known),
+            CalibrationParams(seeds=(9000 + seed,), n_scenes=cal_scenes, per_group=per_group),
         )
         print(
             f"seed {seed}: calibrated on {cal.n_instances} instances in {time.perf_counter() - t:.0f} s: "
@@ -241,13 +247,14 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/thor-bench-openset"))
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--cal-scenes", type=int, default=6)
+    ap.add_argument("--per-group", action="store_true", help="one temperature per model group")
     ap.add_argument("--report", type=Path, default=None, help="folder for reliability.png")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     for seed in args.seeds:
-        rows += run_seed(seed, args.exclude, args.scenes, args.work, args.quick, args.cal_scenes)
+        rows += run_seed(seed, args.exclude, args.scenes, args.work, args.quick, args.cal_scenes, args.per_group)
     if args.json is not None:
         args.json.write_text(json.dumps(rows))
     summarize(rows, args.seeds, args.report)

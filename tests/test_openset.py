@@ -268,7 +268,10 @@ def test_calibration_from_dict_is_strict(change: dict[str, object]) -> None:
         Calibration.from_dict({k: v for k, v in GOOD.items() if k != "version"})
 
 
-@pytest.mark.parametrize("kwargs", [{"seeds": ()}, {"seeds": [1]}, {"seeds": (-1,)}, {"n_scenes": 0}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"seeds": ()}, {"seeds": [1]}, {"seeds": (-1,)}, {"n_scenes": 0}, {"per_group": "yes"}, {"use_heuristics": 1}],
+)
 def test_calibration_params_are_validated(kwargs: dict[str, object]) -> None:
     with pytest.raises(InvalidParameterError):
         CalibrationParams(**kwargs)  # type: ignore[arg-type]
@@ -283,6 +286,7 @@ def test_calibrate_library_stores_temperatures_that_recognition_applies(library:
     lib = Library.load(path)  # checksums verify: the manifest was rewritten with its sidecar
     assert lib.calibration_ == cal and set(cal.temperatures) <= set(GROUPS) and cal.temperatures
     assert sum(cal.n_instances.values()) > 0 and cal.seeds == (9000,)
+    assert len(set(cal.temperatures.values())) == 1  # the default: one temperature shared by the groups
     view = box_view()
     on = Recognizer(lib, RecognizerParams(max_workers=1, use_heuristics=False)).recognize_view(view)
     off = Recognizer(lib, RecognizerParams(max_workers=1, use_heuristics=False, calibrated=False)).recognize_view(view)
@@ -385,3 +389,16 @@ def test_evaluate_open_set_usage_errors(tmp_path: Path, extra: list[str], capsys
         main(["evaluate", str(tmp_path), str(tmp_path), "-o", str(tmp_path / "r"), *extra])
     assert exc.value.code == 2
     assert capsys.readouterr().err.strip()
+
+
+def test_calibrate_library_per_group_fits_each_group_on_its_own_instances(library: Library, tmp_path: Path) -> None:
+    path = tmp_path / "lib"
+    shutil.copytree(library.path, path)
+    scenes = SceneParams(n_objects=(2, 3))
+    shared = calibrate_library(path, None, CalibrationParams(seeds=(9000,), n_scenes=2, scenes=scenes))
+    own = calibrate_library(path, None, CalibrationParams(seeds=(9000,), n_scenes=2, scenes=scenes, per_group=True))
+    assert own.n_instances == shared.n_instances and set(own.temperatures) == set(shared.temperatures)
+    assert Library.load(path).calibration_ == own  # the last calibration replaces the first
+    t = next(iter(shared.temperatures.values()))
+    # The shared temperature lies within the per-group ones (the pooled NLL is their sum).
+    assert min(own.temperatures.values()) - 1e-3 <= t <= max(own.temperatures.values()) + 1e-3

@@ -1,16 +1,18 @@
-"""Calibrated probabilities for recognition in clutter: temperature scaling per model group,
+"""Calibrated probabilities for recognition in clutter: temperature scaling of the model groups,
 fitted on held-out scenes and stored in the library's manifest; ECE and reliability bins.
 
 A library's MLPs are ~99 % sure on their own held-out *views*, but scenes are not views:
 occlusion, segmentation bleed and sensor noise make them wrong at high confidence.
-:func:`calibrate_library` therefore fits one temperature per model group (front / side /
-top; all slice counts of a group share it) on scenes generated from the library's own
-meshes with seeds of their own (:class:`CalibrationParams`; never the seeds an evaluation
-uses), by minimizing the negative log-likelihood of the true class over the instances the
-group's models saw (Guo et al., "On Calibration of Modern Neural Networks", ICML 2017).  The
-recognizer divides each group's logits by its temperature (``RecognizerParams(calibrated=
-True)``, the default); the ranking within a group is unchanged, the decision between groups
-(paper Sec. IV-D3, the most confident group) can change.
+:func:`calibrate_library` therefore fits a temperature on scenes generated from the
+library's own meshes with seeds of their own (:class:`CalibrationParams`; never the seeds an
+evaluation uses), by minimizing the negative log-likelihood of the true class over the
+instances the models saw (Guo et al., "On Calibration of Modern Neural Networks", ICML
+2017): by default one temperature shared by the model groups, with
+``CalibrationParams(per_group=True)`` one per group (front / side / top, all slice counts of
+a group sharing it).  The recognizer divides each group's logits by its temperature
+(``RecognizerParams(calibrated=True)``, the default); the ranking within a group is
+unchanged, the decision between groups (paper Sec. IV-D3, the most confident group) can
+change.
 
 The temperatures are stored in the manifest under ``"calibration"`` (:class:`Calibration`,
 versioned: ``version`` 1; a library without the key loads as uncalibrated, and the manifest's
@@ -20,15 +22,15 @@ through :func:`thor.library.format.write_library` (atomic, checksummed).
 Measured (``benches/bench_openset.py``: 12 procedural classes, 3 left out per seed, demo
 library config, calibration on 6 scenes of seed 9000 + s, test on 8 scenes of seed 5000 + s,
 demo scene configuration -- 4-6 objects on 0.9 x 0.6 m, both robot cameras, sensor noise;
-seeds 0, 1, 2): the fitted temperatures vary widely between libraries (0.05-1.73: the demo
-MLPs are as often under- as over-confident on scenes), and the ECE (15 bins) of the answers
-on the known test instances went from 0.075 ± 0.006 to 0.068 ± 0.037 (in-sample on the
-calibration scenes 0.071 -> 0.042), and pooled over the seeds 0.039 -> 0.054 (worse): with
-~40 instances per group the fit overfits (one temperature hit the 0.05 bound), so the 0.05
-aimed at is not reached; more calibration scenes or one temperature shared by the groups
-are the next things to measure.  Temperature scaling also moved the no-rejection accuracy from 92.3 ± 5.5 to
-91.7 ± 4.7 % (the paper's decision picks the most confident group, and the groups' scales
-change relative to each other).
+seeds 0, 1, 2; ECE with 15 bins of the answers on the known test instances): the fitted
+temperatures vary widely between libraries (per group 0.05-1.73, shared 0.25 / 1.30 / 0.81:
+the demo MLPs are as often under- as over-confident on scenes).  ECE per seed, uncalibrated /
+per group / shared: 0.067 / 0.017 / 0.005, 0.075 / 0.106 / 0.098, 0.082 / 0.080 / 0.084;
+pooled over the seeds 0.039 / 0.054 / 0.045, accuracy 92.1 / 91.5 / 92.1 %.  With ~40
+instances per group the per-group fit overfits (one temperature hit the 0.05 bound) and
+changes which group the decision trusts, hence the shared default.  Neither reaches the 0.05
+aimed at on every seed: temperature scaling fitted on 6 scenes does not transfer reliably to
+other scenes of the same generator; more calibration scenes are the next thing to measure.
 
 The novelty score (:attr:`thor.recognize.InstanceRecognition.novelty`, one minus the mean
 probability the selected groups give the answer) was chosen on the same benchmark, AUROC of
@@ -55,7 +57,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from thor._files import brief
-from thor._validate import check_int
+from thor._validate import check_bool, check_int
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.synthetic.views import GROUPS
 
@@ -260,6 +262,9 @@ class CalibrationParams:
         n_scenes: scenes per seed (each seen by every camera of ``scenes``).
         scenes: the scene configuration (``None``: the demo's, 4-6 objects on 0.9 x 0.6 m).
         use_heuristics: model-set selection as at recognition (paper Sec. IV-D2).
+        per_group: fit one temperature per model group; ``False`` (default): one temperature
+            shared by the groups, fitted on all their instances (stored for each group); see
+            the module docstring for the measurement behind the default.
         recognizer: how instances are read and recognized (``None``: ``RecognizerParams()``;
             run in this process whatever its ``max_workers``).
     """
@@ -269,6 +274,7 @@ class CalibrationParams:
     scenes: SceneParams | None = None
     use_heuristics: bool = True
     recognizer: RecognizerParams | None = field(default=None, repr=False)
+    per_group: bool = False
 
     def __post_init__(self) -> None:
         owner = "CalibrationParams"
@@ -277,6 +283,8 @@ class CalibrationParams:
         for s in self.seeds:
             check_int(owner, "seeds", s, lo=0, what="numpy seeds are non-negative")
         check_int(owner, "n_scenes", self.n_scenes, lo=1)
+        for name in ("use_heuristics", "per_group"):
+            check_bool(owner, name, getattr(self, name))
 
 
 @dataclass(frozen=True)
@@ -334,12 +342,18 @@ def calibrate_library(
                     data.append(_Instance(truth=index[truth], evidence=ev, logits=logits))
     temps: dict[str, float] = {}
     counts: dict[str, int] = {}
+    usable: dict[str, list[tuple[NDArray[np.float64], int]]] = {}
     for g in GROUPS:
         rows = [(d.logits[g][0], np.flatnonzero(d.logits[g][1] == d.truth)) for d in data if g in d.logits]
-        usable = [(z, int(k[0])) for z, k in rows if k.size]
-        if usable:
-            temps[g] = fit_temperature([z for z, _ in usable], [k for _, k in usable])
-            counts[g] = len(usable)
+        if any(k.size for _, k in rows):
+            usable[g] = [(z, int(k[0])) for z, k in rows if k.size]
+            counts[g] = len(usable[g])
+    if params.per_group:
+        temps = {g: fit_temperature([z for z, _ in u], [k for _, k in u]) for g, u in usable.items()}
+    elif usable:
+        pooled = [row for u in usable.values() for row in u]
+        shared = fit_temperature([z for z, _ in pooled], [k for _, k in pooled])
+        temps = {g: shared for g in usable}
     if not temps:
         raise CalibrationError(
             f"library {path}: the calibration scenes (seeds {list(params.seeds)}) show no instance its models "
