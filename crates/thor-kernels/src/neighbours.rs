@@ -195,34 +195,20 @@ pub fn radius_moments(input: &str, points: &[[f64; 3]], radius: f64) -> Result<R
     let mut counts = vec![0u32; n];
     let mut first = vec![[0.0f64; 3]; n];
     let mut second = vec![[0.0f64; 6]; n];
-    for c in 0..grid.n_cells() {
-        let [x, y, z] = grid.cell_coords(c);
-        let own = grid.column(x, y, z);
-        let others = HALF_COLUMNS.map(|(dx, dy)| grid.column(x + dx, y + dy, z));
-        for a in grid.cell_range(c) {
-            let p = grid.sorted[a];
-            for run in std::iter::once(a + 1..own.end).chain(others.iter().cloned()) {
-                for b in run {
-                    let q = &grid.sorted[b];
-                    if dist2(&p, q) > r2 {
-                        continue;
-                    }
-                    let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
-                    let prod = [d[0] * d[0], d[0] * d[1], d[0] * d[2], d[1] * d[1], d[1] * d[2], d[2] * d[2]];
-                    counts[a] += 1;
-                    counts[b] += 1;
-                    for k in 0..3 {
-                        first[a][k] += d[k];
-                        first[b][k] -= d[k];
-                    }
-                    for k in 0..6 {
-                        second[a][k] += prod[k];
-                        second[b][k] += prod[k];
-                    }
-                }
-            }
+    for_each_pair(&grid, r2, |a, b, p, q| {
+        let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+        let prod = [d[0] * d[0], d[0] * d[1], d[0] * d[2], d[1] * d[1], d[1] * d[2], d[2] * d[2]];
+        counts[a] += 1;
+        counts[b] += 1;
+        for k in 0..3 {
+            first[a][k] += d[k];
+            first[b][k] -= d[k];
         }
-    }
+        for k in 0..6 {
+            second[a][k] += prod[k];
+            second[b][k] += prod[k];
+        }
+    });
     // Sorted positions back to input order.
     let mut out = RadiusMoments { counts: vec![0; n], first: vec![[0.0; 3]; n], second: vec![[0.0; 6]; n] };
     for (pos, &i) in grid.order.iter().enumerate() {
@@ -279,52 +265,46 @@ pub fn radius_sums(input: &str, points: &[[f64; 3]], radius: f64, weights: &[f64
     Ok(out)
 }
 
-fn pair_sums_fixed<const K: usize>(grid: &Grid, r2: f64, w: &[f64], sums: &mut [f64]) {
-    let (w, _) = w.as_chunks::<K>();
-    let (s, _) = sums.as_chunks_mut::<K>();
+/// Calls `hit(a, b, p_a, p_b)` for every unordered pair of sorted positions `a < b` within the
+/// radius (closed ball, `dist2 <= r2`), once: the own column's later points and the
+/// forward half of the 3 x 3 columns (their cells come later in key order, so `b > a`).
+fn for_each_pair(grid: &Grid, r2: f64, mut hit: impl FnMut(usize, usize, &[f64; 3], &[f64; 3])) {
     for c in 0..grid.n_cells() {
         let [x, y, z] = grid.cell_coords(c);
         let own = grid.column(x, y, z);
         let others = HALF_COLUMNS.map(|(dx, dy)| grid.column(x + dx, y + dy, z));
         for a in grid.cell_range(c) {
             let p = grid.sorted[a];
-            let mut acc = s[a];
             for run in std::iter::once(a + 1..own.end).chain(others.iter().cloned()) {
                 for b in run {
-                    if dist2(&p, &grid.sorted[b]) > r2 {
-                        continue;
-                    }
-                    for col in 0..K {
-                        acc[col] += w[b][col];
-                        s[b][col] += w[a][col];
+                    let q = &grid.sorted[b];
+                    if dist2(&p, q) <= r2 {
+                        hit(a, b, &p, q);
                     }
                 }
             }
-            s[a] = acc;
         }
     }
 }
 
-fn pair_sums_any(grid: &Grid, r2: f64, w: &[f64], k: usize, sums: &mut [f64]) {
-    for c in 0..grid.n_cells() {
-        let [x, y, z] = grid.cell_coords(c);
-        let own = grid.column(x, y, z);
-        let others = HALF_COLUMNS.map(|(dx, dy)| grid.column(x + dx, y + dy, z));
-        for a in grid.cell_range(c) {
-            let p = grid.sorted[a];
-            for run in std::iter::once(a + 1..own.end).chain(others.iter().cloned()) {
-                for b in run {
-                    if dist2(&p, &grid.sorted[b]) > r2 {
-                        continue;
-                    }
-                    for col in 0..k {
-                        sums[a * k + col] += w[b * k + col];
-                        sums[b * k + col] += w[a * k + col];
-                    }
-                }
-            }
+fn pair_sums_fixed<const K: usize>(grid: &Grid, r2: f64, w: &[f64], sums: &mut [f64]) {
+    let (w, _) = w.as_chunks::<K>();
+    let (s, _) = sums.as_chunks_mut::<K>();
+    for_each_pair(grid, r2, |a, b, _, _| {
+        for col in 0..K {
+            s[a][col] += w[b][col];
+            s[b][col] += w[a][col];
         }
-    }
+    });
+}
+
+fn pair_sums_any(grid: &Grid, r2: f64, w: &[f64], k: usize, sums: &mut [f64]) {
+    for_each_pair(grid, r2, |a, b, _, _| {
+        for col in 0..k {
+            sums[a * k + col] += w[b * k + col];
+            sums[b * k + col] += w[a * k + col];
+        }
+    });
 }
 
 /// Sums over every point's neighbours of per-point weights: `out[i] = sum over j in row i
