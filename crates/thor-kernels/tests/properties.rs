@@ -20,6 +20,24 @@ fn brute_neighbours(points: &[[f64; 3]], r: f64) -> Vec<Vec<u32>> {
         .collect()
 }
 
+/// First and second moments of the offsets `p_j - p_i` over the neighbours `nb` of point i.
+fn brute_moments(points: &[[f64; 3]], i: usize, nb: &[u32]) -> ([f64; 3], [f64; 6]) {
+    let p = points[i];
+    let mut s1 = [0.0; 3];
+    let mut s2 = [0.0; 6];
+    for &j in nb {
+        let q = points[j as usize];
+        let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+        for a in 0..3 {
+            s1[a] += d[a];
+        }
+        for (k, (a, b)) in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)].into_iter().enumerate() {
+            s2[k] += d[a] * d[b];
+        }
+    }
+    (s1, s2)
+}
+
 /// Clouds on a coarse lattice (many exact ties at distance r and duplicates) or continuous.
 fn cloud() -> impl Strategy<Value = Vec<[f64; 3]>> {
     let lattice = prop::collection::vec(prop::array::uniform3(-6i32..6), 0..120)
@@ -60,17 +78,7 @@ proptest! {
         let brute = brute_neighbours(&points, r);
         for (i, want) in brute.iter().enumerate() {
             prop_assert_eq!(m.counts[i] as usize, want.len());
-            let p = points[i];
-            let mut s1 = [0.0; 3];
-            let mut s2 = [0.0; 6];
-            for &j in want {
-                let q = points[j as usize];
-                let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
-                for a in 0..3 { s1[a] += d[a]; }
-                for (k, (a, b)) in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)].into_iter().enumerate() {
-                    s2[k] += d[a] * d[b];
-                }
-            }
+            let (s1, s2) = brute_moments(&points, i, want);
             let tol = 1e-12 * (want.len() as f64 + 1.0) * r * r;
             for (got, want) in m.first[i].iter().zip(&s1).chain(m.second[i].iter().zip(&s2)) {
                 prop_assert!((got - want).abs() <= tol, "{got} vs {want}");
@@ -87,17 +95,7 @@ proptest! {
             let mut row = g.indices[g.offsets[i]..g.offsets[i + 1]].to_vec();
             row.sort_unstable();
             prop_assert_eq!(&row, want);
-            let p = points[i];
-            let mut s1 = [0.0; 3];
-            let mut s2 = [0.0; 6];
-            for &j in want {
-                let q = points[j as usize];
-                let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
-                for a in 0..3 { s1[a] += d[a]; }
-                for (k, (a, b)) in [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)].into_iter().enumerate() {
-                    s2[k] += d[a] * d[b];
-                }
-            }
+            let (s1, s2) = brute_moments(&points, i, want);
             let tol = 1e-12 * (want.len() as f64 + 1.0) * r * r;
             for (got, want) in g.first[i].iter().zip(&s1).chain(g.second[i].iter().zip(&s2)) {
                 prop_assert!((got - want).abs() <= tol, "{got} vs {want}");
