@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from thor.library import Library
+
 REPO = Path(__file__).resolve().parents[1]
 #: Real data for tests (never committed): YCB meshes and real RGB-D frames.
 #: Override with THOR_SHARED_DATA=/path/to/shared/data.
@@ -32,3 +34,16 @@ def ycb_dir() -> Path:
 def realscenes_dir() -> Path:
     """Folder of real RGB-D frames (``ycbv-demo/frameN-{color,depth,labels}.png``)."""
     return _require(SHARED_DATA / "realscenes", "real RGB-D frames (../shared/data/realscenes)")
+
+
+@pytest.fixture(scope="session")
+def small_library(tmp_path_factory: pytest.TempPathFactory) -> Library:
+    """The library of ``tests/_library.py``, built once for the session (read-only: copy
+    its folder to change it)."""
+    from _library import CLASSES, CONFIG
+    from thor.library import build_library
+    from thor.synthetic.procedural import make_object
+
+    path = tmp_path_factory.mktemp("small_library") / "lib"
+    build_library({n: make_object(n) for n in CLASSES}, path, CONFIG, progress=False)
+    return Library.load(path)

@@ -14,11 +14,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from _library import CLASSES
 from thor.cli.entry import main
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.evaluation.openset import summarize_open_set
 from thor.evaluation.records import InstanceRecord
-from thor.library import Library, LibraryConfig, build_library
+from thor.library import Library
 from thor.library.calibration import (
     TEMPERATURE_RANGE,
     Calibration,
@@ -28,8 +29,6 @@ from thor.library.calibration import (
     fit_temperature,
     reliability_bins,
 )
-from thor.library.classifiers import ClassifierConfig
-from thor.library.config import TrainsetConfig
 from thor.library.format import _FORMAT_KEYS, write_library
 from thor.library.forward import compile_forward
 from thor.normalize import NormalizedView
@@ -38,20 +37,10 @@ from thor.synthetic.procedural import make_object
 from thor.synthetic.scenes import SceneParams, generate_scenes
 from thor.synthetic.views import GROUPS
 
-CLASSES = ("cracker_box", "soup_can", "bottle")
-CONFIG = LibraryConfig(
-    trainset=TrainsetConfig(view_step_deg=30.0, polar_min_deg=30.0, polar_max_deg=150.0),
-    classifier=ClassifierConfig(hidden_layers=(64,), max_epochs=60, patience=8),
-    heldout_fraction=0.0,
-    n_jobs=1,
-)
-
 
 @pytest.fixture(scope="module")
-def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
-    path = tmp_path_factory.mktemp("openlib") / "lib"
-    build_library({n: make_object(n) for n in CLASSES}, path, CONFIG, progress=False)
-    return Library.load(path)
+def library(small_library: Library) -> Library:
+    return small_library
 
 
 def box_view(size: tuple[float, float, float] = (0.5, 0.2, 0.15), seed: int = 0) -> NormalizedView:

@@ -11,10 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from _library import CLASSES
 from thor.errors import FrameError, InvalidParameterError, WorkerError
-from thor.library import Library, LibraryConfig, build_library
-from thor.library.classifiers import ClassifierConfig
-from thor.library.config import TrainsetConfig
+from thor.library import Library
 from thor.normalize import NormalizedView
 from thor.recognize import Recognizer, RecognizerParams, occluded_end_is_low
 from thor.synthetic.procedural import make_object
@@ -22,20 +21,10 @@ from thor.synthetic.scene_format import read_frame
 from thor.synthetic.scenes import SceneParams, generate_scenes
 from thor.synthetic.views import GROUPS
 
-CLASSES = ("cracker_box", "soup_can", "bottle")
-CONFIG = LibraryConfig(
-    trainset=TrainsetConfig(view_step_deg=30.0, polar_min_deg=30.0, polar_max_deg=150.0),
-    classifier=ClassifierConfig(hidden_layers=(64,), max_epochs=60, patience=8),
-    heldout_fraction=0.0,
-    n_jobs=1,
-)
-
 
 @pytest.fixture(scope="module")
-def library(tmp_path_factory: pytest.TempPathFactory) -> Library:
-    path = tmp_path_factory.mktemp("reclib") / "lib"
-    build_library({n: make_object(n) for n in CLASSES}, path, CONFIG, progress=False)
-    return Library.load(path)
+def library(small_library: Library) -> Library:
+    return small_library
 
 
 def box_view(boundary_at: str | None, size: tuple[float, float, float] = (0.5, 0.2, 0.15)) -> NormalizedView:
