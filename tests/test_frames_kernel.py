@@ -228,6 +228,25 @@ def test_strided_and_byte_swapped_inputs() -> None:
     both(depth.astype(">f8") * 0.001, labels.astype(">u8"), camera(10, 12), params=FrameParams(depth_unit=1.0))
 
 
+def _unaligned(a: np.ndarray) -> np.ndarray:
+    """A C-contiguous copy of ``a`` whose data starts one byte into a buffer (not aligned)."""
+    buf = bytearray(a.nbytes + 1)
+    out = np.frombuffer(buf, dtype=a.dtype, count=a.size, offset=1).reshape(a.shape)
+    out[...] = a
+    return out
+
+
+def test_unaligned_inputs() -> None:
+    # What a Dask worker receives: arrays deserialized from a network frame at any offset.
+    rng = np.random.default_rng(4)
+    depth = rng.integers(0, 2000, (10, 12)).astype(np.uint16)
+    labels = rng.integers(0, 4, (10, 12)).astype(np.int32)
+    color = rng.random((10, 12, 3))
+    d, lab, c = _unaligned(depth), _unaligned(labels), _unaligned(color)
+    assert not (d.flags.aligned or lab.flags.aligned or c.flags.aligned) and d.flags.c_contiguous
+    both(d, lab, camera(10, 12), color=c)
+
+
 # -- bad input: the same typed errors as the NumPy implementation ---------------------------------
 
 

@@ -172,6 +172,17 @@ def test_preprocess_cloud_pipeline_keeps_boundary() -> None:
     assert np.all(np.abs(flagged[:, 0]) > 0.098 - REAL_SENSOR.voxel_size)  # type: ignore[operator]
 
 
+def test_preprocess_cloud_takes_unaligned_clouds() -> None:
+    # A cloud deserialized from a network frame (a Dask worker's input) need not be aligned.
+    points = surface_cloud(6, 4000)
+    buf = bytearray(points.nbytes + 1)
+    odd = np.frombuffer(buf, dtype=np.float64, count=points.size, offset=1).reshape(points.shape)
+    odd[...] = points
+    assert not odd.flags.aligned
+    a, b = preprocess_cloud(points, REAL_SENSOR), preprocess_cloud(odd, REAL_SENSOR)
+    np.testing.assert_array_equal(a.points, b.points)
+
+
 def test_preprocess_cloud_bad_input() -> None:
     with pytest.raises(InvalidCloudError, match="instance 4: the cloud is empty"):
         preprocess_cloud(np.zeros((0, 3)), REAL_SENSOR, name="instance 4")

@@ -189,7 +189,7 @@ def as_cloud(points: ArrayLike, name: str = "points", *, finite: bool = True) ->
         )
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise InvalidCloudError(f"{name} has shape {arr.shape}: expected (n, 3) with columns x, y, z")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    arr = np.require(arr, dtype=np.float64, requirements=("C", "A"))
     if finite and not np.isfinite(arr).all():
         bad = int((~np.isfinite(arr).all(axis=1)).sum())
         raise InvalidCloudError(f"{name}: {bad} of {arr.shape[0]} points hold NaN/inf; drop invalid depth first")

@@ -187,9 +187,9 @@ def _kernel_inputs(
     background ids that a label of that dtype can hold, as an array of it (an id outside the
     dtype's range matches no pixel)."""
     d_type = depth.dtype.newbyteorder("=")
-    depth = np.ascontiguousarray(depth, dtype=d_type if d_type in _KERNEL_DEPTH else np.float64)
+    depth = np.require(depth, dtype=d_type if d_type in _KERNEL_DEPTH else np.float64, requirements=("C", "A"))
     l_type = labels.dtype.newbyteorder("=")
-    labels = np.ascontiguousarray(labels, dtype=l_type if l_type in _KERNEL_LABELS else np.int64)
+    labels = np.require(labels, dtype=l_type if l_type in _KERNEL_LABELS else np.int64, requirements=("C", "A"))
     info = np.iinfo(labels.dtype)
     background = np.array([b for b in params.background_ids if info.min <= b <= info.max], dtype=labels.dtype)
     return depth, labels, background
@@ -259,7 +259,7 @@ def extract_instances(
     rgb = None
     if color is not None:
         c_type = color.dtype.newbyteorder("=")
-        rgb = np.ascontiguousarray(color, dtype=c_type if c_type in _KERNEL_COLOR else np.float64)
+        rgb = np.require(color, dtype=c_type if c_type in _KERNEL_COLOR else np.float64, requirements=("C", "A"))
     lo, hi = params.range_m
     ids, n_pixels, clouds = _tops.extract_instances(
         d,

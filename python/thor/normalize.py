@@ -114,7 +114,7 @@ def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array
     0.14 ms for the NumPy + Qhull version it replaced, :func:`thor.reference.numpy_min_area_rectangle`,
     which the tests compare it with).  Raises :class:`DegenerateCloudError` for collinear input.
     """
-    pts = np.ascontiguousarray(points_2d, dtype=np.float64)
+    pts = np.require(points_2d, dtype=np.float64, requirements=("C", "A"))
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise InvalidCloudError(f"points_2d must have shape (n, 2), got {pts.shape}")
     axis, sides = _tops.min_area_rectangle(pts)

@@ -154,7 +154,7 @@ def _check(
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InvalidCloudError(f"{name}: points must have shape (n, 3), got {pts.shape}")
-    pts = np.ascontiguousarray(pts, dtype=np.float64)
+    pts = np.require(pts, dtype=np.float64, requirements=("C", "A"))
     if not np.isfinite(pts).all():
         raise InvalidCloudError(f"{name}: points hold NaN/inf; drop invalid depth first")
     n = pts.shape[0]
