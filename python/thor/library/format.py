@@ -47,6 +47,7 @@ import io
 import json
 import math
 import os
+import pickle
 import re
 import sys
 import zipfile
@@ -82,6 +83,7 @@ __all__ = [
     "TRUSTED_TYPES",
     "ModelKey",
     "model_file_name",
+    "canonical_dump",
     "write_library",
     "read_manifest",
     "verify_library",
@@ -283,6 +285,72 @@ def _audit(data: bytes, where: str) -> None:
             f"({len(TRUSTED_TYPES)} types) may be loaded.  The file was not loaded; {_REBUILD} "
             "with the supported SVM/MLP classifiers"
         )
+
+
+#: The time stamp of every member of a model file (the zip format's epoch): see :func:`canonical_dump`.
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def canonical_dump(model: BaseEstimator) -> bytes:
+    """The skops file of ``model``, as bytes that depend on the model alone.
+
+    ``skops.io.dumps`` names schema nodes and array members by Python object ids and stamps
+    each zip member with the current time, so two dumps of one model never match.  Here the
+    ids are renumbered 1, 2, ... in order of first appearance in ``schema.json`` (a bijection:
+    skops uses them only to restore shared references), the array members renamed to match,
+    and every member dated at the zip epoch: a library built twice, or on a cluster, is the
+    same file for file (the sha256 in the manifest).
+
+    skops also records which schema nodes are one Python object, and that sharing depends on
+    the model's history: a fresh fit shares constant floats such as ``beta_1 = momentum =
+    0.9``, a model that came back from a worker process (pickled on the way) does not.  The
+    model is therefore dumped from an in-memory pickle copy, whose sharing is pickle's own
+    (numbers never shared, strings, containers and arrays as in the model) wherever the model
+    was made.  Nothing is pickled to disk."""
+    model = pickle.loads(pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL))  # noqa: S301 -- our own object
+    raw = skops.io.dumps(model)
+    with zipfile.ZipFile(io.BytesIO(raw)) as src:
+        schema = json.loads(src.read("schema.json"))
+        ids: dict[int, int] = {}
+
+        def number(old: int) -> int:
+            return ids.setdefault(old, len(ids) + 1)
+
+        def renumber(node: Any) -> Any:
+            if isinstance(node, dict):
+                out: dict[str, Any] = {}
+                for k, v in node.items():
+                    if k == "__id__" and isinstance(v, int):
+                        out[k] = number(v)
+                    elif k == "file" and isinstance(v, str) and v.endswith(".npy") and v[:-4].isdigit():
+                        out[k] = f"{number(int(v[:-4]))}.npy"
+                    else:
+                        out[k] = renumber(v)
+                return out
+            if isinstance(node, list):
+                return [renumber(v) for v in node]
+            return node
+
+        schema = renumber(schema)
+        members = []
+        for info in src.infolist():
+            name = info.filename
+            if name.endswith(".npy") and name[:-4].isdigit():
+                if int(name[:-4]) not in ids:
+                    raise LibraryFormatError(
+                        f"skops dump of {type(model).__name__}: member {name} is not in its schema"
+                    )
+                name = f"{ids[int(name[:-4])]}.npy"
+            members.append((name, info.compress_type, src.read(info) if info.filename != "schema.json" else None))
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w") as dst:
+        for name, compression, data in sorted(members, key=lambda m: (m[0] != "schema.json", m[0])):
+            info = zipfile.ZipInfo(name, date_time=_ZIP_EPOCH)
+            info.compress_type = compression
+            info.external_attr = 0o644 << 16
+            payload = json.dumps(schema, indent=2).encode("utf-8") if data is None else data
+            dst.writestr(info, payload)
+    return out.getvalue()
 
 
 def _manifest_bytes(manifest: Mapping[str, Any]) -> bytes:
@@ -489,7 +557,7 @@ def write_library(
         table: dict[str, dict[str, str]] = {}
         for key in sorted(keys):
             rel = model_file_name(key)
-            data = skops.io.dumps(models[key])
+            data = canonical_dump(models[key])
             _audit(data, f"{where}: model {_key_str(key)} ({type(models[key]).__name__})")
             write_new_file(tmp / rel, data)
             files[rel] = _sha256(data)
