@@ -555,3 +555,21 @@ def test_write_validates_models(tmp_path: Path, fitted: dict[str, BaseEstimator]
     with pytest.raises(LibraryFormatError, match="front/1 is a str"):
         write_library(tmp_path / "lib", _manifest(), models)
     assert _siblings(tmp_path) == []
+
+
+# --------------------------------------------------------------------------- canonical model bytes
+@pytest.mark.parametrize("kind", ["svm", "mlp"])
+def test_model_files_depend_on_the_model_alone(kind: str) -> None:
+    import pickle
+    import time
+
+    x, y = _data()
+    a = _fit(_svm() if kind == "svm" else _mlp(), x, y)
+    b = _fit(_svm() if kind == "svm" else _mlp(), x, y)  # a second fit: other object ids
+    first = lf.canonical_dump(a)
+    time.sleep(1.1)  # zip stamps have 2 s resolution: make the clock move on
+    assert lf.canonical_dump(b) == first
+    assert lf.canonical_dump(pickle.loads(pickle.dumps(a))) == first  # as a model from a worker process
+    assert skops.io.dumps(a) != skops.io.dumps(b)  # what the canonical form is for
+    back = skops.io.loads(first, trusted=list(lf.TRUSTED_TYPES))
+    np.testing.assert_array_equal(back.predict_proba(x), a.predict_proba(x))
