@@ -28,6 +28,7 @@ __all__ = ["EXTRAS", "check_extra", "requires"]
 EXTRAS: dict[str, frozenset[str]] = {
     "train": frozenset({"open3d", "trimesh", "networkx", "joblib"}),
     "report": frozenset({"matplotlib"}),
+    "cluster": frozenset({"dask", "distributed"}),
 }
 
 

@@ -36,6 +36,7 @@ __all__ = [
     "DatasetError",
     "InputFileError",
     "WorkerError",
+    "ClusterError",
     "MissingExtraError",
     "UsageError",
     "CommandError",
@@ -166,6 +167,12 @@ class InputFileError(ThorValueError):
 class WorkerError(ThorError, RuntimeError):
     """A worker process of a parallel recognizer could not start or died; the message
     carries the worker's own error."""
+
+
+class ClusterError(ThorError, RuntimeError):
+    """A Dask cluster that cannot be used: a malformed ``--scheduler`` address, a scheduler
+    that cannot be reached, no workers, or a build whose cache is not where the workers can
+    read it; the message names the address or path and the fix."""
 
 
 class MissingExtraError(ThorError, ImportError):
