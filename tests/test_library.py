@@ -143,10 +143,10 @@ def test_interrupted_build_leaves_no_library_and_resumes(
 ) -> None:
     real = library_mod._samples_task
 
-    def crash_on_second_object(mesh: trimesh.Trimesh, *args: object) -> object:
-        if mesh is meshes["plate"]:
+    def crash_on_second_object(payload: library_mod.MeshPayload, *args: object) -> object:
+        if payload.name == "plate":
             raise KeyboardInterrupt("simulated crash")
-        return real(mesh, *args)
+        return real(payload, *args)
 
     monkeypatch.setattr(library_mod, "_samples_task", crash_on_second_object)
     with pytest.raises(KeyboardInterrupt):

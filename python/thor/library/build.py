@@ -5,35 +5,45 @@ count n = 1 .. Ns -> a verified, versioned library directory (:mod:`thor.library
 ``build_library(None, "lib/")`` builds from the embedded procedural objects;
 ``Library.load("lib/")`` (:mod:`thor.library.load`) verifies and loads one for recognition.
 
-A build runs four stages -- load meshes, views -> descriptors, classifiers, write
-library -- each timed (wall seconds) with the building process's peak resident memory at
-its end, reported in :class:`BuildReport`.
+A build runs five stages -- load meshes, views -> descriptors, training matrices,
+classifiers, write library -- each timed (wall seconds) with the building process's peak
+resident memory at its end, reported in :class:`BuildReport`.
+
+The work is tasks (:mod:`thor.cluster`): one per (object, chunk of views), then one per
+(group, n) classifier, run by ``config.n_jobs`` local processes or on a Dask cluster
+(``scheduler=``), each with one BLAS thread, so the library does not depend on where its
+tasks ran.  Memory stays flat: the building process holds one object's samples at a time
+(it caches each object as soon as its chunks are in, then streams the cache into one
+memory-mapped ``.npy`` training matrix per group); a model task reads only its own rows
+and slices of it.  Before, the build concatenated every sample and then stacked each
+model's matrix from that (the 17-object 10° build peaked at 6.2 GB).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
 import resource
+import shutil
+import tempfile
 import time
 import warnings
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.pipeline import Pipeline
-from threadpoolctl import threadpool_limits
-from tqdm.auto import tqdm
 
 from thor._extras import requires
-from thor._workers import exit_with_parent
-from thor.errors import LibraryCostWarning, LibraryInputError
+from thor.cluster import DaskRunner, LocalRunner, Runner, Task, TaskStats, connect, parse_scheduler, worker_peaks
+from thor.errors import CacheMismatchError, ClusterError, LibraryCostWarning, LibraryInputError, MeshError
 from thor.library.classifiers import make_classifier
 from thor.library.config import LibraryConfig, TrainsetConfig
 from thor.library.format import write_library
@@ -41,6 +51,7 @@ from thor.library.trainset import (
     ObjectSamples,
     check_cache_dir,
     load_cached_samples,
+    mesh_digest,
     object_samples,
     store_samples,
     view_chunks,
@@ -50,13 +61,17 @@ from thor.synthetic.views import GROUPS
 
 with requires("train", "building a library (thor.library.build)"):
     import trimesh
-    from joblib import Parallel, delayed
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 __all__ = [
     "BuildReport",
+    "MeshPayload",
     "build_library",
     "estimate_build_seconds",
     "heldout_masks",
+    "heldout_views",
     "stack_slices",
 ]
 
@@ -67,8 +82,10 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class BuildReport:
     """What a build did: per-stage wall time (s); peak RSS (MiB) of the build and, per
-    stage, of the building process up to the end of that stage (worker processes are in
-    the total once they have exited); sample counts, per-model held-out accuracy, skipped views."""
+    stage, of the building process up to the end of that stage (local worker processes are in
+    the total once they have exited); sample counts, per-model held-out accuracy, skipped
+    views; the scheduler used (``None``: local processes), every task's duration, worker and
+    peak memory (:class:`thor.cluster.TaskStats`), and the peak RSS of each worker process."""
 
     path: Path
     stage_seconds: dict[str, float]
@@ -78,6 +95,9 @@ class BuildReport:
     metrics: dict[str, dict[str, Any]]
     skipped_views: dict[str, int]
     cached_objects: list[str]
+    scheduler: str | None = None
+    tasks: list[TaskStats] = field(default_factory=list)
+    worker_peak_rss_mib: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form (the path as a string)."""
@@ -157,16 +177,45 @@ def _resolve_meshes(
     return dict(load_mesh_set(meshes))
 
 
-def _samples_task(
-    mesh: trimesh.Trimesh, views: range, config: TrainsetConfig, tolerance: float, owner_pid: int
-) -> ObjectSamples:
+@dataclass(frozen=True)
+class MeshPayload:
+    """One class's mesh as a task receives it: its vertices and triangles with their sha256
+    (:func:`~thor.library.trainset.mesh_digest`), so that a worker without the mesh files
+    (no shared filesystem) rebuilds exactly the mesh the client loaded, and notices if it
+    did not."""
+
+    name: str
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    sha256: str
+
+    @classmethod
+    def of(cls, name: str, mesh: trimesh.Trimesh) -> MeshPayload:
+        return cls(
+            name=name,
+            vertices=np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+            faces=np.ascontiguousarray(mesh.faces, dtype=np.int64),
+            sha256=mesh_digest(mesh),
+        )
+
+    def mesh(self) -> trimesh.Trimesh:
+        """The mesh (not re-processed: vertices and faces exactly as sent)."""
+        out = trimesh.Trimesh(vertices=self.vertices, faces=self.faces, process=False)
+        out.metadata["thor_source"] = self.name
+        if mesh_digest(out) != self.sha256:
+            raise MeshError(
+                f"mesh of class {self.name!r} arrived changed (sha256 {mesh_digest(out)[:12]} != "
+                f"{self.sha256[:12]}); check the worker's memory and network"
+            )
+        return out
+
+
+def _samples_task(payload: MeshPayload, views: range, config: TrainsetConfig, tolerance: float) -> ObjectSamples:
+    """Samples of one chunk of views of one object (run by a runner, one BLAS thread)."""
     from thor.faces import FaceParams, analyze_faces
 
-    exit_with_parent(owner_pid)  # a killed build takes its workers with it
-
     fp = FaceParams(tolerance=tolerance)
-    with threadpool_limits(1):  # one BLAS thread per worker process (competing BLAS threads doubled training time)
-        return object_samples(mesh, views, config, relation=lambda v: analyze_faces(v, fp).relation.code)
+    return object_samples(payload.mesh(), views, config, relation=lambda v: analyze_faces(v, fp).relation.code)
 
 
 def view_extents_mm(extents: NDArray[np.floating]) -> list[list[int]]:
@@ -177,17 +226,25 @@ def view_extents_mm(extents: NDArray[np.floating]) -> list[list[int]]:
     return [[int(v) for v in row] for row in np.unique(mm, axis=0)]
 
 
-def heldout_masks(samples: Mapping[str, ObjectSamples], config: LibraryConfig) -> dict[str, NDArray[np.bool_]]:
-    """Per class (in sorted order), the held-out mask over its samples: a seeded choice of
-    ``heldout_fraction`` of its views, all mirror images of a view together."""
+def heldout_views(views: Mapping[str, NDArray[np.integer]], config: LibraryConfig) -> dict[str, NDArray[np.int64]]:
+    """Per class (in sorted order), the held-out view indices: a seeded choice of
+    ``heldout_fraction`` of the class's distinct views (``views``: the view index of each of
+    its samples, or the distinct ones)."""
     rng = np.random.default_rng(config.random_state)
     out = {}
-    for name in sorted(samples):
-        views = np.unique(samples[name].view)
-        n_out = int(round(config.heldout_fraction * views.size))
-        held = rng.choice(views, size=n_out, replace=False) if n_out else np.array([], dtype=views.dtype)
-        out[name] = np.isin(samples[name].view, held)
+    for name in sorted(views):
+        distinct = np.unique(views[name])
+        n_out = int(round(config.heldout_fraction * distinct.size))
+        held = rng.choice(distinct, size=n_out, replace=False) if n_out else np.array([], dtype=distinct.dtype)
+        out[name] = np.asarray(held, dtype=np.int64)
     return out
+
+
+def heldout_masks(samples: Mapping[str, ObjectSamples], config: LibraryConfig) -> dict[str, NDArray[np.bool_]]:
+    """Per class (in sorted order), the held-out mask over its samples: the views of
+    :func:`heldout_views`, all mirror images of a view together."""
+    held = heldout_views({n: s.view for n, s in samples.items()}, config)
+    return {n: np.isin(samples[n].view, held[n]) for n in sorted(samples)}
 
 
 def _peak_rss_mib(children: bool = True) -> float:
@@ -230,55 +287,160 @@ def _check_cost(n_objects: int, config: LibraryConfig) -> None:
         )
 
 
-def _all_samples(
-    objects: Mapping[str, trimesh.Trimesh], config: LibraryConfig, cdir: Path | None, progress: bool
-) -> tuple[dict[str, ObjectSamples], list[str]]:
-    """Every object's samples: cached objects load, the others render in parallel over
-    (object, view chunk) and are cached as soon as they are complete.  Returns (samples
-    by class, the classes that came from the cache)."""
-    names = sorted(objects)
-    if cdir is not None:
-        check_cache_dir(cdir, config.trainset)
-    cached = [n for n in names if cdir is not None and (cdir / f"{n}.npz").exists()]
-    todo = [n for n in names if n not in cached]
-    chunks_per = max(1, 2 * config.n_jobs)
-    tasks = [(n, ch) for n in todo for ch in view_chunks(config.trainset.n_views, chunks_per)]
-    parts: dict[str, list[ObjectSamples]] = {n: [] for n in todo}
-    samples: dict[str, ObjectSamples] = {}
-    if tasks:
-        results = Parallel(n_jobs=config.n_jobs, return_as="generator")(
-            delayed(_samples_task)(objects[n], ch, config.trainset, config.face_tolerance, os.getpid())
-            for n, ch in tasks
+@dataclass(frozen=True)
+class _ObjectSummary:
+    """What the build keeps of one object once its samples are in the cache: the counts the
+    training matrices need and the manifest's per-class fields (never the images)."""
+
+    n_samples: int
+    n_slices_max: int
+    pixels: int
+    group_counts: tuple[int, ...]
+    views: NDArray[np.int32]
+    rule_codes: list[int]
+    view_extents_mm: list[list[int]]
+    skipped: dict[int, str]
+
+    @classmethod
+    def of(cls, samples: ObjectSamples) -> _ObjectSummary:
+        return cls(
+            n_samples=samples.n_samples,
+            n_slices_max=int(samples.n_slices.max()),
+            pixels=int(samples.images.shape[2]),
+            group_counts=tuple(int(c) for c in samples.groups.sum(axis=0)),
+            views=np.unique(samples.view),
+            rule_codes=sorted({int(c) for c in np.unique(samples.relation) if c >= 0}),
+            view_extents_mm=view_extents_mm(samples.extents[~samples.occluded]),
+            skipped=dict(samples.skipped),
         )
-        bar = tqdm(total=len(tasks), desc="views -> descriptors", unit="chunk", disable=not progress)
-        remaining = {n: sum(1 for m, _ in tasks if m == n) for n in todo}
-        for (n, _), part in zip(tasks, results, strict=True):
-            parts[n].append(part)
-            bar.update(1)
-            remaining[n] -= 1
-            if remaining[n] == 0:  # object complete: cache it now, so a crash loses only the rest
-                samples[n] = ObjectSamples.concatenate(parts.pop(n))
-                store_samples(n, objects[n], samples[n], cdir)
-        bar.close()
-    if cdir is not None:
-        for n in cached:
-            samples[n] = load_cached_samples(n, objects[n], cdir)
+
+
+def _all_samples(
+    objects: Mapping[str, trimesh.Trimesh], config: LibraryConfig, cdir: Path, runner: Runner, progress: bool
+) -> tuple[dict[str, _ObjectSummary], list[str]]:
+    """Every object's samples in the cache ``cdir``: cached objects are checked, the others
+    render over (object, view chunk) tasks and are cached as soon as they are complete (the
+    resume point).  This process holds one object's samples at a time.  Returns (summary by
+    class, the classes that came from the cache)."""
+    names = sorted(objects)
+    cached = [n for n in names if (cdir / f"{n}.npz").exists()]
+    todo = [n for n in names if n not in cached]
+    chunks_per = max(1, 2 * runner.n_workers)
+    handles = {n: runner.share(MeshPayload.of(n, objects[n])) for n in todo}
+    tasks = [
+        Task(
+            "samples",
+            f"samples of class {n!r}, views {ch.start}-{ch.stop - 1}",
+            _samples_task,
+            (handles[n], ch, config.trainset, config.face_tolerance),
+        )
+        for n in todo
+        for ch in view_chunks(config.trainset.n_views, chunks_per)
+    ]
+    owners = [n for n in todo for _ in view_chunks(config.trainset.n_views, chunks_per)]
+    remaining = {n: owners.count(n) for n in todo}
+    parts: dict[str, list[ObjectSamples]] = {n: [] for n in todo}
+    summaries: dict[str, _ObjectSummary] = {}
+    results = runner.run(
+        tasks,
+        total=len(tasks),
+        desc="views -> descriptors",
+        unit="chunk",
+        progress=progress,
+        window=4 * runner.n_workers,
+    )
+    for n, part in zip(owners, results, strict=True):
+        parts[n].append(part)
+        remaining[n] -= 1
+        if remaining[n] == 0:  # object complete: cache it now, so a crash loses only the rest
+            samples = ObjectSamples.concatenate(parts.pop(n))
+            store_samples(n, objects[n], samples, cdir)
+            summaries[n] = _ObjectSummary.of(samples)
+            del samples
+    for n in cached:
+        summaries[n] = _ObjectSummary.of(load_cached_samples(n, objects[n], cdir))
     for n in names:
-        if samples[n].skipped:
+        if summaries[n].skipped:
             log.info(
                 "class %s: %d views skipped, e.g. %s",
                 n,
-                len(samples[n].skipped),
-                next(iter(samples[n].skipped.values())),
+                len(summaries[n].skipped),
+                next(iter(summaries[n].skipped.values())),
             )
-    return samples, cached
+    return {n: summaries[n] for n in names}, cached
 
 
-def _train_models(
-    samples: Mapping[str, ObjectSamples], config: LibraryConfig, progress: bool
-) -> tuple[dict[tuple[str, int], Pipeline], dict[str, dict[str, Any]], int]:
-    """One classifier per (group, n) for n = 1 .. Ns on the non-held-out samples of the
-    group: (models, per-model metrics, Ns).
+def _training_dir(cdir: Path, objects: Mapping[str, trimesh.Trimesh], config: LibraryConfig) -> Path:
+    """The build's private folder of training matrices in the cache (named by what they hold)."""
+    key = {"classes": {n: mesh_digest(objects[n]) for n in sorted(objects)}, "config": config.to_dict()}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    return cdir / f".train-{digest}"
+
+
+def _training_matrices(
+    summaries: Mapping[str, _ObjectSummary],
+    objects: Mapping[str, trimesh.Trimesh],
+    config: LibraryConfig,
+    cdir: Path,
+) -> tuple[Path, int]:
+    """Write each group's training matrix -- the slice images of its samples of every class,
+    padded to Ns slices -- as a ``.npy`` the model tasks memory-map, with its labels, slice
+    counts, occluded and held-out flags beside it.  Streams the cache one object at a time
+    (the build never holds all samples, let alone twice).  Returns (folder, Ns)."""
+    names = sorted(summaries)
+    ns = max(s.n_slices_max for s in summaries.values())
+    pixels = {s.pixels for s in summaries.values()}
+    if len(pixels) != 1:
+        raise CacheMismatchError(
+            f"descriptor cache {cdir}: the classes' slice images have different sizes {sorted(pixels)}; "
+            f"delete {cdir} to rebuild them"
+        )
+    p = pixels.pop()
+    held = heldout_views({n: summaries[n].views for n in names}, config)
+    workdir = _training_dir(cdir, objects, config)
+    if workdir.exists():  # left by an interrupted build: made again
+        shutil.rmtree(workdir)
+    workdir.mkdir()
+    sizes = [sum(summaries[n].group_counts[gi] for n in names) for gi in range(len(GROUPS))]
+    images = [
+        np.lib.format.open_memmap(workdir / f"{g}.images.npy", mode="w+", dtype=np.float32, shape=(m, ns, p))
+        for g, m in zip(GROUPS, sizes, strict=True)
+    ]
+    meta: list[dict[str, list[NDArray[Any]]]] = [
+        {"labels": [], "n_slices": [], "occluded": [], "heldout": []} for _ in GROUPS
+    ]
+    filled = [0] * len(GROUPS)
+    for ci, n in enumerate(names):
+        samples = load_cached_samples(n, objects[n], cdir)
+        heldout = np.isin(samples.view, held[n])
+        for gi in range(len(GROUPS)):
+            rows = np.flatnonzero(samples.groups[:, gi])
+            k, s = filled[gi], samples.images.shape[1]
+            images[gi][k : k + rows.size, :s] = samples.images[rows]
+            filled[gi] += rows.size
+            meta[gi]["labels"].append(np.full(rows.size, ci, dtype=np.int32))
+            meta[gi]["n_slices"].append(samples.n_slices[rows])
+            meta[gi]["occluded"].append(samples.occluded[rows])
+            meta[gi]["heldout"].append(heldout[rows])
+        del samples
+    for gi, g in enumerate(GROUPS):
+        images[gi].flush()
+        arrays = {k: np.concatenate(v) for k, v in meta[gi].items()}
+        np.savez(workdir / f"{g}.meta.npz", allow_pickle=False, **arrays)
+        present = np.unique(arrays["labels"][~arrays["heldout"]])
+        if present.size < 2:
+            raise LibraryInputError(
+                f"group {g!r} has training views of {present.size} class(es) only; use a finer view_step_deg"
+            )
+    del images
+    return workdir, ns
+
+
+def _model_task(
+    workdir: str, gi: int, n: int, names: list[str], config: LibraryConfig
+) -> tuple[Pipeline, dict[str, Any]]:
+    """Fit the classifier of (group ``gi``, ``n`` slices) from the group's memory-mapped
+    training matrix: (model, metrics).  This task holds one model's training matrix.
 
     Model n learns the first n slices of every whole view and the occluded copies with
     exactly n slices: the recognizer sends an occluded instance of k slices to model k
@@ -290,68 +452,122 @@ def _train_models(
     84.4 +- 3.6) and 19/21 real YCB-Video instances (this rule 14/21, no copies 16/21):
     unoccluded handheld objects lost 10 points to the copies of larger objects that look like
     them.  Neither is better than no copies everywhere, hence ``occluded_copies = 0`` by default."""
-    names = sorted(samples)
-    tops = config.trainset.tops
-    ns = int(max(int(s.n_slices.max()) for s in samples.values()))
-    held = heldout_masks(samples, config)
-    labels = np.concatenate([np.full(samples[n].n_samples, i, dtype=np.int32) for i, n in enumerate(names)])
-    heldout = np.concatenate([held[n] for n in names])
-    joined = ObjectSamples.concatenate([samples[n] for n in names])
-    images, groups, n_sl, occluded = joined.images, joined.groups, joined.n_slices, joined.occluded
+    g = GROUPS[gi]
+    root = Path(workdir)
+    images = np.load(root / f"{g}.images.npy", mmap_mode="r")
+    with np.load(root / f"{g}.meta.npz") as z:
+        labels, n_sl, occluded, heldout = z["labels"], z["n_slices"], z["occluded"], z["heldout"]
+    pad, dtype = config.trainset.tops.pad_value, config.classifier.dtype
+    copies_of_n = occluded & (n_sl == n)
+    trn, te_whole, te_occ = ~heldout & (~occluded | copies_of_n), heldout & ~occluded, heldout & copies_of_n
+
+    def matrix(mask: NDArray[np.bool_]) -> NDArray[Any]:
+        rows = np.flatnonzero(mask)
+        return stack_slices(np.asarray(images[rows, :n]), n_sl[rows], n, pad).astype(dtype, copy=False)
+
+    clf = make_classifier(config.classifier, config.random_state)
+    if config.classifier.kind == "mlp":  # small groups: a batch cannot exceed the data
+        fit_part = int(trn.sum() * (1 - config.classifier.validation_fraction)) - 1
+        clf.set_params(mlp__batch_size=max(1, min(config.classifier.batch_size, fit_part)))
+    x = matrix(trn)
+    t_fit = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        clf.fit(x, labels[trn])
+    notes = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
+    fit_s = time.perf_counter() - t_fit
+    del x
+    acc = float(np.mean(clf.predict(matrix(te_whole)) == labels[te_whole])) if te_whole.any() else None
+    acc_occ = float(np.mean(clf.predict(matrix(te_occ)) == labels[te_occ])) if te_occ.any() else None
+    metrics: dict[str, Any] = {
+        "heldout_accuracy": acc,
+        "heldout_accuracy_occluded": acc_occ,
+        "n_train": int(trn.sum()),
+        "n_heldout": int(te_whole.sum()),
+        "n_heldout_occluded": int(te_occ.sum()),
+        "classes_trained": [names[i] for i in np.unique(labels[trn])],
+        "fit_seconds": round(fit_s, 3),
+        "converged": not notes,
+    }
+    if config.classifier.kind == "mlp":
+        metrics["epochs"] = int(clf[-1].n_iter_)
+    return clf, metrics
+
+
+def _train_models(
+    workdir: Path, ns: int, names: list[str], config: LibraryConfig, runner: Runner, progress: bool
+) -> tuple[dict[tuple[str, int], Pipeline], dict[str, dict[str, Any]]]:
+    """One classifier per (group, n) for n = 1 .. Ns, each a task (see :func:`_model_task`)."""
+    keys = [(g, n) for g in GROUPS for n in range(1, ns + 1)]
+    tasks = [
+        Task("model", f"model {g}/{n}", _model_task, (str(workdir), GROUPS.index(g), n, names, config)) for g, n in keys
+    ]
     models: dict[tuple[str, int], Pipeline] = {}
     metrics: dict[str, dict[str, Any]] = {}
-    bar = tqdm(total=3 * ns, desc="classifiers", unit="model", disable=not progress)
-    for gi, g in enumerate(GROUPS):
-        in_g = groups[:, gi]
-        tr, te = in_g & ~heldout, in_g & heldout
-        present = np.unique(labels[tr])
-        if present.size < 2:
-            raise LibraryInputError(
-                f"group {g!r} has training views of {present.size} class(es) only; use a finer view_step_deg"
-            )
-        for n in range(1, ns + 1):
-            copies_of_n = occluded & (n_sl == n)
-            trn, te_whole, te_occ = tr & (~occluded | copies_of_n), te & ~occluded, te & copies_of_n
-            x = stack_slices(images, n_sl, n, tops.pad_value).astype(config.classifier.dtype, copy=False)
-            clf = make_classifier(config.classifier, config.random_state)
-            if config.classifier.kind == "mlp":  # small groups: a batch cannot exceed the data
-                fit_part = int(trn.sum() * (1 - config.classifier.validation_fraction)) - 1
-                clf.set_params(mlp__batch_size=max(1, min(config.classifier.batch_size, fit_part)))
-            t_fit = time.perf_counter()
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always", ConvergenceWarning)
-                clf.fit(x[trn], labels[trn])
-            notes = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
-            fit_s = time.perf_counter() - t_fit
-            acc = float(np.mean(clf.predict(x[te_whole]) == labels[te_whole])) if te_whole.any() else None
-            acc_occ = float(np.mean(clf.predict(x[te_occ]) == labels[te_occ])) if te_occ.any() else None
-            key = f"{g}/{n}"
-            metrics[key] = {
-                "heldout_accuracy": acc,
-                "heldout_accuracy_occluded": acc_occ,
-                "n_train": int(trn.sum()),
-                "n_heldout": int(te_whole.sum()),
-                "n_heldout_occluded": int(te_occ.sum()),
-                "classes_trained": [names[i] for i in np.unique(labels[trn])],
-                "fit_seconds": round(fit_s, 3),
-                "converged": not notes,
-            }
-            if config.classifier.kind == "mlp":
-                metrics[key]["epochs"] = int(clf[-1].n_iter_)
-            models[(g, n)] = clf
-            log.info(
-                "model %s: held-out accuracy %s on %d views (trained on %d, %.1f s%s)",
-                key,
-                "n/a" if acc is None else f"{acc:.4f}",
-                int(te_whole.sum()),
-                int(trn.sum()),
-                fit_s,
-                "" if not notes else ", did not converge",
-            )
-            bar.set_postfix_str(f"{key}: " + ("no held-out views" if acc is None else f"{acc:.3f}"))
-            bar.update(1)
-    bar.close()
-    return models, metrics, ns
+    results = runner.run(tasks, total=len(tasks), desc="classifiers", unit="model", progress=progress, window=None)
+    for (g, n), (clf, m) in zip(keys, results, strict=True):
+        key = f"{g}/{n}"
+        models[(g, n)], metrics[key] = clf, m
+        acc = m["heldout_accuracy"]
+        log.info(
+            "model %s: held-out accuracy %s on %d views (trained on %d, %.1f s%s)",
+            key,
+            "n/a" if acc is None else f"{acc:.4f}",
+            m["n_heldout"],
+            m["n_train"],
+            m["fit_seconds"],
+            "" if m["converged"] else ", did not converge",
+        )
+    return models, metrics
+
+
+def _is_local(scheduler: str | Client, client: Client) -> bool:
+    """Whether the cluster's workers are processes of this machine started for this run."""
+    if isinstance(scheduler, str):
+        return parse_scheduler(scheduler)[0] == "local"
+    from distributed import LocalCluster
+
+    return isinstance(getattr(client, "cluster", None), LocalCluster)
+
+
+@contextmanager
+def _runner(scheduler: str | Client | None, n_jobs: int, progress: bool) -> Iterator[tuple[Runner, bool]]:
+    """(runner, whether its workers share this machine's filesystem for certain)."""
+    if scheduler is None:
+        yield LocalRunner(n_jobs), True
+        return
+    with connect(scheduler, progress=progress) as client:
+        yield DaskRunner(client), _is_local(scheduler, client)
+
+
+@contextmanager
+def _cache_folder(cache_dir: str | Path | None, shared: bool, scheduler: object) -> Iterator[Path]:
+    """The samples cache: the user's folder, or a temporary one removed afterwards (only when
+    the workers are on this machine: a cluster's workers read the training matrices from it)."""
+    if cache_dir is not None:
+        yield Path(cache_dir)
+        return
+    if not shared:
+        raise ClusterError(
+            f"a build on the Dask cluster {scheduler} needs cache_dir (--cache-dir) on a path every worker "
+            "can read (a shared filesystem): the workers read the training matrices from it"
+        )
+    with tempfile.TemporaryDirectory(prefix="thor-build-") as tmp:
+        yield Path(tmp)
+
+
+def _check_visible(runner: Runner, cdir: Path) -> None:
+    """Every Dask worker must see the cache folder (the stamp ``check_cache_dir`` wrote)."""
+    if not isinstance(runner, DaskRunner):
+        return
+    stamp = str(cdir.absolute() / "trainset.json")
+    seen = runner.client.run(os.path.isfile, stamp)
+    blind = sorted(w for w, ok in seen.items() if not ok)
+    if blind:
+        raise ClusterError(
+            f"the cache folder {cdir.absolute()} is not visible on Dask workers {blind}; give --cache-dir a "
+            "path on a filesystem every worker mounts at the same place"
+        )
 
 
 def build_library(
@@ -362,15 +578,20 @@ def build_library(
     cache_dir: str | Path | None = None,
     overwrite: bool = False,
     progress: bool = True,
+    scheduler: str | Client | None = None,
 ) -> BuildReport:
     """Build a library at ``out`` from ``meshes`` (a folder, files, a name -> mesh mapping,
     or ``None`` for the embedded procedural objects).
 
     ``cache_dir`` keeps each object's samples so an interrupted build resumes where it
-    stopped (it must have been made with the same training-set parameters).  The library
-    directory appears atomically.  Raises :class:`~thor.errors.LibraryInputError` for
-    fewer than two classes; warns :class:`~thor.errors.LibraryCostWarning` when the
-    estimated time exceeds ``config.max_build_seconds``.
+    stopped (it must have been made with the same training-set parameters); without it the
+    samples go to a temporary folder.  ``scheduler`` runs the tasks on a Dask cluster
+    (:mod:`thor.cluster`: ``"local:N"``, ``"tcp://HOST:8786"`` or a ``distributed.Client``)
+    instead of ``config.n_jobs`` local processes; the library is the same file for file.  A
+    remote cluster needs ``cache_dir`` on a path all its workers can read.  The library
+    directory appears atomically.  Raises :class:`~thor.errors.LibraryInputError` for fewer
+    than two classes; warns :class:`~thor.errors.LibraryCostWarning` when the estimated time
+    exceeds ``config.max_build_seconds``.
     """
     stage = _Stages()
     with stage("load meshes"):
@@ -382,10 +603,19 @@ def build_library(
             )
     names = sorted(objects)
     _check_cost(len(names), config)
-    with stage("views -> descriptors"):
-        samples, cached = _all_samples(objects, config, Path(cache_dir) if cache_dir is not None else None, progress)
-    with stage("classifiers"):
-        models, metrics, ns = _train_models(samples, config, progress)
+    with _runner(scheduler, config.n_jobs, progress) as (runner, shared):
+        with _cache_folder(cache_dir, shared, scheduler) as cdir:
+            check_cache_dir(cdir, config.trainset)
+            _check_visible(runner, cdir)
+            with stage("views -> descriptors"):
+                summaries, cached = _all_samples(objects, config, cdir, runner, progress)
+            try:
+                with stage("training matrices"):
+                    workdir, ns = _training_matrices(summaries, objects, config, cdir)
+                with stage("classifiers"):
+                    models, metrics = _train_models(workdir, ns, names, config, runner, progress)
+            finally:
+                shutil.rmtree(_training_dir(cdir, objects, config), ignore_errors=True)
     with stage("write library"):
         manifest = {
             "params": config.trainset.tops.to_dict(),
@@ -394,10 +624,10 @@ def build_library(
             "n_slices": ns,
             "groups": list(GROUPS),
             "metrics": metrics,
-            "rule_codes": {n: sorted({int(c) for c in np.unique(samples[n].relation) if c >= 0}) for n in names},
-            "view_extents_mm": {n: view_extents_mm(samples[n].extents[~samples[n].occluded]) for n in names},
-            "n_samples": {n: samples[n].n_samples for n in names},
-            "skipped_views": {n: {str(k): v for k, v in samples[n].skipped.items()} for n in names},
+            "rule_codes": {n: summaries[n].rule_codes for n in names},
+            "view_extents_mm": {n: summaries[n].view_extents_mm for n in names},
+            "n_samples": {n: summaries[n].n_samples for n in names},
+            "skipped_views": {n: {str(k): v for k, v in summaries[n].skipped.items()} for n in names},
         }
         path = write_library(out, manifest, models, overwrite=overwrite)
     return BuildReport(
@@ -405,8 +635,11 @@ def build_library(
         stage_seconds=stage.total(),
         peak_rss_mib=_peak_rss_mib(),
         stage_peak_rss_mib=stage.peak_mib,
-        n_samples={n: samples[n].n_samples for n in names},
+        n_samples={n: summaries[n].n_samples for n in names},
         metrics=metrics,
-        skipped_views={n: len(samples[n].skipped) for n in names},
+        skipped_views={n: len(summaries[n].skipped) for n in names},
         cached_objects=cached,
+        scheduler=None if scheduler is None else str(scheduler),
+        tasks=list(runner.stats),
+        worker_peak_rss_mib=worker_peaks(runner.stats),
     )

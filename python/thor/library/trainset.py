@@ -42,6 +42,7 @@ __all__ = [
     "ObjectSamples",
     "load_cached_samples",
     "load_samples",
+    "mesh_digest",
     "object_samples",
     "occluder_cut",
     "save_samples",
