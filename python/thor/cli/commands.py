@@ -7,6 +7,7 @@ that fails on its arguments start in a fraction of a second.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from collections.abc import Sequence
@@ -67,8 +68,16 @@ def cmd_build_library(args: argparse.Namespace) -> int:
             raise CommandError(
                 f"library {out}: exists and is not a thor library; refusing to replace it even with --overwrite"
             )
+    if args.scheduler is not None:
+        check_extra("cluster", "thor build-library --scheduler")
     report = build_library(
-        source, out, config, cache_dir=args.cache, overwrite=args.overwrite, progress=not args.json and _progress()
+        source,
+        out,
+        config,
+        cache_dir=args.cache,
+        overwrite=args.overwrite,
+        progress=not args.json and _progress(),
+        scheduler=args.scheduler,
     )
     if args.json:
         sys.stdout.write(report.to_json() + "\n")
@@ -333,12 +342,15 @@ def _evaluate_runs(
     limit: int | None,
     size_check: bool = True,
     open_set: dict[str, Any] | None = None,
+    scheduler: Any = None,
 ) -> dict[bool, list[Any]]:
+    """Records per heuristics mode; with ``scheduler`` (a Dask client) the frames run on its workers."""
     from thor.evaluation.run import evaluate_dataset
     from thor.recognize import Recognizer, RecognizerParams
 
     out: dict[bool, list[Any]] = {}
-    params = RecognizerParams(max_workers=workers, size_check=size_check, **(open_set or {}))
+    local = 1 if scheduler is not None else workers
+    params = RecognizerParams(max_workers=local, size_check=size_check, **(open_set or {}))
     with Recognizer(lib, params).start() as rec:
         for heur in modes:
             records: list[Any] = []
@@ -352,6 +364,7 @@ def _evaluate_runs(
                     limit=limit,
                     progress=_progress(),
                     desc=f"recognize ({label})",
+                    scheduler=scheduler,
                 )
             out[heur] = records
     return out
@@ -366,7 +379,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise UsageError("--max-novelty and --reject-below need --open-set")
     if args.open_set and args.segment:
         raise UsageError("--open-set cannot be combined with --segment")
+    if args.scheduler is not None and args.segment:
+        raise UsageError("--scheduler cannot be combined with --segment (segmented evaluation runs locally)")
     check_extra("report", "thor evaluate (the report's figures)")
+    if args.scheduler is not None:
+        check_extra("cluster", "thor evaluate --scheduler")
     check_output_path(args.output, "report folder")
     lib = _load_library(args.library)
     # Open set: ground truth of classes the library does not know is kept (the unknowns).
@@ -383,9 +400,23 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.segment:
         return _evaluate_segmented(args, lib, ds, modes)
     open_set = {"max_novelty": args.max_novelty, "reject_below": args.reject_below} if args.open_set else None
-    runs = _evaluate_runs(
-        lib, [ds], modes, args.workers, args.fold_by, args.limit, not args.no_size_check, open_set=open_set
-    )
+    with contextlib.ExitStack() as stack:
+        client = None
+        if args.scheduler is not None:
+            from thor.cluster import connect
+
+            client = stack.enter_context(connect(args.scheduler, progress=_progress()))
+        runs = _evaluate_runs(
+            lib,
+            [ds],
+            modes,
+            args.workers,
+            args.fold_by,
+            args.limit,
+            not args.no_size_check,
+            open_set=open_set,
+            scheduler=client,
+        )
     open_summary = None
     if args.open_set:
         from thor.evaluation.openset import format_open_set, summarize_open_set, write_open_set

@@ -59,6 +59,29 @@ def _layer_sizes(text: str) -> tuple[int, ...]:
     return tuple(int(p) for p in parts)
 
 
+def _scheduler(text: str) -> str:
+    """``--scheduler``: ``local:N`` or a Dask scheduler address (see :func:`thor.cluster.parse_scheduler`)."""
+    from thor.cluster import parse_scheduler
+    from thor.errors import ClusterError
+
+    try:
+        parse_scheduler(text)
+    except ClusterError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _add_scheduler(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--scheduler",
+        type=_scheduler,
+        default=None,
+        metavar="ADDRESS",
+        help=f"run {what} on a Dask cluster: local:N (a LocalCluster of N worker processes) or a scheduler "
+        "address such as tcp://HOST:8786 (needs the 'cluster' extra on every machine)",
+    )
+
+
 #: What ``describe -o`` can write (the figure is saved by Matplotlib's Agg backend).
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
@@ -189,7 +212,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--epochs", type=_positive_int, default=40, help="MLP maximum epochs")
     p.add_argument("--jobs", type=_positive_int, default=2, help="worker processes for rendering")
-    p.add_argument("--cache", type=Path, default=None, help="per-object sample cache (resumes interrupted builds)")
+    p.add_argument(
+        "--cache",
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help="per-object sample cache (resumes interrupted builds; with a remote --scheduler, a path every worker "
+        "can read)",
+    )
+    _add_scheduler(p, "the rendering and training tasks (the library is the same file for file)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing thor library at --output")
     p.add_argument("--json", action="store_true", help="print the build report as JSON")
     p.set_defaults(func=cmd_build_library)
@@ -344,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--limit", type=_positive_int, default=None, help="only the first N frames")
     p.add_argument("--workers", type=_positive_int, default=2, help="worker processes over instances")
+    _add_scheduler(p, "the frames (the records are the same as a local run's)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_evaluate)
 

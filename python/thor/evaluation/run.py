@@ -13,8 +13,9 @@ failed record with its reason -- a wrong answer.  Problems with the dataset's fi
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 from tqdm.auto import tqdm
 
@@ -22,6 +23,9 @@ from thor.datasets import Dataset, DatasetFrame
 from thor.errors import FrameError
 from thor.evaluation.records import InstanceRecord, records_from_recognition
 from thor.recognize import FrameRecognition, Recognizer
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 __all__ = ["FrameOutcome", "evaluate_dataset", "evaluate_frame"]
 
@@ -96,6 +100,13 @@ def evaluate_frame(
     return FrameOutcome(frame, records, result)
 
 
+def _frame_records(
+    recognizer: Recognizer, frame: DatasetFrame, use_heuristics: bool | None, fold_by: str | None
+) -> list[InstanceRecord]:
+    """One frame's records (a cluster task: the recognizer arrives once per worker)."""
+    return evaluate_frame(recognizer, frame, use_heuristics=use_heuristics, fold_by=fold_by).records
+
+
 def evaluate_dataset(
     recognizer: Recognizer,
     dataset: Dataset | Iterable[DatasetFrame],
@@ -105,17 +116,45 @@ def evaluate_dataset(
     limit: int | None = None,
     progress: bool = True,
     desc: str = "recognize",
+    scheduler: str | Client | None = None,
 ) -> list[InstanceRecord]:
     """Records of every ground-truth instance of the first ``limit`` frames (all by
-    default) of ``dataset``; see :func:`evaluate_frame`.  Shows a progress bar."""
+    default) of ``dataset``; see :func:`evaluate_frame`.  Shows a progress bar.
+
+    ``scheduler`` (:mod:`thor.cluster`: ``"local:N"``, a scheduler address or a
+    ``distributed.Client``) recognizes the frames on a Dask cluster instead: this process
+    reads each frame and sends it to a worker (at most 2 per worker in flight), every worker
+    holds one single-process copy of the recognizer, and the records come back in frame order
+    -- the same records as a local run but for their measured ``time_ms``."""
     total = len(dataset) if isinstance(dataset, Dataset) else None
     if limit is not None and total is not None:
         total = min(total, limit)
+
+    def frames() -> Iterator[DatasetFrame]:
+        for k, frame in enumerate(dataset):
+            if limit is not None and k >= limit:
+                return
+            yield frame
+
     records: list[InstanceRecord] = []
-    bar = tqdm(dataset, total=total, desc=desc, unit="frame", disable=not progress, leave=False)
-    for k, frame in enumerate(bar):
-        if limit is not None and k >= limit:
-            break
+    if scheduler is not None:
+        from thor.cluster import DaskRunner, Task, connect
+
+        with connect(scheduler, progress=progress) as client:
+            runner = DaskRunner(client)
+            serial = Recognizer(recognizer.library, replace(recognizer.params, max_workers=1))
+            handle = client.scatter(serial, broadcast=True, hash=False)
+            tasks = (
+                Task("frame", f"frame {frame.frame_id}", _frame_records, (handle, frame, use_heuristics, fold_by))
+                for frame in frames()
+            )
+            for part in runner.run(
+                tasks, total=total, desc=desc, unit="frame", progress=progress, window=2 * runner.n_workers
+            ):
+                records += part
+        return records
+    bar = tqdm(frames(), total=total, desc=desc, unit="frame", disable=not progress, leave=False)
+    for frame in bar:
         records += evaluate_frame(recognizer, frame, use_heuristics=use_heuristics, fold_by=fold_by).records
     bar.close()
     return records
