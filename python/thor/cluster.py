@@ -36,6 +36,7 @@ import socket
 import sys
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -173,6 +174,7 @@ class LocalRunner:
             delayed(_call)(t.fn, t.args, owner) for t in listed
         )
         bar = _bar(len(listed) if total is None else total, desc, unit, progress)
+        finished = False
         try:
             for task in listed:
                 try:
@@ -182,9 +184,14 @@ class LocalRunner:
                 self.stats.append(TaskStats(task.kind, task.label, seconds, worker, peak))
                 bar.update(1)
                 yield result
+            next(results, None)  # run joblib's generator to its end: closing it early warns
+            finished = True
         finally:
             bar.close()
-            results.close()
+            if not finished:  # a task failed or the caller stopped: cancel the rest, as intended
+                with warnings.catch_warnings():
+                    warnings.filterwarnings("ignore", message=r".*tasks which were still being processed")
+                    results.close()
 
 
 class DaskRunner:
@@ -338,9 +345,11 @@ def connect(scheduler: str | Client, *, progress: bool = True, timeout_s: float 
                         f"the Dask scheduler at {value} has no workers after {timeout_s:.0f} s; "
                         "start some with `dask worker ADDRESS`"
                     ) from None
+            served = "dashboard" in client.scheduler_info().get("services", {})
+            link = client.dashboard_link if served else "not served (the scheduler needs bokeh: pip install bokeh)"
             if progress:
-                print(f"thor: Dask dashboard: {client.dashboard_link}", file=sys.stderr)
-            log.info("Dask cluster %s, dashboard %s", value, client.dashboard_link)
+                print(f"thor: Dask dashboard: {link}", file=sys.stderr)
+            log.info("Dask cluster %s, dashboard %s", value, link)
             yield client
         finally:
             client.close()
