@@ -234,3 +234,38 @@ def test_cluster_evaluation_gives_the_local_records(small_library: Library, clus
     remote = evaluate_dataset(rec, ds, progress=False, scheduler=client)
     assert len(local) >= 8
     assert [replace(r, time_ms=None) for r in remote] == [replace(r, time_ms=None) for r in local]
+
+
+# --------------------------------------------------------------------------- command line
+def test_cli_refuses_a_bad_scheduler_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from thor.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["build-library", "--procedural", "-o", str(tmp_path / "lib"), "--scheduler", "head:8786"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--scheduler: scheduler 'head:8786' is neither local:N" in err and "tcp://HOST:8786" in err
+    assert not (tmp_path / "lib").exists()
+
+
+def test_cli_evaluate_on_a_cluster_prints_the_local_summary(
+    small_library: Library, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from thor.cli import main
+    from thor.synthetic.scenes import LOWER_CAMERA, SceneParams, generate_scenes
+    from thor.synthetic.views import DEFAULT_INTRINSICS
+
+    params = SceneParams(n_objects=(2, 3), intrinsics=DEFAULT_INTRINSICS.scaled(0.5), cameras=(LOWER_CAMERA,))
+    generate_scenes({n: make_object(n) for n in CLASSES}, tmp_path / "scenes", 3, seed=8, params=params)
+    docs = []
+    for extra in ([], ["--scheduler", "local:2"]):
+        args = ["evaluate", str(small_library.path), str(tmp_path / "scenes"), "-o", str(tmp_path / f"r{len(docs)}")]
+        assert main([*args, "--json", *extra]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        doc["heuristics"].pop("time")
+        docs.append(doc)
+    assert docs[0] == docs[1]
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", str(small_library.path), str(tmp_path / "scenes"), "--segment", "--scheduler", "local:2"])
+    assert exc.value.code == 2
+    assert "--scheduler cannot be combined with --segment" in capsys.readouterr().err

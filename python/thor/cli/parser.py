@@ -211,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--hidden", type=_layer_sizes, default=None, help="MLP hidden layer sizes, comma separated [512,256,128,64]"
     )
     p.add_argument("--epochs", type=_positive_int, default=40, help="MLP maximum epochs")
-    p.add_argument("--jobs", type=_positive_int, default=2, help="worker processes for rendering")
+    p.add_argument("--jobs", type=_positive_int, default=2, help="local worker processes for rendering and training")
     p.add_argument(
         "--cache",
         "--cache-dir",

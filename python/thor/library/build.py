@@ -85,7 +85,9 @@ class BuildReport:
     stage, of the building process up to the end of that stage (local worker processes are in
     the total once they have exited); sample counts, per-model held-out accuracy, skipped
     views; the scheduler used (``None``: local processes), every task's duration, worker and
-    peak memory (:class:`thor.cluster.TaskStats`), and the peak RSS of each worker process."""
+    peak memory (:class:`thor.cluster.TaskStats`), the peak RSS of each worker process, and
+    the seconds the building process spent joining and caching samples (inside the views ->
+    descriptors stage: serial work, for the scaling model of ``benches/bench_cluster.py``)."""
 
     path: Path
     stage_seconds: dict[str, float]
@@ -98,6 +100,7 @@ class BuildReport:
     scheduler: str | None = None
     tasks: list[TaskStats] = field(default_factory=list)
     worker_peak_rss_mib: dict[str, float] = field(default_factory=dict)
+    cache_write_seconds: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form (the path as a string)."""
@@ -317,11 +320,12 @@ class _ObjectSummary:
 
 def _all_samples(
     objects: Mapping[str, trimesh.Trimesh], config: LibraryConfig, cdir: Path, runner: Runner, progress: bool
-) -> tuple[dict[str, _ObjectSummary], list[str]]:
+) -> tuple[dict[str, _ObjectSummary], list[str], float]:
     """Every object's samples in the cache ``cdir``: cached objects are checked, the others
     render over (object, view chunk) tasks and are cached as soon as they are complete (the
     resume point).  This process holds one object's samples at a time.  Returns (summary by
-    class, the classes that came from the cache)."""
+    class, the classes that came from the cache, seconds this process spent joining and
+    writing samples)."""
     names = sorted(objects)
     cached = [n for n in names if (cdir / f"{n}.npz").exists()]
     todo = [n for n in names if n not in cached]
@@ -341,6 +345,7 @@ def _all_samples(
     remaining = {n: owners.count(n) for n in todo}
     parts: dict[str, list[ObjectSamples]] = {n: [] for n in todo}
     summaries: dict[str, _ObjectSummary] = {}
+    writes = [0.0]
     results = runner.run(
         tasks,
         total=len(tasks),
@@ -353,10 +358,12 @@ def _all_samples(
         parts[n].append(part)
         remaining[n] -= 1
         if remaining[n] == 0:  # object complete: cache it now, so a crash loses only the rest
+            t = time.perf_counter()
             samples = ObjectSamples.concatenate(parts.pop(n))
             store_samples(n, objects[n], samples, cdir)
             summaries[n] = _ObjectSummary.of(samples)
             del samples
+            writes[0] += time.perf_counter() - t
     for n in cached:
         summaries[n] = _ObjectSummary.of(load_cached_samples(n, objects[n], cdir))
     for n in names:
@@ -367,7 +374,7 @@ def _all_samples(
                 len(summaries[n].skipped),
                 next(iter(summaries[n].skipped.values())),
             )
-    return {n: summaries[n] for n in names}, cached
+    return {n: summaries[n] for n in names}, cached, writes[0]
 
 
 def _training_dir(cdir: Path, objects: Mapping[str, trimesh.Trimesh], config: LibraryConfig) -> Path:
@@ -608,7 +615,7 @@ def build_library(
             check_cache_dir(cdir, config.trainset)
             _check_visible(runner, cdir)
             with stage("views -> descriptors"):
-                summaries, cached = _all_samples(objects, config, cdir, runner, progress)
+                summaries, cached, write_s = _all_samples(objects, config, cdir, runner, progress)
             try:
                 with stage("training matrices"):
                     workdir, ns = _training_matrices(summaries, objects, config, cdir)
@@ -642,4 +649,5 @@ def build_library(
         scheduler=None if scheduler is None else str(scheduler),
         tasks=list(runner.stats),
         worker_peak_rss_mib=worker_peaks(runner.stats),
+        cache_write_seconds=write_s,
     )

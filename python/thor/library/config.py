@@ -209,7 +209,8 @@ class LibraryConfig:
             out to report accuracy; the models are trained on the rest.
         face_tolerance: two face areas are similar within this fraction of the larger.
         random_state: seeds the split and the classifiers.
-        n_jobs: worker processes for rendering and descriptors (results do not depend on it).
+        n_jobs: local worker processes for rendering, descriptors and training (results do
+            not depend on it; a build with ``scheduler=`` uses the cluster's workers instead).
         max_build_seconds: warn (:class:`LibraryCostWarning`) when the estimate exceeds it.
     """
 
