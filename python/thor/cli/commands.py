@@ -86,7 +86,13 @@ def cmd_build_library(args: argparse.Namespace) -> int:
     print(
         f"library {report.path}: {len(report.n_samples)} classes, {sum(report.n_samples.values())} samples, "
         f"{len(report.metrics)} models, built in {report.stage_seconds['total']:.1f} s "
-        f"(peak memory {report.peak_rss_mib:.0f} MiB)"
+        f"(peak memory {report.peak_rss_mib:.0f} MiB"
+        + (
+            f"; workers up to {max(report.worker_peak_rss_mib.values()):.0f} MiB each"
+            if report.worker_peak_rss_mib
+            else ""
+        )
+        + ")"
     )
     if accs:
         print(f"held-out accuracy per model: mean {np.mean(accs):.3f}, min {np.min(accs):.3f}")
