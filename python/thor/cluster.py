@@ -305,6 +305,40 @@ def parse_scheduler(spec: str) -> tuple[str, int | str]:
     )
 
 
+#: Worker settings of the LocalCluster that ``local:N`` starts.
+#:
+#: - No ``MALLOC_TRIM_THRESHOLD_``: the nanny sets it to 64 kB by default, and setting it at
+#:   all turns off glibc's dynamic mmap threshold, so every temporary array over 128 kB is a
+#:   fresh ``mmap`` with page faults.  A float32 (200, 512) x (512, 256) product loop (an MLP
+#:   batch) took 1.28 s without it and 1.89 s with it; the 17-object 20° build's model tasks
+#:   took 33 % longer on a LocalCluster than in joblib workers, its rendering tasks 25 %.
+#: - The worker's statistical profiler off (it samples the task's stack every 10 ms under the
+#:   GIL), its event-loop tick and system monitor at 1 s and 5 s: a few percent on a
+#:   CPU-bound NumPy loop (0.76-0.78 s in a plain process, 0.79-0.83 s in a default worker,
+#:   0.78-0.79 s so), at the cost of the dashboard's profile page.
+#:
+#: A remote cluster's workers keep their own settings; the same keys in their Dask
+#: configuration (``distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_: null``) help them too.
+_LOCAL_WORKER_CONFIG: dict[str, object] = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+}
+
+
+@contextmanager
+def _without_env(name: str) -> Iterator[None]:
+    """``name`` absent from this process's environment inside the block (workers spawned
+    then do not inherit it; an earlier nanny of this process may have set it)."""
+    old = os.environ.pop(name, None)
+    try:
+        yield
+    finally:
+        if old is not None:
+            os.environ[name] = old
+
+
 @contextmanager
 def connect(scheduler: str | Client, *, progress: bool = True, timeout_s: float = 30.0) -> Iterator[Client]:
     """A Dask client for ``scheduler``: ``local:N`` starts (and afterwards stops) a
@@ -320,13 +354,17 @@ def connect(scheduler: str | Client, *, progress: bool = True, timeout_s: float 
     cluster = None
     try:
         if kind == "local":
-            cluster = LocalCluster(
-                n_workers=int(value),
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":0",
-                silence_logs=logging.ERROR,
-            )
+            import dask
+
+            # the nannies hand the configuration to their workers
+            with dask.config.set(_LOCAL_WORKER_CONFIG), _without_env("MALLOC_TRIM_THRESHOLD_"):
+                cluster = LocalCluster(
+                    n_workers=int(value),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=":0",
+                    silence_logs=logging.ERROR,
+                )
             client = Client(cluster)
         else:
             try:
