@@ -198,7 +198,9 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     scenes = out / "scenes"
     if not scenes.exists():
         meshes = ycb_meshes(lib.classes_)
-        generate_scenes(meshes, scenes, args.frames // 2, seed=args.seed, params=SceneParams())
+        generate_scenes(
+            meshes, scenes, args.frames // 2, seed=args.seed, params=SceneParams(n_objects=(4, 6), region_m=(0.9, 0.6))
+        )
     ds = open_dataset(scenes, "thor", classes=lib.classes_)
     print(f"{len(ds)} frames of {scenes}")
     rows = []
