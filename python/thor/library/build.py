@@ -37,6 +37,7 @@ from thor.errors import LibraryCostWarning, LibraryInputError
 from thor.library.classifiers import make_classifier
 from thor.library.config import LibraryConfig, TrainsetConfig
 from thor.library.format import write_library
+from thor.library.novelty import MahalanobisStats, fit_model_stats, pack_stats
 from thor.library.trainset import (
     ObjectSamples,
     check_cache_dir,
@@ -276,9 +277,10 @@ def _all_samples(
 
 def _train_models(
     samples: Mapping[str, ObjectSamples], config: LibraryConfig, progress: bool
-) -> tuple[dict[tuple[str, int], Pipeline], dict[str, dict[str, Any]], int]:
+) -> tuple[dict[tuple[str, int], Pipeline], dict[str, dict[str, Any]], int, dict[tuple[str, int], MahalanobisStats | None]]:
     """One classifier per (group, n) for n = 1 .. Ns on the non-held-out samples of the
-    group: (models, per-model metrics, Ns).
+    group: (models, per-model metrics, Ns, per-model Mahalanobis statistics of
+    :mod:`thor.library.novelty`).
 
     Model n learns the first n slices of every whole view and the occluded copies with
     exactly n slices: the recognizer sends an occluded instance of k slices to model k
@@ -300,6 +302,7 @@ def _train_models(
     images, groups, n_sl, occluded = joined.images, joined.groups, joined.n_slices, joined.occluded
     models: dict[tuple[str, int], Pipeline] = {}
     metrics: dict[str, dict[str, Any]] = {}
+    stats: dict[tuple[str, int], MahalanobisStats | None] = {}
     bar = tqdm(total=3 * ns, desc="classifiers", unit="model", disable=not progress)
     for gi, g in enumerate(GROUPS):
         in_g = groups[:, gi]
@@ -339,6 +342,7 @@ def _train_models(
             if config.classifier.kind == "mlp":
                 metrics[key]["epochs"] = int(clf[-1].n_iter_)
             models[(g, n)] = clf
+            stats[(g, n)] = fit_model_stats(clf, x[trn], labels[trn])
             log.info(
                 "model %s: held-out accuracy %s on %d views (trained on %d, %.1f s%s)",
                 key,
@@ -351,7 +355,7 @@ def _train_models(
             bar.set_postfix_str(f"{key}: " + ("no held-out views" if acc is None else f"{acc:.3f}"))
             bar.update(1)
     bar.close()
-    return models, metrics, ns
+    return models, metrics, ns, stats
 
 
 def build_library(
@@ -385,7 +389,7 @@ def build_library(
     with stage("views -> descriptors"):
         samples, cached = _all_samples(objects, config, Path(cache_dir) if cache_dir is not None else None, progress)
     with stage("classifiers"):
-        models, metrics, ns = _train_models(samples, config, progress)
+        models, metrics, ns, stats = _train_models(samples, config, progress)
     with stage("write library"):
         manifest = {
             "params": config.trainset.tops.to_dict(),
@@ -399,7 +403,10 @@ def build_library(
             "n_samples": {n: samples[n].n_samples for n in names},
             "skipped_views": {n: {str(k): v for k, v in samples[n].skipped.items()} for n in names},
         }
-        path = write_library(out, manifest, models, overwrite=overwrite)
+        novelty, arrays = pack_stats(stats)
+        if novelty is not None:
+            manifest["novelty"] = novelty
+        path = write_library(out, manifest, models, overwrite=overwrite, arrays=arrays)
     return BuildReport(
         path=Path(path),
         stage_seconds=stage.total(),

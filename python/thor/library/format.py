@@ -8,6 +8,9 @@ Layout of a library directory::
                            config), the model table and the sha256 + size of every other file
     manifest.sha256        sha256 of manifest.json's exact bytes (``sha256sum -c`` format)
     models/front_03.skops  one skops file per (group, n_slices) model
+    novelty/front_03.npz   optional numeric arrays beside a model (uncompressed npz, no pickle;
+                           write_library(arrays=...), load_arrays), e.g. the Mahalanobis
+                           statistics of thor.library.novelty that the manifest's "novelty" names
 
 Safety and integrity:
 
@@ -86,6 +89,7 @@ __all__ = [
     "read_manifest",
     "verify_library",
     "load_library",
+    "load_arrays",
 ]
 
 FORMAT_NAME = "thor-library"
@@ -427,6 +431,7 @@ def write_library(
     models: Mapping[ModelKey, BaseEstimator],
     *,
     overwrite: bool = False,
+    arrays: Mapping[str, Mapping[str, np.ndarray[Any, Any]]] | None = None,
 ) -> Path:
     """Write a library directory atomically and return its path.
 
@@ -437,6 +442,11 @@ def write_library(
     :data:`TRUSTED_TYPES` before anything reaches the target.  If ``path`` exists,
     ``overwrite=False`` raises :class:`LibraryExistsError`; ``overwrite=True`` replaces it only
     if it is a thor library (never an arbitrary directory), with the old one moved aside first.
+
+    ``arrays`` maps relative paths (``<folder>/<name>.npz``, outside ``models/``) to named
+    numeric arrays, written as uncompressed ``.npz`` files and listed with their sha256 and
+    size like the models (read back with :func:`load_arrays`); what they mean is a builder
+    field's business (e.g. the ``"novelty"`` key, :mod:`thor.library.novelty`).
     """
     target = Path(path).absolute()
     where = f"library {target}"
@@ -467,6 +477,7 @@ def write_library(
             raise LibraryFormatError(
                 f"{where}: model {_key_str(key)} is a {type(model).__name__}, expected a scikit-learn estimator"
             )
+    blobs = _array_files(arrays or {}, where)
     recover_output(target)  # finish or roll back an interrupted replacement first
     existed = target.exists() or target.is_symlink()
     if existed:
@@ -495,6 +506,10 @@ def write_library(
             files[rel] = _sha256(data)
             sizes[rel] = len(data)
             table[_key_str(key)] = {"file": rel, "sha256": files[rel]}
+        for rel, data in sorted(blobs.items()):
+            write_new_file(tmp / rel, data)
+            files[rel] = _sha256(data)
+            sizes[rel] = len(data)
         full = dict(manifest)
         full.update(
             format=FORMAT_NAME,
@@ -528,6 +543,66 @@ def write_library(
                 "it was left untouched and nothing was written"
             ) from exc
     return target
+
+
+_ARRAY_NAME_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
+#: Largest array file (bytes) a library may list.
+MAX_ARRAY_FILE_BYTES = 2**30
+
+
+def _array_files(arrays: Mapping[str, Mapping[str, Any]], where: str) -> dict[str, bytes]:
+    """The bytes of each ``.npz`` file of ``write_library``'s ``arrays``, checked."""
+    out: dict[str, bytes] = {}
+    for rel, named in arrays.items():
+        _safe_relpath(rel, f"{where}: array file")
+        if not rel.endswith(".npz") or rel.startswith("models/") or "/" not in rel:
+            raise LibraryFormatError(
+                f"{where}: array file {rel!r} must be '<folder>/<name>.npz' outside models/"
+            )
+        if not isinstance(named, Mapping) or not named:
+            raise LibraryFormatError(f"{where}: array file {rel!r} must map array names to arrays")
+        checked = {}
+        for name, arr in named.items():
+            if not (isinstance(name, str) and _ARRAY_NAME_RE.fullmatch(name)):
+                raise LibraryFormatError(f"{where}: array file {rel!r}: array name {name!r} is not an identifier")
+            if not isinstance(arr, np.ndarray) or arr.dtype.kind not in "biuf":
+                raise LibraryFormatError(
+                    f"{where}: array file {rel!r}: {name!r} is a {type(arr).__name__}"
+                    f"{'' if not isinstance(arr, np.ndarray) else ' of ' + str(arr.dtype)}, expected a numeric ndarray"
+                )
+            checked[name] = arr
+        buf = io.BytesIO()
+        np.savez(buf, **checked)
+        out[rel] = buf.getvalue()
+    return out
+
+
+def load_arrays(
+    path: str | os.PathLike[str], manifest: Mapping[str, Any]
+) -> dict[str, dict[str, np.ndarray[Any, Any]]]:
+    """The named arrays of every ``.npz`` file the (verified) ``manifest`` of the library at
+    ``path`` lists: each file's bytes are read once, checked against its sha256 and size, and
+    loaded with ``allow_pickle=False`` (never executing anything)."""
+    root = Path(path)
+    out: dict[str, dict[str, np.ndarray[Any, Any]]] = {}
+    model_files = {entry["file"] for entry in manifest["models"].values()}
+    for rel in sorted(manifest["files"]):
+        if rel in model_files or not rel.endswith(".npz"):
+            continue
+        size = manifest["sizes"][rel]
+        if size > MAX_ARRAY_FILE_BYTES:
+            raise LibraryIntegrityError(
+                f"{root / rel}: {size} bytes, more than the {MAX_ARRAY_FILE_BYTES} an array file may have; {_REBUILD}"
+            )
+        data = _check_file(root, rel, manifest["files"][rel], size)
+        try:
+            with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                check_zip(archive, len(data), f"{root / rel} ({_REBUILD})", error=LibraryIntegrityError)
+            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                out[rel] = {name: npz[name] for name in npz.files}
+        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+            raise LibraryIntegrityError(f"{root / rel}: not a readable .npz file ({exc}); {_REBUILD}") from exc
+    return out
 
 
 def _replace_veto(target: Path) -> str | None:

@@ -55,14 +55,22 @@ class MlpForward:
         """The output layer's pre-activations (m, n_outputs) for inputs ``x`` (m, n_features),
         already of :attr:`dtype` and the model's full input width (a two-class logistic
         model has one output).  Used by the open-set novelty (:mod:`thor.library.calibration`)."""
+        return self.hidden_and_logits(x)[1]
+
+    def hidden_and_logits(self, x: NDArray[np.floating]) -> tuple[NDArray[np.floating], NDArray[np.floating]]:
+        """The last hidden layer's activations (m, width, after the ReLU) and :meth:`logits`
+        of one forward pass (the Mahalanobis novelty, :mod:`thor.library.novelty`, reads the
+        former)."""
         h = x if self.support is None else x[:, self.support]
+        hidden = h
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = h @ w
             h += b
             if k < last:
                 np.maximum(h, 0, out=h)
-        return h
+                hidden = h
+        return hidden, h
 
     def proba_from_logits(self, h: NDArray[np.floating]) -> NDArray[np.floating]:
         """Class probabilities (m, n_model_classes) from :meth:`logits` (``h`` is overwritten)."""

@@ -14,6 +14,7 @@ fail every instance or, worse, answer confidently with the wrong labels.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,8 +30,9 @@ from thor._files import brief
 from thor.errors import InvalidParameterError, LibraryFormatError, ThorValueError
 from thor.library.calibration import Calibration
 from thor.library.config import LibraryConfig
-from thor.library.format import MANIFEST_NAME, load_library
+from thor.library.format import MANIFEST_NAME, load_arrays, load_library
 from thor.library.forward import MlpForward, compile_forward
+from thor.library.novelty import MahalanobisStats, unpack_stats
 from thor.params import TopsParams
 from thor.synthetic.views import GROUPS
 
@@ -43,10 +45,18 @@ class Library:
     """A loaded, verified library: ``models_[(group, n)]``, the classes, Ns, parameters and
     rule codes.  Load with :meth:`load`; nothing in it executes code from the files."""
 
-    def __init__(self, path: Path, manifest: dict[str, Any], models: dict[tuple[str, int], Pipeline]) -> None:
+    def __init__(
+        self,
+        path: Path,
+        manifest: dict[str, Any],
+        models: dict[tuple[str, int], Pipeline],
+        arrays: Mapping[str, Mapping[str, NDArray[Any]]] | None = None,
+    ) -> None:
         self.path = path
         self.manifest = manifest
         self.models_ = models
+        #: the library's array files (relative path -> named arrays; :func:`~thor.library.format.load_arrays`)
+        self.arrays_: dict[str, dict[str, NDArray[Any]]] = {k: dict(v) for k, v in (arrays or {}).items()}
         where = f"library {path / MANIFEST_NAME}"
         self.classes_: list[str] = list(manifest["classes"])
         self.n_slices_: int = int(manifest["n_slices"])
@@ -78,6 +88,11 @@ class Library:
         self._forward: dict[tuple[str, int], MlpForward | None] = {
             key: compile_forward(model) for key, model in self.models_.items()
         }
+        #: per model, the Mahalanobis statistics of its last hidden layer (:mod:`thor.library.novelty`;
+        #: empty for a library built without them, which then has no ``distance``)
+        self.novelty_: dict[tuple[str, int], MahalanobisStats] = (
+            unpack_stats(manifest["novelty"], self.arrays_, self.models_, where) if "novelty" in manifest else {}
+        )
 
     def _check_model(self, key: tuple[str, int], model: Any, where: str) -> None:
         """Raise :class:`LibraryFormatError` unless model ``key`` fits the manifest."""
@@ -139,7 +154,7 @@ class Library:
         manifest, models = load_library(
             path, expected_params=expected_params.to_dict() if expected_params is not None else None
         )
-        return cls(Path(path), manifest, models)
+        return cls(Path(path), manifest, models, load_arrays(path, manifest))
 
     def logits(
         self, group: str, n: int, x: NDArray[np.floating]
@@ -165,24 +180,36 @@ class Library:
         logistic model's logits are ``[0, z]``), large for inputs like the training views.
         ``None`` energy (and no temperature) for a model without a compiled forward pass
         (the SVM)."""
+        proba, energy, _ = self.model_scores(group, n, x, temperature)
+        return proba, energy
+
+    def model_scores(
+        self, group: str, n: int, x: NDArray[np.floating], temperature: float = 1.0
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        """:meth:`predict_scores` and, from the same forward pass, the Mahalanobis distance
+        (k,) of the last hidden layer (:meth:`thor.library.novelty.MahalanobisStats.distance`;
+        ``None`` for a model without statistics)."""
         key = (group, int(n))
         forward = self._forward.get(key)
         if forward is None or key not in self.models_:
-            return self.predict_proba(group, n, x), None
+            return self.predict_proba(group, n, x), None, None
         x = np.asarray(x, dtype=forward.dtype).reshape(-1, n * self.params_.pi_size)
         if not np.isfinite(x).all():
             raise InvalidParameterError(
                 f"model {group}/{n} of library {self.path}: the descriptor holds NaN/inf; "
                 "persistence images are finite, so check the input"
             )
-        h = np.asarray(forward.logits(x), dtype=np.float64)
+        hidden, raw = forward.hidden_and_logits(x)
+        stats = self.novelty_.get(key)
+        distance = None if stats is None else stats.distance(hidden)
+        h = np.asarray(raw, dtype=np.float64)
         z = np.concatenate([np.zeros_like(h), h], axis=1) if forward.logistic else h
         top = z.max(axis=1)
         energy = top + np.log(np.exp(z - top[:, None]).sum(axis=1))
         proba = forward.proba_from_logits(h / temperature)
         out = np.zeros((x.shape[0], len(self.classes_)))
         out[:, self.models_[key].classes_.astype(int)] = proba
-        return out, energy
+        return out, energy, distance
 
     def predict_proba(self, group: str, n: int, x: NDArray[np.floating]) -> NDArray[np.float64]:
         """Class probabilities (k, n_classes) from model (group, n) for descriptors
