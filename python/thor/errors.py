@@ -33,6 +33,7 @@ __all__ = [
     "LibraryParamsError",
     "UntrustedModelError",
     "CalibrationError",
+    "NotCalibratedError",
     "DatasetError",
     "InputFileError",
     "WorkerError",
@@ -149,6 +150,12 @@ class UntrustedModelError(LibraryError):
 class CalibrationError(ThorValueError):
     """Calibration data a temperature cannot be fitted on (no instance a model group can
     score, mismatched logits and labels)."""
+
+
+class NotCalibratedError(CalibrationError):
+    """Calibrated thresholds or the combined novelty asked of a library that has none
+    (never calibrated, calibrated by an older thor, or built without Mahalanobis
+    statistics); the message names the library and the command that fixes it."""
 
 
 class DatasetError(ThorValueError):

@@ -9,8 +9,12 @@ Open set (not in the paper, whose decision, Sec. IV-D3, always answers a library
 every answer carries a ``novelty`` in [0, 1] beside its probability, and
 ``RecognizerParams(max_novelty=...)`` / ``reject_below`` answer ``"unknown"``; a library
 calibrated by :func:`thor.library.calibration.calibrate_library` has its groups' logits
-temperature-scaled (``RecognizerParams.calibrated``).  The measured choice of the score is
-recorded in :mod:`thor.library.calibration`.
+temperature-scaled (``RecognizerParams.calibrated``), and its stored threshold is
+``max_novelty="calibrated"``.  With a library built with Mahalanobis statistics
+(:mod:`thor.library.novelty`) and calibrated by this thor, the novelty is the combined score
+(support and distance ranked against the known calibration instances); otherwise it is the
+support novelty.  The measured choice of the score is recorded in
+:mod:`thor.library.calibration`.
 
 Parallelism: ``RecognizerParams(max_workers=2)`` spreads a frame's instances over a bounded
 pool.  The default executor is processes (started once per :class:`Recognizer`, each loading
@@ -41,7 +45,7 @@ from thor._validate import check_bool, check_choice, check_int, check_number
 from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
 from thor.descriptor import diagrams, stack_diagrams
-from thor.errors import FrameError, InvalidParameterError, WorkerError
+from thor.errors import FrameError, InvalidParameterError, NotCalibratedError, WorkerError
 from thor.faces import FaceParams, FaceRelation, analyze_faces, model_sets
 from thor.frames import FrameParams, InstanceResult, extract_instances
 from thor.library import Library
@@ -73,7 +77,17 @@ class RecognizerParams:
         reject_below: open-set threshold: a best probability below it answers
             ``"unknown"`` (``None``: off, the paper's behaviour).
         max_novelty: open-set threshold on the novelty score (see :class:`InstanceRecognition`;
-            a number in [0, 1]): a novelty above it answers ``"unknown"`` (``None``: off).
+            a number in [0, 1]): a novelty above it answers ``"unknown"`` (``None``: off);
+            ``"calibrated"``: the threshold the library's calibration fitted for the novelty
+            in use (it keeps the calibration's ``coverage``, 95 % by default, of the known
+            calibration instances; needs ``calibrated=True`` and a library calibrated by
+            this thor, else :class:`~thor.errors.NotCalibratedError` when the recognizer is made).
+        novelty: which novelty score answers carry and ``max_novelty`` thresholds:
+            ``"support"`` (one minus the selected groups' mean support of the answer),
+            ``"combined"`` (the support and the Mahalanobis distance ranked against the
+            calibration's known instances, :meth:`thor.library.calibration.Calibration.combined`;
+            needs a library with statistics and a version-2 calibration, and ``calibrated``),
+            ``"auto"`` (default): ``"combined"`` when the library allows it, else ``"support"``.
         top_k: how many (class, probability) pairs to report.
         end_bin: width of the x bins that locate the occluded end (scaled units; 0.01).
         end_bins: how many bins at each end of x count as that end (5 -> 0.05 = 2 cm).
@@ -108,7 +122,8 @@ class RecognizerParams:
 
     use_heuristics: bool = True
     reject_below: float | None = None
-    max_novelty: float | None = None
+    max_novelty: float | Literal["calibrated"] | None = None
+    novelty: Literal["auto", "support", "combined"] = "auto"
     top_k: int = 3
     end_bin: float = 0.01
     end_bins: int = 5
@@ -128,8 +143,13 @@ class RecognizerParams:
         owner = "RecognizerParams"
         if self.reject_below is not None:
             check_number(owner, "reject_below", self.reject_below, lo=0, hi=1, unit="a probability, or None")
-        if self.max_novelty is not None:
-            check_number(owner, "max_novelty", self.max_novelty, lo=0, hi=1, unit="a novelty in [0, 1], or None")
+        if isinstance(self.max_novelty, str):
+            check_choice(owner, "max_novelty", self.max_novelty, ("calibrated",))
+        elif self.max_novelty is not None:
+            check_number(
+                owner, "max_novelty", self.max_novelty, lo=0, hi=1, unit="a novelty in [0, 1], 'calibrated', or None"
+            )
+        check_choice(owner, "novelty", self.novelty, ("auto", "support", "combined"))
         check_int(owner, "top_k", self.top_k, lo=1)
         check_number(owner, "end_bin", self.end_bin, lo=0, lo_open=True, unit="scaled units")
         check_int(owner, "end_bins", self.end_bins, lo=1)
@@ -138,6 +158,12 @@ class RecognizerParams:
         check_choice(owner, "decision", self.decision, ("max", "product"))
         for name in ("use_heuristics", "size_check", "calibrated"):
             check_bool(owner, name, getattr(self, name))
+        if not self.calibrated and (self.max_novelty == "calibrated" or self.novelty == "combined"):
+            raise InvalidParameterError(
+                f"{owner}: max_novelty = {self.max_novelty!r} / novelty = {self.novelty!r} with calibrated = False: "
+                "the calibration's thresholds and references were fitted on temperature-scaled answers; "
+                "set calibrated=True or give a numeric max_novelty and novelty='support'"
+            )
         check_number(owner, "size_tolerance", self.size_tolerance, lo=0, hi=1, hi_open=True, unit="a fraction")
         check_number(owner, "size_margin_m", self.size_margin_m, lo=0, hi=1, unit="metres")
         if self.blas_threads is not None:
@@ -150,17 +176,26 @@ class InstanceRecognition:
     rejection; ``label`` None, ``top_k`` still filled) or ``"failed"`` (``reason`` says
     why, ``stage`` where).  Timings in milliseconds per stage.
 
-    ``novelty`` (in [0, 1]; higher: less like anything in the library) is one minus the
-    mean probability the selected model groups give the answer (see
-    :mod:`thor.library.calibration` for the measurements behind it); ``energy`` is the
-    mean over the selected groups of each model's ``logsumexp`` of logits (``None`` for
-    models without logits, the SVM)."""
+    ``novelty`` (in [0, 1]; higher: less like anything in the library) is the score
+    ``novelty_kind`` names (:attr:`RecognizerParams.novelty`): ``"support"``, one minus the
+    mean probability the selected model groups give the answer, or ``"combined"``, the mean
+    rank of that and of ``distance`` among the known instances of the library's calibration
+    (see :mod:`thor.library.calibration` for the measurements behind them).  ``distance`` is
+    the mean over the selected groups of the Mahalanobis distance of the last hidden layer
+    (:mod:`thor.library.novelty`; log scale, 0 = a median training view; ``None`` for a
+    library without statistics); ``uncalibrated`` is the (label, probability) the models' own
+    probabilities would have answered (``None`` when no temperature was applied: the answer
+    is the same); ``energy`` is the mean over the selected groups of each
+    model's ``logsumexp`` of logits (``None`` for models without logits, the SVM)."""
 
     instance_id: int
     status: Status
     label: str | None = None
     probability: float | None = None
     novelty: float | None = None
+    novelty_kind: Literal["support", "combined"] | None = None
+    distance: float | None = None
+    uncalibrated: tuple[str, float] | None = None
     energy: float | None = None
     top_k: list[tuple[str, float]] = field(default_factory=list)
     groups: list[str] = field(default_factory=list)
@@ -219,6 +254,37 @@ def _novelty(probas: dict[str, NDArray[np.float64]], groups: list[str], label_in
     return min(1.0, max(0.0, 1.0 - support))
 
 
+def _open_set(library: Library, p: RecognizerParams) -> tuple[Literal["support", "combined"], float | None]:
+    """The novelty kind and the numeric ``max_novelty`` a recognizer with ``p`` uses on ``library``."""
+    cal = library.calibration_ if p.calibrated else None
+    can_combine = cal is not None and "distance" in cal.reference and bool(library.novelty_)
+    kind: Literal["support", "combined"]
+    if p.novelty == "auto":
+        kind = "combined" if can_combine else "support"
+    elif p.novelty == "combined" and not can_combine:
+        why = (
+            "was built without Mahalanobis statistics (rebuild it with this thor, then run thor calibrate on it)"
+            if not library.novelty_
+            else f"has no novelty reference in its calibration (run: thor calibrate {library.path})"
+        )
+        raise NotCalibratedError(f"novelty='combined' asked of library {library.path}, which {why}")
+    else:
+        kind = "support" if p.novelty == "support" else "combined"
+    if p.max_novelty != "calibrated":
+        return kind, p.max_novelty
+    if cal is None or kind not in cal.thresholds:
+        state = (
+            "was never calibrated"
+            if cal is None
+            else f"has a version-{cal.version} calibration without a {kind!r} threshold"
+        )
+        raise NotCalibratedError(
+            f"max_novelty='calibrated' asked of library {library.path}, which {state}; run: thor calibrate "
+            f"{library.path} (or give a numeric max_novelty)"
+        )
+    return kind, cal.thresholds[kind]
+
+
 #: Environment variables that set the BLAS / OpenMP thread counts of a worker process.
 _BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -273,6 +339,7 @@ class Recognizer:
         self.library = library
         self.params = params
         self._pool: WorkerPool | ThreadPoolExecutor | None = None
+        self.novelty_kind_, self.max_novelty_ = _open_set(library, params)
 
     def __enter__(self) -> Recognizer:
         return self
@@ -465,6 +532,26 @@ class Recognizer:
         ev = self._evidence(view, instance_id, heur, timings)
         return self._decide(ev, instance_id, timings)
 
+    def _choose(
+        self, probas: Mapping[str, NDArray[np.float64]], groups: list[str], code: int
+    ) -> tuple[NDArray[np.float64], int, dict[str, int]]:
+        """The decision (paper Sec. IV-D3, or ``decision="product"``) over the selected groups'
+        probabilities: (the answer's class probabilities, its class index, each group's best)."""
+        lib, p = self.library, self.params
+        best = {g: int(np.argmax(pr)) for g, pr in probas.items()}
+        candidates = list(groups)
+        if len({best[g] for g in groups}) > 1:
+            valid = [g for g in groups if code in lib.rule_codes_.get(lib.classes_[best[g]], frozenset())]
+            if 0 < len(valid) < len(groups):
+                candidates = valid
+        if p.decision == "product":
+            # log of 0 (a class a group's model never saw) stays finite, so one group cannot veto
+            logp = sum(np.log(np.maximum(probas[g], 1e-12)) for g in candidates)
+            pr = np.exp(logp - np.max(logp))
+            return pr / pr.sum(), int(np.argmax(pr)), best
+        chosen = max(candidates, key=lambda g: (probas[g][best[g]], -groups.index(g)))
+        return probas[chosen], best[chosen], best
+
     def _evidence(self, view: NormalizedView, instance_id: int, heur: bool, timings: dict[str, float]) -> _Evidence:
         """The descriptor and face stages of :meth:`recognize_view`: what the models see
         (also what :func:`thor.library.calibration.calibrate_library` fits on)."""
@@ -494,10 +581,11 @@ class Recognizer:
         instance_id: int,
         timings: dict[str, float],
         temperatures: Mapping[str, float] | None = None,
+        novelty_kind: Literal["support", "combined"] | None = None,
     ) -> InstanceRecognition:
         """The classify stage of :meth:`recognize_view`: model scores (divided by the group's
         temperature: ``temperatures``, else the library's calibration when ``params.calibrated``),
-        the decision, the novelty."""
+        the decision, the novelty (of ``novelty_kind``, else the recognizer's)."""
         lib, p = self.library, self.params
         x, n, groups, relation, view = ev.x, ev.n, ev.groups, ev.relation, ev.view
         occluded, flipped = ev.occluded, ev.flipped
@@ -508,13 +596,15 @@ class Recognizer:
             temps = lib.calibration_.temperatures
         with _timed(timings, "classify"):
             if p.blas_threads is None:
-                scores = {g: lib.predict_scores(g, n, x.reshape(1, -1), temps.get(g, 1.0)) for g in groups}
+                scores = {g: lib.model_scores(g, n, x.reshape(1, -1), temps.get(g, 1.0)) for g in groups}
             else:
                 with _blas().limit(limits=p.blas_threads, user_api="blas"):
-                    scores = {g: lib.predict_scores(g, n, x.reshape(1, -1), temps.get(g, 1.0)) for g in groups}
-            probas = {g: pr[0] for g, (pr, _) in scores.items()}
-            energies = [float(e[0]) for _, e in scores.values() if e is not None]
+                    scores = {g: lib.model_scores(g, n, x.reshape(1, -1), temps.get(g, 1.0)) for g in groups}
+            probas = {g: pr[0] for g, (pr, _, _, _) in scores.items()}
+            energies = [float(e[0]) for _, e, _, _ in scores.values() if e is not None]
+            distances = [float(d[0]) for _, _, d, _ in scores.values() if d is not None]
             excluded = None
+            fits = None
             if p.size_check and lib.view_extents_ is not None:
                 fits = lib.view_extents_.plausible(
                     view.extents / lib.params_.sigma_s, occluded, p.size_tolerance, p.size_margin_m
@@ -522,28 +612,28 @@ class Recognizer:
                 if fits.any():
                     excluded = int(np.count_nonzero(~fits))
                     probas = {g: _restrict(pr, fits) for g, pr in probas.items()}
-        best = {g: int(np.argmax(pr)) for g, pr in probas.items()}
-        candidates = list(groups)
-        if len({best[g] for g in groups}) > 1:
-            valid = [g for g in groups if relation.code in lib.rule_codes_.get(lib.classes_[best[g]], frozenset())]
-            if 0 < len(valid) < len(groups):
-                candidates = valid
-        if p.decision == "product":
-            # log of 0 (a class a group's model never saw) stays finite, so one group cannot veto
-            logp = sum(np.log(np.maximum(probas[g], 1e-12)) for g in candidates)
-            pr = np.exp(logp - np.max(logp))
-            pr = pr / pr.sum()
-            label_index = int(np.argmax(pr))
-        else:
-            chosen = max(candidates, key=lambda g: (probas[g][best[g]], -groups.index(g)))
-            pr = probas[chosen]
-            label_index = best[chosen]
+        pr, label_index, best = self._choose(probas, groups, relation.code)
+        uncalibrated = None
+        if temps and any(temps.get(g, 1.0) != 1.0 for g in groups):
+            raw = {g: pr_[0] for g, (_, _, _, pr_) in scores.items()}
+            if excluded is not None and fits is not None:
+                raw = {g: _restrict(r, fits) for g, r in raw.items()}
+            raw_pr, raw_index, _ = self._choose(raw, groups, relation.code)
+            uncalibrated = (lib.classes_[raw_index], float(raw_pr[raw_index]))
         order = np.argsort(-pr, kind="stable")[: p.top_k]
         top = [(lib.classes_[i], float(pr[i])) for i in order]
         prob = float(pr[label_index])
+        distance = float(np.mean(distances)) if len(distances) == len(groups) else None
+        kind = self.novelty_kind_ if novelty_kind is None else novelty_kind
         novelty = _novelty(probas, groups, label_index)
+        cal = lib.calibration_
+        if kind == "combined":
+            if distance is None or cal is None:  # the recognizer checked the library; a model without statistics
+                kind = "support"
+            else:
+                novelty = cal.combined(novelty, distance)
         rejected = (p.reject_below is not None and prob < p.reject_below) or (
-            p.max_novelty is not None and novelty > p.max_novelty
+            self.max_novelty_ is not None and novelty > self.max_novelty_
         )
         return InstanceRecognition(
             instance_id=instance_id,
@@ -551,6 +641,9 @@ class Recognizer:
             label=None if rejected else lib.classes_[label_index],
             probability=prob,
             novelty=novelty,
+            novelty_kind=kind,
+            distance=distance,
+            uncalibrated=uncalibrated,
             energy=float(np.mean(energies)) if len(energies) == len(groups) else None,
             top_k=top,
             groups=groups,

@@ -57,7 +57,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from thor._files import brief
-from thor._validate import check_bool, check_int
+from thor._validate import check_bool, check_int, check_number
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.synthetic.views import GROUPS
 
@@ -78,11 +78,20 @@ __all__ = [
     "reliability_bins",
 ]
 
-#: The version of the manifest's ``"calibration"`` object this thor writes and reads.
-CALIBRATION_VERSION = 1
+#: The version of the manifest's ``"calibration"`` object this thor writes (it reads 1 and 2;
+#: version 1 has no thresholds and no novelty reference).
+CALIBRATION_VERSION = 2
 #: The temperatures a fit may return (below 0.05 or above 20 the data is degenerate).
 TEMPERATURE_RANGE = (0.05, 20.0)
-_KEYS = ("version", "temperatures", "n_instances", "seeds", "n_scenes", "ece_before", "ece_after")
+#: Most known instances a novelty reference keeps (more are thinned to evenly spaced order
+#: statistics).
+MAX_REFERENCE = 5000
+#: The novelty scores a calibration holds a threshold for: ``"support"`` (one minus the
+#: selected groups' mean support of the answer) and ``"combined"`` (with the Mahalanobis
+#: distance of :mod:`thor.library.novelty`; needs a library with its statistics).
+NOVELTY_KINDS = ("support", "combined")
+_KEYS_V1 = ("version", "temperatures", "n_instances", "seeds", "n_scenes", "ece_before", "ece_after")
+_KEYS = (*_KEYS_V1, "coverage", "thresholds", "reference")
 
 
 @dataclass(frozen=True)
@@ -90,7 +99,14 @@ class Calibration:
     """A library's calibration: ``temperatures`` (model group -> temperature, > 0; groups
     without one use 1), the known instances each group was fitted on (``n_instances``), the
     scene ``seeds`` and ``n_scenes`` per seed, and the ECE (15 bins) of the answers on those
-    scenes before and after (fractions)."""
+    scenes before and after (fractions).
+
+    Version 2 adds the open-set operating point: ``reference`` (score -> the sorted scores of
+    the known calibration instances, temperature-scaled: ``"support"``, and ``"distance"``
+    when the library has Mahalanobis statistics), and ``thresholds`` (novelty kind of
+    :data:`NOVELTY_KINDS` -> the novelty above which an answer is ``"unknown"``) that accept
+    ``coverage`` (a fraction) of those instances.  Version 1 records have neither (empty
+    mappings, ``coverage`` None)."""
 
     temperatures: Mapping[str, float]
     n_instances: Mapping[str, int]
@@ -98,11 +114,34 @@ class Calibration:
     n_scenes: int
     ece_before: float
     ece_after: float
-    version: int = CALIBRATION_VERSION
+    coverage: float | None = None
+    thresholds: Mapping[str, float] = field(default_factory=dict)
+    reference: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    #: 2 with an operating point (``coverage`` given), else 1 (computed)
+    version: int = field(init=False)
+    _sorted: dict[str, NDArray[np.float64]] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "version", 1 if self.coverage is None else CALIBRATION_VERSION)
+        kinds = {"support"} | ({"combined"} if "distance" in self.reference else set())
+        if self.coverage is not None and (
+            not set(self.reference) <= {"support", "distance"}
+            or "support" not in self.reference
+            or set(self.thresholds) != kinds
+        ):
+            raise CalibrationError(
+                f"Calibration: with a coverage, reference {sorted(self.reference)} must hold 'support' (and "
+                f"optionally 'distance') and thresholds {sorted(self.thresholds)} exactly {sorted(kinds)}"
+            )
+        if self.coverage is None and (self.reference or self.thresholds):
+            raise CalibrationError("Calibration: a reference or thresholds need the coverage they were fitted for")
+        object.__setattr__(
+            self, "_sorted", {k: np.sort(np.asarray(r, dtype=np.float64)) for k, r in self.reference.items()}
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The manifest's ``"calibration"`` object (plain JSON)."""
-        return {
+        out: dict[str, Any] = {
             "version": self.version,
             "temperatures": {g: float(t) for g, t in self.temperatures.items()},
             "n_instances": {g: int(k) for g, k in self.n_instances.items()},
@@ -111,20 +150,41 @@ class Calibration:
             "ece_before": self.ece_before,
             "ece_after": self.ece_after,
         }
+        if self.version >= 2:
+            out["coverage"] = self.coverage
+            out["thresholds"] = {k: float(t) for k, t in self.thresholds.items()}
+            out["reference"] = {k: [float(v) for v in r] for k, r in self.reference.items()}
+        return out
+
+    def combined(self, support: float, distance: float) -> float:
+        """The combined novelty in [0, 1]: the mean of the mid-ranks of ``support`` and
+        ``distance`` among the known calibration instances (:attr:`reference`; 0.5 is a
+        typical known instance, 1 beyond every one).  Raises
+        :class:`~thor.errors.CalibrationError` for a calibration without a distance reference."""
+        if "distance" not in self.reference:
+            raise CalibrationError(
+                "this calibration has no Mahalanobis distance reference (a version-1 record, or a library "
+                "without novelty statistics); rebuild the library with this thor and recalibrate it"
+            )
+        return _combine(self._sorted["support"], self._sorted["distance"], support, distance)
 
     @classmethod
     def from_dict(cls, doc: object, where: str = "calibration") -> Calibration:
         """Strictly parse the manifest's ``"calibration"`` object; raises
         :class:`~thor.errors.LibraryFormatError` naming the field."""
-        fix = "recalibrate the library (thor.library.calibration.calibrate_library) or rebuild it"
-        if not isinstance(doc, dict) or set(doc) != set(_KEYS):
+        fix = "recalibrate the library (thor calibrate LIB) or rebuild it"
+        version = doc.get("version") if isinstance(doc, dict) else None
+        if version not in (1, 2) or isinstance(version, bool):
             raise LibraryFormatError(
-                f"{where}: 'calibration' = {brief(doc)} must be an object with exactly the keys {list(_KEYS)}; {fix}"
+                f"{where}: calibration version {brief(version)} is not a version this thor reads "
+                f"(1, {CALIBRATION_VERSION}); {fix}"
             )
-        if doc["version"] != CALIBRATION_VERSION or isinstance(doc["version"], bool):
+        keys = _KEYS_V1 if version == 1 else _KEYS
+        assert isinstance(doc, dict)
+        if set(doc) != set(keys):
             raise LibraryFormatError(
-                f"{where}: calibration version {brief(doc['version'])} is not the version this thor reads "
-                f"({CALIBRATION_VERSION}); {fix}"
+                f"{where}: 'calibration' = {brief(doc)} (version {version}) must be an object with exactly the "
+                f"keys {list(keys)}; {fix}"
             )
         temps, counts = doc["temperatures"], doc["n_instances"]
         lo, hi = TEMPERATURE_RANGE
@@ -151,14 +211,66 @@ class Calibration:
         for key in ("ece_before", "ece_after"):
             if not (_is_number(doc[key]) and 0 <= doc[key] <= 1):
                 raise LibraryFormatError(f"{where}: calibration {key} = {brief(doc[key])} must be in [0, 1]; {fix}")
+        common: dict[str, Any] = {
+            "temperatures": {g: float(t) for g, t in temps.items()},
+            "n_instances": {g: int(k) for g, k in counts.items()},
+            "seeds": tuple(int(s) for s in seeds),
+            "n_scenes": int(doc["n_scenes"]),
+            "ece_before": float(doc["ece_before"]),
+            "ece_after": float(doc["ece_after"]),
+        }
+        if version == 1:
+            return cls(**common)
+        coverage, thresholds, reference = doc["coverage"], doc["thresholds"], doc["reference"]
+        if not (_is_number(coverage) and 0 < coverage <= 1):
+            raise LibraryFormatError(f"{where}: calibration coverage = {brief(coverage)} must be in (0, 1]; {fix}")
+        if not (
+            isinstance(reference, dict)
+            and "support" in reference
+            and set(reference) <= {"support", "distance"}
+            and all(
+                isinstance(r, list)
+                and 0 < len(r) <= MAX_REFERENCE
+                and all(_is_number(v) for v in r)
+                and all(a <= b for a, b in zip(r, r[1:], strict=False))
+                for r in reference.values()
+            )
+            and all(0 <= v <= 1 for v in reference["support"])
+        ):
+            raise LibraryFormatError(
+                f"{where}: calibration reference = {brief(reference)} must map 'support' (novelties in [0, 1]) and "
+                f"optionally 'distance' to sorted lists of 1..{MAX_REFERENCE} finite numbers; {fix}"
+            )
+        kinds = {"support"} | ({"combined"} if "distance" in reference else set())
+        if not (
+            isinstance(thresholds, dict)
+            and set(thresholds) == kinds
+            and all(_is_number(t) and 0 <= t <= 1 for t in thresholds.values())
+        ):
+            raise LibraryFormatError(
+                f"{where}: calibration thresholds = {brief(thresholds)} must give a novelty in [0, 1] for exactly "
+                f"{sorted(kinds)} (the scores its reference holds); {fix}"
+            )
         return cls(
-            temperatures={g: float(t) for g, t in temps.items()},
-            n_instances={g: int(k) for g, k in counts.items()},
-            seeds=tuple(int(s) for s in seeds),
-            n_scenes=int(doc["n_scenes"]),
-            ece_before=float(doc["ece_before"]),
-            ece_after=float(doc["ece_after"]),
+            **common,
+            coverage=float(coverage),
+            thresholds={k: float(t) for k, t in thresholds.items()},
+            reference={k: tuple(float(v) for v in r) for k, r in reference.items()},
         )
+
+
+def _combine(
+    support_ref: NDArray[np.float64], distance_ref: NDArray[np.float64], support: float, distance: float
+) -> float:
+    """The mean of the mid-ranks of ``support`` and ``distance`` in their sorted references."""
+    return 0.5 * (_mid_rank(support_ref, support) + _mid_rank(distance_ref, distance))
+
+
+def _mid_rank(reference: NDArray[np.float64], value: float) -> float:
+    """The fraction of ``reference`` (sorted) below ``value``, ties counted half."""
+    lo = int(np.searchsorted(reference, value, side="left"))
+    hi = int(np.searchsorted(reference, value, side="right"))
+    return 0.5 * (lo + hi) / reference.size
 
 
 def _is_number(v: object) -> bool:
@@ -266,7 +378,9 @@ class CalibrationParams:
             shared by the groups, fitted on all their instances (stored for each group); see
             the module docstring for the measurement behind the default.
         recognizer: how instances are read and recognized (``None``: ``RecognizerParams()``;
-            run in this process whatever its ``max_workers``).
+            run in this process whatever its ``max_workers``, without open-set rejection).
+        coverage: the fraction of the known calibration instances the stored novelty
+            thresholds accept (0.95: the operating point of the issue's goal).
     """
 
     seeds: tuple[int, ...] = (9000, 9001)
@@ -275,9 +389,11 @@ class CalibrationParams:
     use_heuristics: bool = True
     recognizer: RecognizerParams | None = field(default=None, repr=False)
     per_group: bool = False
+    coverage: float = 0.95
 
     def __post_init__(self) -> None:
         owner = "CalibrationParams"
+        check_number(owner, "coverage", self.coverage, lo=0, lo_open=True, hi=1, unit="a fraction")
         if not isinstance(self.seeds, tuple) or not self.seeds:
             raise InvalidParameterError(f"{owner}.seeds = {self.seeds!r}: must be a non-empty tuple of seeds")
         for s in self.seeds:
@@ -315,7 +431,9 @@ def calibrate_library(
     from thor.synthetic.scenes import SceneParams, generate_scenes
 
     lib = Library.load(path)
-    rp = replace(params.recognizer or RecognizerParams(), max_workers=1)
+    rp = replace(
+        params.recognizer or RecognizerParams(), max_workers=1, max_novelty=None, reject_below=None, novelty="support"
+    )
     rec = Recognizer(lib, rp)
     objects: Any = default_objects(lib.classes_) if meshes is None else meshes
     scene_params = params.scenes or SceneParams(n_objects=(4, 6), region_m=(0.9, 0.6))
@@ -360,11 +478,21 @@ def calibrate_library(
             "can score; give the library's own meshes, or more scenes (n_scenes)"
         )
     before, after = [], []
+    support, distance = [], []
     for d in data:
-        plain = rec._decide(d.evidence, 0, {}, temperatures={})
-        scaled = rec._decide(d.evidence, 0, {}, temperatures=temps)
+        plain = rec._decide(d.evidence, 0, {}, temperatures={}, novelty_kind="support")
+        scaled = rec._decide(d.evidence, 0, {}, temperatures=temps, novelty_kind="support")
         before.append((plain.probability or 0.0, plain.label == lib.classes_[d.truth]))
         after.append((scaled.probability or 0.0, scaled.label == lib.classes_[d.truth]))
+        support.append(float(scaled.novelty or 0.0))
+        if scaled.distance is not None:
+            distance.append(scaled.distance)
+    reference = {"support": _thin(support)}
+    scores = {"support": support}
+    if lib.novelty_ and len(distance) == len(support):
+        reference["distance"] = _thin(distance)
+        refs = np.asarray(reference["support"]), np.asarray(reference["distance"])
+        scores["combined"] = [_combine(*refs, a, b) for a, b in zip(support, distance, strict=True)]
     cal = Calibration(
         temperatures=temps,
         n_instances=counts,
@@ -372,8 +500,19 @@ def calibrate_library(
         n_scenes=params.n_scenes,
         ece_before=expected_calibration_error([p for p, _ in before], [c for _, c in before]),
         ece_after=expected_calibration_error([p for p, _ in after], [c for _, c in after]),
+        coverage=params.coverage,
+        reference=reference,
+        thresholds={k: float(np.quantile(v, params.coverage, method="higher")) for k, v in scores.items()},
     )
     manifest = {k: v for k, v in lib.manifest.items() if k not in _FORMAT_KEYS}
     manifest["calibration"] = cal.to_dict()
-    write_library(path, manifest, lib.models_, overwrite=True)
+    write_library(path, manifest, lib.models_, overwrite=True, arrays=lib.arrays_)
     return cal
+
+
+def _thin(values: Sequence[float]) -> tuple[float, ...]:
+    """``values`` sorted, at most :data:`MAX_REFERENCE` of them (evenly spaced order statistics)."""
+    v = np.sort(np.asarray(values, dtype=np.float64))
+    if v.size > MAX_REFERENCE:
+        v = v[np.linspace(0, v.size - 1, MAX_REFERENCE).round().astype(np.intp)]
+    return tuple(float(x) for x in v)

@@ -180,19 +180,21 @@ class Library:
         logistic model's logits are ``[0, z]``), large for inputs like the training views.
         ``None`` energy (and no temperature) for a model without a compiled forward pass
         (the SVM)."""
-        proba, energy, _ = self.model_scores(group, n, x, temperature)
+        proba, energy, _, _ = self.model_scores(group, n, x, temperature)
         return proba, energy
 
-    def model_scores(
-        self, group: str, n: int, x: NDArray[np.floating], temperature: float = 1.0
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None]:
+    def model_scores(self, group: str, n: int, x: NDArray[np.floating], temperature: float = 1.0) -> tuple[
+        NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None, NDArray[np.float64]
+    ]:
         """:meth:`predict_scores` and, from the same forward pass, the Mahalanobis distance
         (k,) of the last hidden layer (:meth:`thor.library.novelty.MahalanobisStats.distance`;
-        ``None`` for a model without statistics)."""
+        ``None`` for a model without statistics) and the probabilities at temperature 1
+        (the same array when ``temperature`` is 1)."""
         key = (group, int(n))
         forward = self._forward.get(key)
         if forward is None or key not in self.models_:
-            return self.predict_proba(group, n, x), None, None
+            proba = self.predict_proba(group, n, x)
+            return proba, None, None, proba
         x = np.asarray(x, dtype=forward.dtype).reshape(-1, n * self.params_.pi_size)
         if not np.isfinite(x).all():
             raise InvalidParameterError(
@@ -206,10 +208,14 @@ class Library:
         z = np.concatenate([np.zeros_like(h), h], axis=1) if forward.logistic else h
         top = z.max(axis=1)
         energy = top + np.log(np.exp(z - top[:, None]).sum(axis=1))
-        proba = forward.proba_from_logits(h / temperature)
+        cols = self.models_[key].classes_.astype(int)
         out = np.zeros((x.shape[0], len(self.classes_)))
-        out[:, self.models_[key].classes_.astype(int)] = proba
-        return out, energy, distance
+        out[:, cols] = forward.proba_from_logits(h / temperature)
+        raw = out
+        if temperature != 1.0:
+            raw = np.zeros_like(out)
+            raw[:, cols] = forward.proba_from_logits(h.copy())
+        return out, energy, distance, raw
 
     def predict_proba(self, group: str, n: int, x: NDArray[np.floating]) -> NDArray[np.float64]:
         """Class probabilities (k, n_classes) from model (group, n) for descriptors
