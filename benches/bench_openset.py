@@ -127,12 +127,15 @@ def run_seed(
         )
     rows: list[dict[str, Any]] = []
     raw = Recognizer(lib, RecognizerParams(max_workers=1, calibrated=False))
-    rec = Recognizer(lib, RecognizerParams(max_workers=1))
+    rec = Recognizer(lib, RecognizerParams(max_workers=1, novelty="support"))
+    comb = Recognizer(lib, RecognizerParams(max_workers=1, max_novelty="calibrated"))
+    assert comb.novelty_kind_ == "combined", "the library has no Mahalanobis statistics: rebuild it"
     for path in sorted(scene_dir.glob("*.json")):
         frame = read_frame(path)
         plain = raw.recognize_frame(frame.depth, frame.labels, frame.intrinsics).instances
         result = rec.recognize_frame(frame.depth, frame.labels, frame.intrinsics)
-        for r, u in zip(result.instances, plain, strict=True):
+        combined = comb.recognize_frame(frame.depth, frame.labels, frame.intrinsics).instances
+        for r, u, c in zip(result.instances, plain, combined, strict=True):
             truth = frame.instances[r.instance_id].class_name
             rows.append(
                 {
@@ -147,11 +150,33 @@ def run_seed(
                     "probability_raw": u.probability,
                     "novelty_raw": u.novelty,
                     "energy": r.energy,
+                    "distance": r.distance,
+                    "combined": c.novelty,
+                    "status_calibrated_threshold": c.status,
                     "agree": len({lab for lab, _ in r.predictions.values()}),
                     "n_groups": len(r.groups),
                 }
             )
     return rows
+
+
+def distance_cost_us(lib_dir: Path, n: int = 2000) -> float:
+    """Median microseconds of the Mahalanobis distances of three groups' models (one hidden
+    vector each) and their combination, beside the forward pass they share."""
+    lib = Library.load(lib_dir)
+    cal = lib.calibration_
+    assert cal is not None and lib.novelty_
+    ns = lib.n_slices_
+    stats = [lib.novelty_[(g, ns)] for g in ("front", "side", "top")]
+    rng = np.random.default_rng(0)
+    hidden = [rng.random((1, s.dim)).astype(np.float32) for s in stats]
+    times = []
+    for _ in range(n):
+        t = time.perf_counter()
+        d = float(np.mean([float(s.distance(h)[0]) for s, h in zip(stats, hidden, strict=True)]))
+        cal.combined(0.2, d)
+        times.append(time.perf_counter() - t)
+    return 1e6 * float(np.median(times))
 
 
 def novelty_cost_us(n: int = 2000) -> float:
@@ -174,6 +199,8 @@ def summarize(rows: list[dict[str, Any]], seeds: list[int], report: Path | None)
         "1 - probability": lambda r: 1.0 - float(r["probability"]),
         "novelty": lambda r: float(r["novelty"]),
         "-energy": lambda r: -float(r["energy"]),
+        "distance (Mahalanobis)": lambda r: float(r["distance"]),
+        "combined (ranks)": lambda r: float(r["combined"]),
         "disagreement": lambda r: (int(r["agree"]) - 1) / max(1, int(r["n_groups"])) + 1e-3 * float(r["novelty"]),
     }
     table: dict[str, dict[str, list[float]]] = {name: {} for name in scores}
@@ -199,6 +226,18 @@ def summarize(rows: list[dict[str, Any]], seeds: list[int], report: Path | None)
                 ("AURC (known)", aurc(s[known], correct[known])),
             ):
                 m.setdefault(key, []).append(value)
+    stored: dict[str, list[float]] = {}
+    for seed in seeds:
+        rs = [r for r in rows if r["seed"] == seed and r["status"] != "failed"]
+        kn = [r for r in rs if r["known"]]
+        acc = [r for r in kn if r["status_calibrated_threshold"] == "ok"]
+        unk = [r for r in rs if not r["known"]]
+        for key, value in (
+            ("known accepted", len(acc) / max(1, len(kn))),
+            ("acc on accepted known", float(np.mean([r["label"] == r["truth"] for r in acc])) if acc else float("nan")),
+            ("unknowns accepted", float(np.mean([r["status_calibrated_threshold"] == "ok" for r in unk]))),
+        ):
+            stored.setdefault(key, []).append(value)
     n_known = sum(bool(r["known"]) for r in rows)
     print(f"{len(rows)} instances ({n_known} known, {len(rows) - n_known} unknown) over seeds {seeds}")
     for name, m in table.items():
@@ -206,6 +245,10 @@ def summarize(rows: list[dict[str, Any]], seeds: list[int], report: Path | None)
     print(
         "ECE (15 bins, known instances): "
         + "; ".join(f"{k} {np.mean(v):.3f} ± {np.std(v):.3f}" for k, v in ece.items())
+    )
+    print(
+        "stored threshold (max_novelty='calibrated', combined novelty, fitted at 95 % of the known calibration "
+        "instances): " + "; ".join(f"{k} {np.mean(v):.3f} ± {np.std(v):.3f}" for k, v in stored.items())
     )
     print(f"novelty cost: {novelty_cost_us():.1f} us per instance (median)")
     if report is not None:
@@ -258,6 +301,8 @@ def main() -> None:
     if args.json is not None:
         args.json.write_text(json.dumps(rows))
     summarize(rows, args.seeds, args.report)
+    quick = "-quick" if args.quick else ""
+    print(f"distance + combination cost: {distance_cost_us(args.work / f'lib-{args.seeds[0]}{quick}'):.1f} us per instance")
 
 
 if __name__ == "__main__":

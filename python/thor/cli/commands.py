@@ -359,7 +359,7 @@ def _evaluate_runs(
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from thor.datasets import open_dataset
-    from thor.evaluation.report import format_table, write_report
+    from thor.evaluation.report import calibration_summary, format_table, write_report
     from thor.evaluation.summary import summarize
 
     if not args.open_set and (args.max_novelty is not None or args.reject_below is not None):
@@ -403,16 +403,30 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         )
     main_mode = modes[0]
     s = summaries[main_mode]
-    path = write_report(s, runs[main_mode], args.output, title=f"THOR evaluation of {args.dataset} with {lib.path}")
+    path = write_report(
+        s,
+        runs[main_mode],
+        args.output,
+        title=f"THOR evaluation of {args.dataset} with {lib.path}",
+        calibration=lib.calibration_,
+    )
     if open_summary is not None:
         write_open_set(open_summary, args.output)
+    cal_doc, _ = calibration_summary(runs[main_mode], lib.calibration_)
     if args.json:
         doc = {("heuristics" if h else "no_heuristics"): v.to_dict() for h, v in summaries.items()}
         if open_summary is not None:
             doc["open_set"] = open_summary.to_dict()
+        doc["calibration"] = cal_doc
         _print_json(doc)
         return 0
     print(format_table(s))
+    if cal_doc["ece"] is not None:
+        before = cal_doc["ece_uncalibrated"]
+        print(
+            f"ECE (15 bins) of the {cal_doc['n_answers']} answers: {cal_doc['ece']:.3f}"
+            + ("" if before is None else f" (uncalibrated {before:.3f})")
+        )
     if open_summary is not None:
         print(format_open_set(open_summary))
     if len(summaries) > 1:
@@ -422,6 +436,95 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             f"{100 * other.accuracy.std:.1f} %"
         )
     print(f"report: {path}")
+    return 0
+
+
+# --------------------------------------------------------------------------- calibrate
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    check_extra("train", "thor calibrate (it renders the calibration scenes)")
+    from thor.errors import MissingExtraError
+    from thor.library.calibration import CalibrationParams, calibrate_library_report
+    from thor.synthetic.meshes import load_mesh_set
+    from thor.synthetic.procedural import CLASS_NAMES, default_objects
+    from thor.synthetic.scenes import SceneParams
+
+    lib = _load_library(args.library)
+    figure = args.figure
+    if figure is None:
+        figure = args.library.parent / f"{args.library.resolve().name}-reliability.png"
+    no_figure = None  # why no reliability diagram is drawn
+    try:
+        check_extra("report", "thor calibrate's reliability diagram")
+    except MissingExtraError as exc:
+        no_figure = str(exc)
+    draw = no_figure is None
+    if draw:
+        check_output_path(figure, "reliability diagram", kind="file")
+    if args.meshes is None:
+        foreign = [c for c in lib.classes_ if c not in CLASS_NAMES]
+        if foreign:
+            raise CommandError(
+                f"library {args.library}: classes {foreign[:5]} are not embedded procedural objects; give their "
+                "meshes with --meshes FOLDER"
+            )
+        meshes = default_objects(lib.classes_)
+    else:
+        if not args.meshes.exists():
+            raise CommandError(f"meshes {args.meshes}: no such file or folder")
+        found = load_mesh_set(args.meshes)
+        meshes = {c: m for c, m in found.items() if c in lib.classes_}
+        missing = sorted(set(lib.classes_) - set(meshes))
+        if len(meshes) < 2:
+            raise CommandError(
+                f"meshes {args.meshes}: {len(meshes)} of the library's {len(lib.classes_)} classes found "
+                f"(missing e.g. {missing[:5]}); give the meshes the library was built from"
+            )
+        if missing:
+            log.warning("calibrating without scenes of %d classes the meshes lack: %s", len(missing), missing[:10])
+    k = len(meshes)
+    scenes = SceneParams(n_objects=(min(4, k), min(6, k)), region_m=(0.9, 0.6))
+    params = CalibrationParams(
+        seeds=tuple(args.seed),
+        n_scenes=args.scenes,
+        scenes=scenes,
+        per_group=args.per_group,
+        coverage=args.coverage,
+    )
+    t0 = time.perf_counter()
+    report = calibrate_library_report(args.library, meshes, params)
+    cal = report.calibration
+    written = None
+    if draw:
+        from thor.figures.reliability import save_reliability_figure
+
+        written = save_reliability_figure(
+            {"uncalibrated": report.before, "temperature-scaled": report.after},
+            figure,
+            title=f"{args.library}: calibration scenes (seeds {list(cal.seeds)})",
+        )
+    if args.json:
+        doc = cal.to_dict()
+        doc.pop("reference", None)
+        doc["reliability_png"] = None if written is None else str(written)
+        _print_json(doc)
+        return 0
+    print(
+        f"calibrated {args.library} on {sum(cal.n_instances.values())} group answers of "
+        f"{int(report.after.count.sum())} instances ({cal.n_scenes} scenes x seeds {list(cal.seeds)}, "
+        f"{time.perf_counter() - t0:.0f} s)"
+    )
+    print(f"ECE (15 bins): {cal.ece_before:.3f} before -> {cal.ece_after:.3f} after")
+    print("temperatures: " + ", ".join(f"{g} {t:.3f}" for g, t in cal.temperatures.items()))
+    print(
+        f"novelty thresholds keeping {100 * (cal.coverage or 0):.0f} % of known instances: "
+        + ", ".join(f"{k} {t:.3f}" for k, t in cal.thresholds.items())
+        + ("" if "combined" in cal.thresholds else " (no Mahalanobis statistics: rebuild the library for 'combined')")
+    )
+    print(
+        f"reliability diagram: {written}"
+        if written is not None
+        else f"reliability diagram: not drawn ({no_figure})"
+    )
     return 0
 
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from thor.cli.commands import (
     cmd_build_library,
+    cmd_calibrate,
     cmd_demo,
     cmd_describe,
     cmd_evaluate,
@@ -47,6 +48,20 @@ _positive_float = _checked(float, lambda v: bool(np.isfinite(v) and v > 0), "a p
 _probability = _checked(float, lambda v: 0 <= v <= 1, "a probability in [0, 1]")
 _seed = _checked(int, lambda v: 0 <= v < 2**63, "a seed in [0, 2^63)")
 _non_negative_int = _checked(int, lambda v: v >= 0, ">= 0")
+_coverage = _checked(float, lambda v: 0 < v <= 1, "a fraction in (0, 1]")
+
+
+def _novelty_threshold(text: str) -> float | str:
+    """``--max-novelty``: a novelty in [0, 1], or ``calibrated`` (the library's stored threshold)."""
+    if text == "calibrated":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text[:40]!r} is not a number in [0, 1] or 'calibrated'") from None
+    if not 0 <= v <= 1:
+        raise argparse.ArgumentTypeError(f"{v} must be a novelty in [0, 1] or 'calibrated'")
+    return v
 
 
 def _layer_sizes(text: str) -> tuple[int, ...]:
@@ -94,9 +109,10 @@ def _add_recognition_options(p: argparse.ArgumentParser, workers: int) -> None:
     p.add_argument("--reject-below", type=_probability, default=None, help="answer 'unknown' below this probability")
     p.add_argument(
         "--max-novelty",
-        type=_probability,
+        type=_novelty_threshold,
         default=None,
-        help="answer 'unknown' above this novelty (0-1: one minus the selected groups' mean support of the answer)",
+        help="answer 'unknown' above this novelty (0-1, see RecognizerParams.novelty), or 'calibrated': the "
+        "threshold `thor calibrate` stored (keeps 95 %% of known calibration instances)",
     )
     p.add_argument("--top-k", type=_positive_int, default=3, help="(class, probability) pairs per instance")
     p.add_argument("--workers", type=_positive_int, default=workers, help="worker processes over instances")
@@ -332,9 +348,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--max-novelty",
-        type=_probability,
+        type=_novelty_threshold,
         default=None,
-        help="with --open-set: answer 'unknown' above this novelty (0-1, see RecognizerParams.max_novelty)",
+        help="with --open-set: answer 'unknown' above this novelty (0-1, see RecognizerParams.max_novelty), or "
+        "'calibrated': the threshold `thor calibrate` stored in the library",
     )
     p.add_argument(
         "--reject-below",
@@ -346,6 +363,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=_positive_int, default=2, help="worker processes over instances")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser(
+        "calibrate",
+        parents=[common],
+        formatter_class=fmt,
+        help="calibrate a library on held-out scenes (temperatures, open-set thresholds)",
+        description="Render held-out scenes of the library's own meshes (seeds never used for testing), fit the "
+        "temperature scaling of the model groups and the novelty thresholds that keep --coverage of the known "
+        "instances, and store them in the library's manifest (thor.library.calibration).  Prints the ECE (15 "
+        "bins) before and after, the temperatures and the thresholds; writes a reliability diagram.",
+    )
+    p.add_argument("library", type=Path, help="library folder (rewritten in place, atomically)")
+    p.add_argument(
+        "--meshes",
+        type=Path,
+        default=None,
+        help="mesh folder or file of the library's classes [the embedded procedural objects]",
+    )
+    p.add_argument("--scenes", type=_positive_int, default=6, help="scenes per seed (each seen by both cameras)")
+    p.add_argument(
+        "--seed", type=_seed, nargs="+", default=[9000, 9001], help="scene seeds (never those of a test set)"
+    )
+    p.add_argument("--per-group", action="store_true", help="one temperature per model group (default: shared)")
+    p.add_argument(
+        "--coverage", type=_coverage, default=0.95, help="fraction of known instances the thresholds accept"
+    )
+    p.add_argument(
+        "--figure",
+        type=_figure_path,
+        default=None,
+        help="reliability diagram before/after [<library>-reliability.png beside the library; needs matplotlib]",
+    )
+    p.add_argument("--json", action="store_true", help="print the stored calibration as JSON")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser(
         "scenes",

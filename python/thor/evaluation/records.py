@@ -67,6 +67,10 @@ class InstanceRecord:
             Keys are letters, digits, ``_`` and ``-`` (they name CSV columns and files).
         fold: the seed or fold name; mean ± std are taken over folds.
         time_ms: the recognition time of the instance, if measured.
+        uncalibrated: (class, probability) the models' own probabilities answered when the
+            library's temperatures changed the answer's probability
+            (:attr:`thor.recognize.InstanceRecognition.uncalibrated`); ``None`` otherwise.  The
+            "before" of the report's reliability diagram; not a column of ``instances.csv``.
     """
 
     frame_id: str
@@ -79,6 +83,7 @@ class InstanceRecord:
     attributes: dict[str, str] = field(default_factory=dict)
     fold: str = ""
     time_ms: float | None = None
+    uncalibrated: tuple[str, float] | None = None
 
     def __post_init__(self) -> None:
         where = f"record (frame {self.frame_id!r}, instance {self.instance_id!r})"
@@ -140,6 +145,20 @@ class InstanceRecord:
             if not isinstance(time_ms, Real) or not math.isfinite(time_ms) or time_ms < 0:
                 raise InvalidParameterError(f"{where}: time_ms = {time_ms!r}: must be finite and >= 0, or None")
             object.__setattr__(self, "time_ms", float(time_ms))
+        raw: object = self.uncalibrated
+        if raw is not None:
+            if not (
+                isinstance(raw, tuple)
+                and len(raw) == 2
+                and isinstance(raw[0], str)
+                and raw[0]
+                and isinstance(raw[1], Real)
+                and 0.0 <= float(raw[1]) <= 1.0
+            ):
+                raise InvalidParameterError(
+                    f"{where}: uncalibrated = {raw!r}: must be a (class, probability in [0, 1]) pair or None"
+                )
+            object.__setattr__(self, "uncalibrated", (raw[0], float(raw[1])))
 
     @property
     def correct(self) -> bool:
@@ -189,6 +208,7 @@ def records_from_recognition(
                 attributes={**(attributes or {}), **per_inst.get(r.instance_id, {})},
                 fold=fold,
                 time_ms=sum(r.timings_ms.values()) if r.timings_ms else None,
+                uncalibrated=r.uncalibrated,
             )
         )
     for iid in sorted(set(truth) - seen):

@@ -9,6 +9,7 @@ global backend switch; matplotlib is imported only when a report is written.
 from __future__ import annotations
 
 import html
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -23,9 +24,12 @@ from thor.evaluation.summary import AttributeValueAccuracy, EvaluationSummary, F
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["CONFUSION_PNG", "format_table", "write_report"]
+    from thor.library.calibration import Calibration
+
+__all__ = ["CONFUSION_PNG", "RELIABILITY_PNG", "calibration_summary", "format_table", "write_report"]
 
 CONFUSION_PNG = "confusion.png"
+RELIABILITY_PNG = "reliability.png"
 
 # --------------------------------------------------------------------------- text
 
@@ -317,15 +321,20 @@ def write_report(
     *,
     title: str = "THOR evaluation",
     figures: Mapping[str, str] | None = None,
+    calibration: Calibration | None = None,
 ) -> Path:
     """Write the report folder ``out_dir`` and return the path of its ``summary.md``.
 
     Files (overwritten if present): ``confusion.png``, ``accuracy_by_<attribute>.png`` per
     breakdown attribute (stale ``accuracy_by_*.png`` of earlier reports are removed),
-    ``instances.csv``, ``summary.json``, ``summary.md``, ``summary.html``.  ``records``
-    must be the ones ``summary`` was made from (their count is checked).  ``figures``:
-    caption -> file name of more images already in ``out_dir`` (e.g. a label overlay),
-    shown at the end of the summaries; a name that is not a file there is an error.
+    ``reliability.png`` (:func:`calibration_summary`: the answers' reliability diagram,
+    before/after the temperatures when the records carry uncalibrated answers),
+    ``instances.csv``, ``summary.json`` (with the ECE under ``"calibration"``),
+    ``summary.md``, ``summary.html``.  ``records`` must be the ones ``summary`` was made from
+    (their count is checked).  ``figures``: caption -> file name of more images already in
+    ``out_dir`` (e.g. a label overlay), shown at the end of the summaries; a name that is not
+    a file there is an error.  ``calibration``: the library's, whose calibration-scene ECE
+    and thresholds the JSON repeats.
     """
     records = list(records)
     check_records(records)
@@ -351,9 +360,59 @@ def write_report(
     _plot_confusion(summary, out / CONFUSION_PNG, title)
     for key, rows in summary.breakdowns.items():
         _plot_attribute(key, rows, summary.accuracy, out / images[key], title)
+    cal_doc, panels = calibration_summary(records, calibration)
+    if panels:
+        from thor.figures.reliability import save_reliability_figure
+
+        save_reliability_figure(panels, out / RELIABILITY_PNG, title=f"{title}: reliability of the answers")
+        extra = {"Reliability of the answers (15 bins)": RELIABILITY_PNG, **extra}
+    elif (out / RELIABILITY_PNG).exists():
+        (out / RELIABILITY_PNG).unlink()  # stale, of an earlier report
     write_instances_csv(records, out / "instances.csv")
-    (out / "summary.json").write_text(summary.to_json() + "\n", encoding="utf-8")
+    doc = json.loads(summary.to_json())
+    doc["calibration"] = cal_doc
+    (out / "summary.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     (out / "summary.html").write_text(_html(summary, title, images, extra), encoding="utf-8")
     md = out / "summary.md"
     md.write_text(_markdown(summary, title, images, extra), encoding="utf-8")
     return md
+
+
+def calibration_summary(
+    records: Sequence[InstanceRecord], calibration: Calibration | None = None, n_bins: int = 15
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ECE of the answered records (status ``"ok"``: confidence = probability, correct =
+    right class) and, when any record carries an ``uncalibrated`` answer, of the models' own
+    answers (``ece_uncalibrated``; records without one answered the same); with
+    ``calibration``, the library's calibration-scene ECE and thresholds.  Returns (the JSON
+    object, caption -> :class:`~thor.library.calibration.ReliabilityBins` of the diagram's
+    panels; empty when nothing was answered)."""
+    from thor.library.calibration import reliability_bins
+
+    answered = [r for r in records if r.status == "ok" and r.probability is not None]
+    doc: dict[str, Any] = {"n_answers": len(answered), "n_bins": n_bins, "ece": None, "ece_uncalibrated": None}
+    panels: dict[str, Any] = {}
+    if answered:
+        after = reliability_bins([r.probability for r in answered], [r.correct for r in answered], n_bins)
+        doc["ece"] = after.ece
+        if any(r.uncalibrated is not None for r in answered):
+            raw = [r.uncalibrated or (r.predicted or "", r.probability or 0.0) for r in answered]
+            before = reliability_bins(
+                [p for _, p in raw], [lab == r.truth for (lab, _), r in zip(raw, answered, strict=True)], n_bins
+            )
+            doc["ece_uncalibrated"] = before.ece
+            panels["uncalibrated"] = before
+            panels["temperature-scaled"] = after
+        else:
+            panels["answers"] = after
+    if calibration is not None:
+        doc["library"] = {
+            "ece_before": calibration.ece_before,
+            "ece_after": calibration.ece_after,
+            "seeds": list(calibration.seeds),
+            "n_scenes": calibration.n_scenes,
+            "temperatures": dict(calibration.temperatures),
+            "coverage": calibration.coverage,
+            "thresholds": dict(calibration.thresholds),
+        }
+    return doc, panels

@@ -2,6 +2,7 @@
 
 - :mod:`thor.figures.describe` -- the TOPS figure of one cloud (the paper's Fig. 3), matplotlib
 - :mod:`thor.figures.overlay`  -- recognition results drawn over a frame, Pillow only
+- :mod:`thor.figures.reliability` -- reliability diagrams before/after calibration, matplotlib
 
 Names load on first use, so drawing an overlay never imports matplotlib.
 """
@@ -15,6 +16,7 @@ from thor._lazy import lazy_exports
 if TYPE_CHECKING:
     from thor.figures.describe import SliceStrips, TopsSlicing, describe_figure, save_describe_figure, tops_slicing
     from thor.figures.overlay import FAILED_COLOUR, UNKNOWN_COLOUR, depth_to_rgb, overlay_labels, save_overlay
+    from thor.figures.reliability import reliability_figure, save_reliability_figure
 
 __all__ = [
     "FAILED_COLOUR",
@@ -24,8 +26,10 @@ __all__ = [
     "depth_to_rgb",
     "describe_figure",
     "overlay_labels",
+    "reliability_figure",
     "save_describe_figure",
     "save_overlay",
+    "save_reliability_figure",
     "tops_slicing",
 ]
 
@@ -40,6 +44,7 @@ __getattr__, __dir__ = lazy_exports(
             ["FAILED_COLOUR", "UNKNOWN_COLOUR", "depth_to_rgb", "overlay_labels", "save_overlay"],
             "thor.figures.overlay",
         ),
+        **dict.fromkeys(["reliability_figure", "save_reliability_figure"], "thor.figures.reliability"),
     },
     __all__,
 )

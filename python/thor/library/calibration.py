@@ -71,8 +71,10 @@ __all__ = [
     "CALIBRATION_VERSION",
     "Calibration",
     "CalibrationParams",
+    "CalibrationReport",
     "ReliabilityBins",
     "calibrate_library",
+    "calibrate_library_report",
     "expected_calibration_error",
     "fit_temperature",
     "reliability_bins",
@@ -410,6 +412,16 @@ class _Instance:
     logits: dict[str, tuple[NDArray[np.float64], NDArray[np.intp]]]
 
 
+@dataclass(frozen=True)
+class CalibrationReport:
+    """What :func:`calibrate_library_report` stored (``calibration``) and the reliability
+    bins (15) of the answers on its scenes ``before`` and ``after`` the temperatures."""
+
+    calibration: Calibration
+    before: ReliabilityBins
+    after: ReliabilityBins
+
+
 def calibrate_library(
     path: str | Path,
     meshes: Mapping[str, trimesh.Trimesh] | str | Path | None = None,
@@ -417,9 +429,20 @@ def calibrate_library(
 ) -> Calibration:
     """Fit per-group temperatures for the library at ``path`` on scenes of ``meshes`` (the
     library's own; ``None``: the embedded procedural objects, restricted to the library's
-    classes), store them in its manifest and return them.  Needs the ``train`` extra
-    (scenes are rendered).  Raises :class:`~thor.errors.CalibrationError` when the scenes
-    show no instance of the library's classes that a group's models can score."""
+    classes), and the open-set operating point (the novelty references and the thresholds
+    that accept ``params.coverage`` of the known instances); store them in its manifest and
+    return them.  Needs the ``train`` extra (scenes are rendered).  Raises
+    :class:`~thor.errors.CalibrationError` when the scenes show no instance of the
+    library's classes that a group's models can score."""
+    return calibrate_library_report(path, meshes, params).calibration
+
+
+def calibrate_library_report(
+    path: str | Path,
+    meshes: Mapping[str, trimesh.Trimesh] | str | Path | None = None,
+    params: CalibrationParams = CalibrationParams(),
+) -> CalibrationReport:
+    """:func:`calibrate_library`, also returning the reliability bins before and after."""
     from thor.frames import FrameParams, extract_instances
     from thor.library.format import _FORMAT_KEYS, write_library
     from thor.library.load import Library
@@ -507,7 +530,11 @@ def calibrate_library(
     manifest = {k: v for k, v in lib.manifest.items() if k not in _FORMAT_KEYS}
     manifest["calibration"] = cal.to_dict()
     write_library(path, manifest, lib.models_, overwrite=True, arrays=lib.arrays_)
-    return cal
+    return CalibrationReport(
+        calibration=cal,
+        before=reliability_bins([p for p, _ in before], [c for _, c in before]),
+        after=reliability_bins([p for p, _ in after], [c for _, c in after]),
+    )
 
 
 def _thin(values: Sequence[float]) -> tuple[float, ...]:
