@@ -302,7 +302,8 @@ def main() -> None:
         args.json.write_text(json.dumps(rows))
     summarize(rows, args.seeds, args.report)
     quick = "-quick" if args.quick else ""
-    print(f"distance + combination cost: {distance_cost_us(args.work / f'lib-{args.seeds[0]}{quick}'):.1f} us per instance")
+    cost = distance_cost_us(args.work / f"lib-{args.seeds[0]}{quick}")
+    print(f"distance + combination cost: {cost:.1f} us per instance")
 
 
 if __name__ == "__main__":

@@ -4,9 +4,12 @@ that change a library copy its folder first."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from thor.library import LibraryConfig
 from thor.library.classifiers import ClassifierConfig
 from thor.library.config import TrainsetConfig
+from thor.normalize import NormalizedView
 
 CLASSES = ("cracker_box", "soup_can", "bottle")
 CONFIG = LibraryConfig(
@@ -15,3 +18,19 @@ CONFIG = LibraryConfig(
     heldout_fraction=0.0,
     n_jobs=1,
 )
+
+
+def box_view(size: tuple[float, float, float] = (0.5, 0.2, 0.15), seed: int = 0) -> NormalizedView:
+    """A camera-facing box surface (scaled units), unoccluded."""
+    rng = np.random.default_rng(seed)
+    ex, ey, ez = size
+    pts = np.column_stack([rng.random(3000) * ex, rng.random(3000) * ey, rng.random(3000) * 1e-3])
+    pts[:, 2] += np.where(rng.random(3000) < 0.3, rng.random(3000) * ez, 0)
+    return NormalizedView(
+        points=pts,
+        transform=np.eye(4),
+        camera_position=np.array([ex / 2, ey / 2, -1.0]),
+        camera_direction=np.array([0.0, 0.0, 1.0]),
+        extents=pts.max(axis=0),
+        boundary=np.zeros(3000, dtype=bool),
+    )

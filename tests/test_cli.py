@@ -485,6 +485,7 @@ HELP_PHRASES = {
     ],
     "evaluate": ["dataset", "--kind", "--fold-by", "--both", "--json", "UW-IS", "OCID"],
     "scenes": ["--procedural", "--seed", "--region", "(m)", "0.45 m"],
+    "calibrate": ["library", "--meshes", "--scenes", "--seed", "--per-group", "--coverage", "--figure", "ECE"],
     "describe": ["cloud", "metres per cloud unit", "(m; 0: none)", "--json", ".npy", ".ply"],
 }
 
@@ -551,6 +552,13 @@ def test_installed_script(tmp_path: Path) -> None:
         ),
         (("scenes", "--procedural", "-o", "out", "-n", "0"), "thor scenes", ["-n", ">= 1"]),
         (("evaluate", "lib", "data", "--kind", "kitti"), "thor evaluate", ["--kind", "invalid choice"]),
+        (("calibrate", "lib", "--coverage", "0"), "thor calibrate", ["--coverage", "fraction in (0, 1]"]),
+        (("calibrate", "lib", "--figure", "r.txt"), "thor calibrate", ["--figure", "suffix"]),
+        (
+            ("recognize", "lib", "--depth", "d.png", "--max-novelty", "calibrate"),
+            "thor recognize",
+            ["--max-novelty", "'calibrated'"],
+        ),
     ],
     ids=[
         "no-command",
@@ -563,6 +571,9 @@ def test_installed_script(tmp_path: Path) -> None:
         "negative-occluded-copies",
         "zero-scenes",
         "bad-kind",
+        "calibrate-coverage-0",
+        "calibrate-figure-suffix",
+        "max-novelty-typo",
     ],
 )
 def test_usage_errors_exit_2(args: tuple[str, ...], prog: str, phrases: list[str], tmp_path: Path) -> None:

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from _library import CLASSES
+from _library import CLASSES, box_view
 from thor.cli.entry import main
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.evaluation.openset import summarize_open_set
@@ -31,7 +31,6 @@ from thor.library.calibration import (
 )
 from thor.library.format import _FORMAT_KEYS, write_library
 from thor.library.forward import compile_forward
-from thor.normalize import NormalizedView
 from thor.recognize import Recognizer, RecognizerParams, _novelty
 from thor.synthetic.procedural import make_object
 from thor.synthetic.scenes import SceneParams, generate_scenes
@@ -41,22 +40,6 @@ from thor.synthetic.views import GROUPS
 @pytest.fixture(scope="module")
 def library(small_library: Library) -> Library:
     return small_library
-
-
-def box_view(size: tuple[float, float, float] = (0.5, 0.2, 0.15), seed: int = 0) -> NormalizedView:
-    """A camera-facing box surface (scaled units), unoccluded."""
-    rng = np.random.default_rng(seed)
-    ex, ey, ez = size
-    pts = np.column_stack([rng.random(3000) * ex, rng.random(3000) * ey, rng.random(3000) * 1e-3])
-    pts[:, 2] += np.where(rng.random(3000) < 0.3, rng.random(3000) * ez, 0)
-    return NormalizedView(
-        points=pts,
-        transform=np.eye(4),
-        camera_position=np.array([ex / 2, ey / 2, -1.0]),
-        camera_direction=np.array([0.0, 0.0, 1.0]),
-        extents=pts.max(axis=0),
-        boundary=np.zeros(3000, dtype=bool),
-    )
 
 
 probability_rows = st.integers(2, 8).flatmap(

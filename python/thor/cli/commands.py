@@ -520,11 +520,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         + ", ".join(f"{k} {t:.3f}" for k, t in cal.thresholds.items())
         + ("" if "combined" in cal.thresholds else " (no Mahalanobis statistics: rebuild the library for 'combined')")
     )
-    print(
-        f"reliability diagram: {written}"
-        if written is not None
-        else f"reliability diagram: not drawn ({no_figure})"
-    )
+    print(f"reliability diagram: {written}" if written is not None else f"reliability diagram: not drawn ({no_figure})")
     return 0
 
 

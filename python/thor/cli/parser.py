@@ -386,9 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed", type=_seed, nargs="+", default=[9000, 9001], help="scene seeds (never those of a test set)"
     )
     p.add_argument("--per-group", action="store_true", help="one temperature per model group (default: shared)")
-    p.add_argument(
-        "--coverage", type=_coverage, default=0.95, help="fraction of known instances the thresholds accept"
-    )
+    p.add_argument("--coverage", type=_coverage, default=0.95, help="fraction of known instances the thresholds accept")
     p.add_argument(
         "--figure",
         type=_figure_path,

@@ -393,7 +393,7 @@ def calibration_summary(
     doc: dict[str, Any] = {"n_answers": len(answered), "n_bins": n_bins, "ece": None, "ece_uncalibrated": None}
     panels: dict[str, Any] = {}
     if answered:
-        after = reliability_bins([r.probability for r in answered], [r.correct for r in answered], n_bins)
+        after = reliability_bins([r.probability or 0.0 for r in answered], [r.correct for r in answered], n_bins)
         doc["ece"] = after.ece
         if any(r.uncalibrated is not None for r in answered):
             raw = [r.uncalibrated or (r.predicted or "", r.probability or 0.0) for r in answered]

@@ -277,7 +277,9 @@ def _all_samples(
 
 def _train_models(
     samples: Mapping[str, ObjectSamples], config: LibraryConfig, progress: bool
-) -> tuple[dict[tuple[str, int], Pipeline], dict[str, dict[str, Any]], int, dict[tuple[str, int], MahalanobisStats | None]]:
+) -> tuple[
+    dict[tuple[str, int], Pipeline], dict[str, dict[str, Any]], int, dict[tuple[str, int], MahalanobisStats | None]
+]:
     """One classifier per (group, n) for n = 1 .. Ns on the non-held-out samples of the
     group: (models, per-model metrics, Ns, per-model Mahalanobis statistics of
     :mod:`thor.library.novelty`).

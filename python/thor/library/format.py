@@ -556,9 +556,7 @@ def _array_files(arrays: Mapping[str, Mapping[str, Any]], where: str) -> dict[st
     for rel, named in arrays.items():
         _safe_relpath(rel, f"{where}: array file")
         if not rel.endswith(".npz") or rel.startswith("models/") or "/" not in rel:
-            raise LibraryFormatError(
-                f"{where}: array file {rel!r} must be '<folder>/<name>.npz' outside models/"
-            )
+            raise LibraryFormatError(f"{where}: array file {rel!r} must be '<folder>/<name>.npz' outside models/")
         if not isinstance(named, Mapping) or not named:
             raise LibraryFormatError(f"{where}: array file {rel!r} must map array names to arrays")
         checked = {}
@@ -572,7 +570,7 @@ def _array_files(arrays: Mapping[str, Mapping[str, Any]], where: str) -> dict[st
                 )
             checked[name] = arr
         buf = io.BytesIO()
-        np.savez(buf, **checked)
+        np.savez(buf, allow_pickle=False, **checked)
         out[rel] = buf.getvalue()
     return out
 

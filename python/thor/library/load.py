@@ -183,9 +183,9 @@ class Library:
         proba, energy, _, _ = self.model_scores(group, n, x, temperature)
         return proba, energy
 
-    def model_scores(self, group: str, n: int, x: NDArray[np.floating], temperature: float = 1.0) -> tuple[
-        NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None, NDArray[np.float64]
-    ]:
+    def model_scores(
+        self, group: str, n: int, x: NDArray[np.floating], temperature: float = 1.0
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.float64] | None, NDArray[np.float64]]:
         """:meth:`predict_scores` and, from the same forward pass, the Mahalanobis distance
         (k,) of the last hidden layer (:meth:`thor.library.novelty.MahalanobisStats.distance`;
         ``None`` for a model without statistics) and the probabilities at temperature 1
@@ -211,11 +211,11 @@ class Library:
         cols = self.models_[key].classes_.astype(int)
         out = np.zeros((x.shape[0], len(self.classes_)))
         out[:, cols] = forward.proba_from_logits(h / temperature)
-        raw = out
+        own = out
         if temperature != 1.0:
-            raw = np.zeros_like(out)
-            raw[:, cols] = forward.proba_from_logits(h.copy())
-        return out, energy, distance, raw
+            own = np.zeros_like(out)
+            own[:, cols] = forward.proba_from_logits(h.copy())
+        return out, np.asarray(energy, dtype=np.float64), distance, own
 
     def predict_proba(self, group: str, n: int, x: NDArray[np.floating]) -> NDArray[np.float64]:
         """Class probabilities (k, n_classes) from model (group, n) for descriptors

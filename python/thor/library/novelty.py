@@ -113,7 +113,8 @@ class MahalanobisStats:
         z64 = z.astype(np.float64)
         d2 = np.einsum("md,md->m", z64, z64)[:, None] - 2.0 * (z64 @ self.means.T.astype(np.float64))
         d2 += self.mean_sq[None, :]
-        return np.maximum(d2.min(axis=1), 0.0)
+        out: NDArray[np.float64] = np.maximum(d2.min(axis=1), 0.0)
+        return out
 
     def distance(self, hidden: ArrayLike) -> NDArray[np.float64]:
         """The novelty distance (m,): ``log`` of :meth:`squared` over :attr:`scale` (0: as
