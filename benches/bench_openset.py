@@ -17,36 +17,46 @@ known-vs-unknown, the accuracy on known instances with no rejection, and the acc
 the accepted known instances at the threshold that accepts 95 % of the known ones, with the
 fraction of unknowns that threshold still accepts; and the area under the risk-coverage
 curve (AURC: mean error on the accepted known instances over all coverages).  Scores:
-``1 - probability`` (the softmax baseline, ``reject_below``), ``novelty``
-(:class:`thor.recognize.InstanceRecognition`), ``-energy`` and the disagreement of the
-selected groups.  The per-instance cost of the novelty (beside the classify stage it
-shares) is timed in isolation (median of 2000 calls on three 12-class groups).  With
-``--report DIR`` the reliability diagram (15 bins, known instances, before/after the
-temperature scaling of :func:`thor.library.calibration.calibrate_library`, fitted on 6
-scenes of seed ``9000 + s`` per library; ``--per-group``: one temperature per model group)
-is written to ``DIR/reliability.png``.
+``1 - probability`` (the softmax baseline, ``reject_below``), the support ``novelty``
+(``RecognizerParams(novelty="support")``), ``-energy``, the disagreement of the selected
+groups, the Mahalanobis ``distance`` of :mod:`thor.library.novelty` and the ``combined``
+novelty (its rank and the support's among the known calibration instances).  Then the stored
+operating point: ``max_novelty="calibrated"`` (the combined threshold
+:func:`thor.library.calibration.calibrate_library` fitted to keep 95 % of the known
+calibration instances) -- the fraction of known test instances it accepts, their accuracy and
+the fraction of unknowns it accepts.  Each library is calibrated on ``--cal-scenes`` scenes of
+seed ``9000 + s`` (recalibrated when its calibration is of another size or version;
+``--per-group``: one temperature per model group).  The per-instance cost of the support
+novelty and of the distance with the combination (beside the classify stage they share) are
+timed in isolation (medians of 2000 calls, three groups).  With ``--report DIR`` the
+reliability diagram (15 bins, known instances, before/after the temperature scaling) is
+written to ``DIR/reliability.png``.
 
 Measured (seeds 0, 1, 2; 8 scenes x 2 cameras each; 240 instances, 177 known, 63 unknown;
-2 cores shared; ``python benches/bench_openset.py --report report/``):
+24 calibration scenes; 2 cores shared; ``python benches/bench_openset.py --scenes 8 --report
+report/``):
 
 =====================  ==============  ================  ===================  ==============
 score                  AUROC           acc. no reject.   acc. @95 % known     unknowns kept
 =====================  ==============  ================  ===================  ==============
 1 - probability (raw)  0.802 ± 0.027   0.923 ± 0.055     0.942 ± 0.041        0.857 ± 0.090
 novelty (raw)          0.831 ± 0.016   0.923 ± 0.055     0.942 ± 0.045        0.830 ± 0.064
-disagreement           0.821 ± 0.024   0.917 ± 0.047     0.948 ± 0.038        0.719 ± 0.137
--energy                0.804 ± 0.056   0.917 ± 0.047     0.942 ± 0.030        0.872 ± 0.072
-novelty (calibrated)   0.814 ± 0.021   0.917 ± 0.047     0.942 ± 0.045        0.859 ± 0.023
+novelty (calibrated)   0.830 ± 0.014   0.923 ± 0.055     0.942 ± 0.045        0.844 ± 0.044
+disagreement           0.834 ± 0.018   0.923 ± 0.055     0.948 ± 0.038        0.690 ± 0.139
+-energy                0.804 ± 0.056   0.923 ± 0.055     0.948 ± 0.038        0.872 ± 0.072
+distance (Mahalanobis) 0.722 ± 0.085   0.923 ± 0.055     0.919 ± 0.057        0.729 ± 0.309
+combined (ranks)       0.889 ± 0.015   0.923 ± 0.055     0.930 ± 0.053        0.489 ± 0.152
 =====================  ==============  ================  ===================  ==============
 
-The calibrated rows and this ECE were measured with one temperature per group (the first
-default): ECE of the known answers 0.075 ± 0.006 uncalibrated, 0.068 ± 0.037 calibrated per
-seed, but pooled over the seeds (the reliability diagram) 0.039 -> 0.054: with ~40 instances
-per group the fit overfits (seed 0's front temperature hit the 0.05 bound).  One shared
-temperature (now the default; measured on the same libraries and scenes) gives 0.062 ± 0.041
-per seed and 0.045 pooled, at unchanged accuracy (92.1 %); the novelty
-costs 4.3 us per instance.  The issue's goals (AUROC >= 0.90, ECE <= 0.05, +5 points at
-95 % coverage) are not met: the best score is +1.9 points at 95 % coverage and 0.83 AUROC.
+AURC (known): 0.007 for the probability and the support novelty, 0.027 for the combined
+novelty.  The stored threshold accepted 96.6 ± 1.4 % of the known test instances (92.5 % of
+them right) and 60 ± 20 % of the unknowns.  ECE of the known answers 0.075 ± 0.006
+uncalibrated, 0.073 ± 0.017 with the shared temperature (pooled over the seeds 0.039 ->
+0.042; with 6 calibration scenes 0.062 ± 0.041, pooled 0.045).  Costs: support novelty 4.4 us,
+distance + combination 45 us per instance.  The issue's goals met: cost (<= 0.5 ms); not
+met: AUROC >= 0.90 (0.889), ECE <= 0.05, +5 points at 95 % coverage (+0.7 for the combined
+score, +1.9 for the support novelty).  The YCB measurements are in
+:mod:`thor.library.calibration`.
 """
 
 from __future__ import annotations
@@ -106,7 +116,8 @@ def run_seed(
         build_library(default_objects(known), lib_dir, config, cache_dir=cache, overwrite=True, progress=False)
         print(f"seed {seed}: library without {excluded} built in {time.perf_counter() - t:.0f} s", flush=True)
     lib = Library.load(lib_dir)
-    if lib.calibration_ is None:
+    cal0 = lib.calibration_
+    if cal0 is None or cal0.version < 2 or cal0.n_scenes != cal_scenes or cal0.seeds != (9000 + seed,):
         t = time.perf_counter()
         cal = calibrate_library(
             lib_dir,
@@ -257,28 +268,16 @@ def summarize(rows: list[dict[str, Any]], seeds: list[int], report: Path | None)
 
 def save_reliability(rows: list[dict[str, Any]], path: Path) -> None:
     """Reliability diagram (15 bins) of the known instances of every seed, before and after."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from thor.figures.reliability import save_reliability_figure
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 2, figsize=(8, 4), sharey=True)
-    for ax, (title, suffix) in zip(axes, (("uncalibrated", "_raw"), ("temperature-scaled", "")), strict=True):
-        b = reliability_bins(
+    panels = {
+        title: reliability_bins(
             [float(r["probability" + suffix]) for r in rows], [r["label" + suffix] == r["truth"] for r in rows], 15
         )
-        centres = 0.5 * (b.edges[:-1] + b.edges[1:])
-        used = b.count > 0
-        ax.bar(centres[used], b.accuracy[used], width=1 / 15, edgecolor="k", alpha=0.7, label="accuracy")
-        ax.plot([0, 1], [0, 1], "r--", label="perfect")
-        ax.set_title(f"{title}: ECE {b.ece:.3f}")
-        ax.set_xlabel("confidence of the answer")
-    axes[0].set_ylabel("accuracy")
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+        for title, suffix in (("uncalibrated", "_raw"), ("temperature-scaled", ""))
+    }
+    save_reliability_figure(panels, path, title="open-set benchmark: known instances, all seeds")
     print(f"wrote {path}")
 
 
@@ -289,7 +288,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=6)
     ap.add_argument("--work", type=Path, default=Path("/tmp/thor-bench-openset"))
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--cal-scenes", type=int, default=6)
+    ap.add_argument("--cal-scenes", type=int, default=24, help="calibration scenes (seed 9000 + s)")
     ap.add_argument("--per-group", action="store_true", help="one temperature per model group")
     ap.add_argument("--report", type=Path, default=None, help="folder for reliability.png")
     ap.add_argument("--json", type=Path, default=None)

@@ -381,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="mesh folder or file of the library's classes [the embedded procedural objects]",
     )
-    p.add_argument("--scenes", type=_positive_int, default=6, help="scenes per seed (each seen by both cameras)")
+    p.add_argument("--scenes", type=_positive_int, default=12, help="scenes per seed (each seen by both cameras)")
     p.add_argument(
         "--seed", type=_seed, nargs="+", default=[9000, 9001], help="scene seeds (never those of a test set)"
     )

@@ -15,33 +15,74 @@ unchanged, the decision between groups (paper Sec. IV-D3, the most confident gro
 change.
 
 The temperatures are stored in the manifest under ``"calibration"`` (:class:`Calibration`,
-versioned: ``version`` 1; a library without the key loads as uncalibrated, and the manifest's
-sha256 sidecar covers the key like every other).  ``calibrate_library`` rewrites the library
-through :func:`thor.library.format.write_library` (atomic, checksummed).
+versioned: this thor writes ``version`` 2 and reads 1 and 2; a library without the key loads
+as uncalibrated, and the manifest's sha256 sidecar covers the key like every other).
+``calibrate_library`` rewrites the library through :func:`thor.library.format.write_library`
+(atomic, checksummed), keeping its array files (the Mahalanobis statistics of
+:mod:`thor.library.novelty`).  ``thor calibrate LIB`` runs it from the command line.
+
+Version 2 adds the open-set operating point.  On the same calibration scenes (all of whose
+instances are known) it stores the sorted support novelties and, for a library with
+Mahalanobis statistics, the sorted distances (``reference``), and the thresholds that accept
+``CalibrationParams.coverage`` (95 %) of those instances (``thresholds``, one per novelty kind),
+used by ``RecognizerParams(max_novelty="calibrated")``.  The combined novelty
+(:meth:`Calibration.combined`) is the mean of the two scores' mid-ranks among those known
+instances: nothing is fitted to unknowns (there are none at calibration time) and no weight
+or constant is chosen on a benchmark; each score only has to rank like itself on known
+objects.  A version-1 record has no thresholds (asking for them is
+:class:`~thor.errors.NotCalibratedError`) and the recognizer keeps the support novelty.
 
 Measured (``benches/bench_openset.py``: 12 procedural classes, 3 left out per seed, demo
-library config, calibration on 6 scenes of seed 9000 + s, test on 8 scenes of seed 5000 + s,
+library config, calibration on scenes of seed 9000 + s, test on 8 scenes of seed 5000 + s,
 demo scene configuration -- 4-6 objects on 0.9 x 0.6 m, both robot cameras, sensor noise;
-seeds 0, 1, 2; ECE with 15 bins of the answers on the known test instances): the fitted
-temperatures vary widely between libraries (per group 0.05-1.73, shared 0.25 / 1.30 / 0.81:
-the demo MLPs are as often under- as over-confident on scenes).  ECE per seed, uncalibrated /
-per group / shared: 0.067 / 0.017 / 0.005, 0.075 / 0.106 / 0.098, 0.082 / 0.080 / 0.084;
-pooled over the seeds 0.039 / 0.054 / 0.045, accuracy 92.1 / 91.5 / 92.1 %.  With ~40
-instances per group the per-group fit overfits (one temperature hit the 0.05 bound) and
-changes which group the decision trusts, hence the shared default.  Neither reaches the 0.05
-aimed at on every seed: temperature scaling fitted on 6 scenes does not transfer reliably to
-other scenes of the same generator; more calibration scenes are the next thing to measure.
+seeds 0, 1, 2; 240 test instances, 177 known, 63 unknown; ECE with 15 bins of the answers on
+the known test instances):
 
-The novelty score (:attr:`thor.recognize.InstanceRecognition.novelty`, one minus the mean
-probability the selected groups give the answer) was chosen on the same benchmark, AUROC of
-known vs left-out instances (mean ± std over the 3 seeds, uncalibrated models): 1 - probability
-(the softmax baseline, ``reject_below``) 0.802 ± 0.027, the novelty 0.831 ± 0.016, the groups'
-disagreement 0.821 ± 0.024, -energy (mean logsumexp of the logits) 0.804 ± 0.056.  Measured on
-seeds 0 and 1 only, a class-conditional Mahalanobis distance in the last hidden layer (class
-means and a shared covariance of the training views) scored 0.59 and 0.80 alone and 0.86 and
-0.91 summed by rank with the novelty; it needs per-model statistics stored at build time and
-is not in the library format yet.  The novelty costs ~4 us per instance beside the classify
-stage it shares.
+- Temperatures vary widely between libraries (per group 0.05-1.73, shared 0.25 / 1.30 / 0.81
+  from 6 calibration scenes; 0.83 / 0.95 / 0.72 from 24): the demo MLPs are as often under-
+  as over-confident on scenes.  ECE per seed, uncalibrated / per group / shared (6 scenes):
+  0.067 / 0.017 / 0.005, 0.075 / 0.106 / 0.098, 0.082 / 0.080 / 0.084; shared from 24 scenes
+  0.049, 0.083, 0.087 (0.073 +- 0.017; pooled over seeds 0.039 uncalibrated, 0.042).  With
+  ~40 instances per group the per-group fit overfits (one temperature hit the 0.05 bound) and
+  changes which group the decision trusts, hence the shared default.  The 0.05 aimed at is
+  not reached on every seed, and more calibration scenes do not get there: temperature
+  scaling on scenes of the same generator does not transfer reliably between scene seeds.
+- AUROC known vs left-out (mean +- std over the seeds): 1 - probability (the softmax baseline,
+  ``reject_below``) 0.802 +- 0.027, the support novelty 0.831 +- 0.016 (uncalibrated; 0.830
+  temperature-scaled), the groups' disagreement 0.834 +- 0.018, -energy 0.804 +- 0.056, the
+  Mahalanobis distance alone 0.722 +- 0.085, the combined novelty 0.876 +- 0.010 with a 6-scene
+  reference and 0.889 +- 0.015 with 24 (hence ``n_scenes = 12`` per seed, 2 seeds, by default;
+  a calibration of 24 scenes takes ~20 s).  Also measured, with the 6-scene reference: Fisher's
+  combination of the two ranks 0.842 (0.885 with 24), their maximum 0.815, the distance to the
+  answer's class instead of the closest 0.752 alone, the distance over all three groups instead
+  of the selected ones 0.713 alone.
+- At the threshold that keeps 95 % of the known test instances, accuracy on the accepted known
+  instances rises from 92.3 % (no rejection) to 94.2 % with the support novelty and 93.0 % with
+  the combined one, which keeps 49 % of the unknowns against 84 % (the +5 points aimed at are
+  not reached: the novelty separates unknown objects, not the known objects the answer gets
+  wrong).  The stored threshold (fitted on the calibration scenes, 24-scene reference) kept
+  96.6 +- 1.4 % of the known test instances, 92.5 % of them right, and 60 +- 20 % of the
+  unknowns.
+- A YCB check (17 of the 21 YCB-Video classes at 20 deg, the other 4 -- cracker_box,
+  mustard_bottle, pitcher_base, power_drill, drawn with ``default_rng(0)`` from the classes in
+  the real frames -- left out; calibrated on 2 x 12 scenes of the 17 meshes): on 24 synthetic
+  scenes of all 21 meshes (seed 5000, 224 instances, 44 unknown) AUROC 1 - probability 0.43,
+  support 0.70, distance 0.97, combined 0.93; the stored combined threshold kept every known
+  instance and 57 % of the unknowns.  On the 5 real YCB-Video frames (14 known, 9 unknown:
+  the 7 left-out instances and the 2 non-YCB objects) 0.53, 0.67, 0.88 and 0.76; the stored
+  threshold kept 13 of 14 known and 3 of 9 unknowns (both non-YCB objects accepted), and the
+  temperature (2.05) changed the ECE of the real known answers from 0.30 to 0.27.  The support
+  novelty is the better score on the procedural objects and the distance on the YCB ones; the
+  combination is never the worst and the only one above 0.85 on both synthetic sets.  The
+  21-class library of the README (built before the statistics: support novelty only),
+  calibrated the same way (T = 2.25, calibration-scene ECE 0.076 -> 0.047): on the real frames
+  (21 known, 2 non-YCB) AUROC 0.43, the stored threshold kept 18 of 21 known and 1 of 2
+  unknowns, and the temperature cost one right answer (16 -> 15 of 21) and raised the ECE of
+  the known answers from 0.20 to 0.23: on these few real frames calibration on synthetic
+  scenes does not help.
+
+The novelty costs ~4 us per instance and the distance with the combination ~45 us (three
+groups, median of 2000 calls) beside the classify stage they share.
 """
 
 from __future__ import annotations
@@ -386,7 +427,7 @@ class CalibrationParams:
     """
 
     seeds: tuple[int, ...] = (9000, 9001)
-    n_scenes: int = 6
+    n_scenes: int = 12
     scenes: SceneParams | None = None
     use_heuristics: bool = True
     recognizer: RecognizerParams | None = field(default=None, repr=False)

@@ -19,8 +19,16 @@ The covariance is the Ledoit-Wolf shrinkage estimate (the shrinkage chosen from 
 no parameter): the ReLU layer has dead and near-collinear units, so the plain estimate is
 singular.  It is stored as a whitening matrix ``W`` (``W W^T`` = the inverse covariance)
 with the class means already whitened, so recognition costs one ``(1, d) x (d, d)`` product
-and ``k`` squared norms per model (d = 128, k = 12: ~10 us for three groups; measured in
-``benches/bench_openset.py``).
+and ``k`` squared norms per model: ~45 us per instance for three groups with the combination
+(d = 128, k = 9; ``benches/bench_openset.py``), within the noise of the classify stage on
+real frames (median 1.05-1.10 ms without, 1.09-1.31 ms with, 17-class YCB library, one core
+of the shared 2-core machine).  Fitting costs ~0.1 s per model at build time (a forward pass
+of the training matrix; the MLP fits take 10-50 s) and the statistics of a 17-class YCB
+library take 436 kB beside 147 MB of models.
+
+Measured, alone and combined: see :mod:`thor.library.calibration` (AUROC of the distance
+alone 0.72 on the procedural open-set benchmark, 0.97 on synthetic YCB clutter, 0.88 on the
+real YCB-Video frames; the combination 0.89, 0.93, 0.76).
 
 How the distance and the support novelty become one score is the calibration's job
 (:mod:`thor.library.calibration`): each is replaced by its rank among the known instances of
