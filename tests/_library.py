@@ -1,6 +1,7 @@
-"""The small procedural library that test_recognize and test_openset share: three classes
-at 30° views, a 64-unit MLP.  Built once per session (``conftest.small_library``); tests
-that change a library copy its folder first."""
+"""The small procedural library that test_recognize, test_openset and test_novelty share:
+three classes at 30° views, a 64-unit MLP.  Built once per session
+(``conftest.small_library``); tests that change a library copy its folder first.  Also
+``box_view``, a synthetic view-normalized box for recognizing without a frame."""
 
 from __future__ import annotations
 

@@ -679,8 +679,9 @@ def test_evaluate_json_both_fold_by_seed(cli: Inputs) -> None:
     doc = r.json()
     assert_ok(r)
     n = sum(_instances(p) for p in cli.scenes.glob("*.json"))
-    assert set(doc) == {"heuristics", "no_heuristics"}
-    for s in doc.values():
+    assert set(doc) == {"heuristics", "no_heuristics", "calibration"}
+    assert doc["calibration"]["ece"] is not None and doc["calibration"]["ece_uncalibrated"] is None
+    for s in (doc["heuristics"], doc["no_heuristics"]):
         assert s["n_instances"] == n and 0 <= s["n_correct"] <= n
         assert s["classes"] == sorted(CLASSES)
         assert s["folds"] == ["3"] and s["accuracy"]["n_folds"] == 1 and 0 <= s["accuracy"]["mean"] <= 1

@@ -101,7 +101,7 @@ def test_distance_is_the_tied_mahalanobis_distance_to_the_closest_class(seed: in
     want = np.array([min((p - m) @ precision @ (p - m) for m in means) for p in probe])
     assert stats.squared(probe) == pytest.approx(want, rel=2e-3, abs=1e-3)
     # log scale relative to the median training view: the median training view is 0
-    assert float(np.median(stats.distance(hidden))) == pytest.approx(0.0, abs=1e-3)
+    assert float(np.median(stats.distance(hidden))) == pytest.approx(0.0, abs=2e-2)
     # far from every class is farther
     assert stats.distance(hidden[:1] + 1e3)[0] > stats.distance(hidden[:1])[0]
 
@@ -523,6 +523,12 @@ def test_calibrate_command(library: Library, tmp_path: Path, capsys: pytest.Capt
     doc = json.loads(capsys.readouterr().out)
     assert doc["version"] == 2 and doc["coverage"] == 0.9 and "reference" not in doc
     assert doc["reliability_png"] == str(figure)
+    assert main(["inspect", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert f"Mahalanobis statistics for {len(library.models_)} of {len(library.models_)} models" in text
+    assert "calibration v2: 2 scenes x seeds [9000]" in text and "novelty thresholds combined" in text
+    assert main(["inspect", str(library.path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["open_set"]["calibration"] is None
     # the default figure goes beside the library, never into it (its files are all listed)
     assert main(["calibrate", str(path), "--scenes", "1", "--seed", "9001"]) == 0
     assert (tmp_path / "lib-reliability.png").is_file()

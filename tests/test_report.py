@@ -359,6 +359,7 @@ def test_report_files(report: tuple[Path, EvaluationSummary, list[InstanceRecord
         "confusion.png",
         "accuracy_by_camera.png",
         "accuracy_by_occlusion.png",
+        "reliability.png",
         "instances.csv",
         "summary.json",
         "summary.md",
@@ -367,6 +368,11 @@ def test_report_files(report: tuple[Path, EvaluationSummary, list[InstanceRecord
     _check_png(out / "confusion.png", min_size=600)  # 17 classes: big enough to read
     _check_png(out / "accuracy_by_camera.png")
     _check_png(out / "accuracy_by_occlusion.png")
+    _check_png(out / "reliability.png")
+    doc = json.loads((out / "summary.json").read_text())
+    assert (
+        doc["calibration"]["n_answers"] == sum(r.status == "ok" for r in report[2]) and doc["calibration"]["ece"] >= 0
+    )
     assert EvaluationSummary.from_json((out / "summary.json").read_text()) == s
 
 
@@ -419,7 +425,7 @@ def test_report_overwrites(tmp_path: Path) -> None:
 def test_report_without_attributes(tmp_path: Path) -> None:
     records = [rec("a", "a", iid=1), rec("b", None, "failed", iid=2, reason="x | y")]
     write_report(summarize(records), records, tmp_path)
-    assert sorted(p.name for p in tmp_path.glob("*.png")) == ["confusion.png"]
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == ["confusion.png", "reliability.png"]
     assert "x \\| y" in (tmp_path / "summary.md").read_text()
 
 

@@ -99,6 +99,16 @@ def _inspect_doc(lib: Any) -> dict[str, Any]:
         "n_samples": m.get("n_samples", {}),
         "metrics": m.get("metrics", {}),
         "rule_codes": {k: sorted(v) for k, v in lib.rule_codes_.items()},
+        "open_set": _open_set_doc(lib),
+    }
+
+
+def _open_set_doc(lib: Any) -> dict[str, Any]:
+    """What ``inspect`` says about a library's novelty statistics and calibration."""
+    cal = lib.calibration_
+    return {
+        "mahalanobis_models": len(lib.novelty_),
+        "calibration": None if cal is None else {k: v for k, v in cal.to_dict().items() if k != "reference"},
     }
 
 
@@ -143,6 +153,22 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         else f"SVM C={c.svm_c}, gamma={c.svm_gamma}"
     )
     print(f"classifier: {clf}; held-out fraction {cfg.heldout_fraction}")
+    n_stats = len(lib.novelty_)
+    print(
+        f"open set: Mahalanobis statistics for {n_stats} of {len(lib.models_)} models"
+        if n_stats
+        else "open set: no Mahalanobis statistics (built by an older thor, or SVMs): support novelty only"
+    )
+    cal = lib.calibration_
+    if cal is None:
+        print(f"calibration: none (run: thor calibrate {lib.path})")
+    else:
+        thresholds = ", ".join(f"{k} {t:.3f}" for k, t in cal.thresholds.items()) or "none (version 1)"
+        temps = ", ".join(f"{g} {t:.3f}" for g, t in cal.temperatures.items())
+        print(
+            f"calibration v{cal.version}: {cal.n_scenes} scenes x seeds {list(cal.seeds)}, temperatures {temps}, "
+            f"ECE {cal.ece_before:.3f} -> {cal.ece_after:.3f}, novelty thresholds {thresholds}"
+        )
     metrics = doc["metrics"]
     print("held-out accuracy per model (group x slice count n):")
     print(f"{'':<8}" + "".join(f"{'n=' + str(n):>8}" for n in range(1, lib.n_slices_ + 1)))
