@@ -270,6 +270,16 @@ def test_array_files_round_trip_and_are_verified(library: Library, tmp_path: Pat
         load_arrays(path, manifest)
 
 
+def test_array_files_are_the_same_bytes_whenever_written(library: Library, tmp_path: Path) -> None:
+    import time
+
+    write_library(tmp_path / "a", _manifest(library), library.models_, arrays=library.arrays_)
+    time.sleep(2.1)  # zip timestamps have a 2 s resolution
+    write_library(tmp_path / "b", _manifest(library), library.models_, arrays=library.arrays_)
+    for rel in library.arrays_:
+        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes()
+
+
 def test_pack_and_unpack_round_trip(library: Library) -> None:
     doc, arrays = pack_stats(library.novelty_)
     assert doc is not None

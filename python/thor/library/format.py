@@ -569,10 +569,23 @@ def _array_files(arrays: Mapping[str, Mapping[str, Any]], where: str) -> dict[st
                     f"{'' if not isinstance(arr, np.ndarray) else ' of ' + str(arr.dtype)}, expected a numeric ndarray"
                 )
             checked[name] = arr
-        buf = io.BytesIO()
-        np.savez(buf, allow_pickle=False, **checked)
-        out[rel] = buf.getvalue()
+        out[rel] = _npz_bytes(checked)
     return out
+
+
+def _npz_bytes(arrays: Mapping[str, np.ndarray[Any, Any]]) -> bytes:
+    """An uncompressed ``.npz`` (what :func:`numpy.load` reads) whose bytes depend on the
+    arrays alone: members in name order with a fixed timestamp (``numpy.savez`` stamps the
+    time of writing), so a library's files are the same whenever and wherever it is built."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as archive:
+        for name in sorted(arrays):
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.external_attr = 0o644 << 16
+            archive.writestr(info, member.getvalue())
+    return buf.getvalue()
 
 
 def load_arrays(
