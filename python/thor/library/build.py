@@ -47,6 +47,7 @@ from thor.errors import CacheMismatchError, ClusterError, LibraryCostWarning, Li
 from thor.library.classifiers import make_classifier
 from thor.library.config import LibraryConfig, TrainsetConfig
 from thor.library.format import write_library
+from thor.library.novelty import MahalanobisStats, fit_model_stats, pack_stats
 from thor.library.trainset import (
     ObjectSamples,
     check_cache_dir,
@@ -445,9 +446,10 @@ def _training_matrices(
 
 def _model_task(
     workdir: str, gi: int, n: int, names: list[str], config: LibraryConfig
-) -> tuple[Pipeline, dict[str, Any]]:
+) -> tuple[Pipeline, dict[str, Any], MahalanobisStats | None]:
     """Fit the classifier of (group ``gi``, ``n`` slices) from the group's memory-mapped
-    training matrix: (model, metrics).  This task holds one model's training matrix.
+    training matrix: (model, metrics, its Mahalanobis statistics of
+    :mod:`thor.library.novelty`).  This task holds one model's training matrix.
 
     Model n learns the first n slices of every whole view and the occluded copies with
     exactly n slices: the recognizer sends an occluded instance of k slices to model k
@@ -483,6 +485,7 @@ def _model_task(
         clf.fit(x, labels[trn])
     notes = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
     fit_s = time.perf_counter() - t_fit
+    stats = fit_model_stats(clf, x, labels[trn])
     del x
     acc = float(np.mean(clf.predict(matrix(te_whole)) == labels[te_whole])) if te_whole.any() else None
     acc_occ = float(np.mean(clf.predict(matrix(te_occ)) == labels[te_occ])) if te_occ.any() else None
@@ -498,23 +501,25 @@ def _model_task(
     }
     if config.classifier.kind == "mlp":
         metrics["epochs"] = int(clf[-1].n_iter_)
-    return clf, metrics
+    return clf, metrics, stats
 
 
 def _train_models(
     workdir: Path, ns: int, names: list[str], config: LibraryConfig, runner: Runner, progress: bool
-) -> tuple[dict[tuple[str, int], Pipeline], dict[str, dict[str, Any]]]:
-    """One classifier per (group, n) for n = 1 .. Ns, each a task (see :func:`_model_task`)."""
+) -> tuple[dict[tuple[str, int], Pipeline], dict[str, dict[str, Any]], dict[tuple[str, int], MahalanobisStats | None]]:
+    """One classifier per (group, n) for n = 1 .. Ns, each a task (see :func:`_model_task`):
+    (models, per-model metrics, per-model Mahalanobis statistics)."""
     keys = [(g, n) for g in GROUPS for n in range(1, ns + 1)]
     tasks = [
         Task("model", f"model {g}/{n}", _model_task, (str(workdir), GROUPS.index(g), n, names, config)) for g, n in keys
     ]
     models: dict[tuple[str, int], Pipeline] = {}
     metrics: dict[str, dict[str, Any]] = {}
+    stats: dict[tuple[str, int], MahalanobisStats | None] = {}
     results = runner.run(tasks, total=len(tasks), desc="classifiers", unit="model", progress=progress, window=None)
-    for (g, n), (clf, m) in zip(keys, results, strict=True):
+    for (g, n), (clf, m, st) in zip(keys, results, strict=True):
         key = f"{g}/{n}"
-        models[(g, n)], metrics[key] = clf, m
+        models[(g, n)], metrics[key], stats[(g, n)] = clf, m, st
         acc = m["heldout_accuracy"]
         log.info(
             "model %s: held-out accuracy %s on %d views (trained on %d, %.1f s%s)",
@@ -525,7 +530,7 @@ def _train_models(
             m["fit_seconds"],
             "" if m["converged"] else ", did not converge",
         )
-    return models, metrics
+    return models, metrics, stats
 
 
 def _is_local(scheduler: str | Client, client: Client) -> bool:
@@ -620,7 +625,7 @@ def build_library(
                 with stage("training matrices"):
                     workdir, ns = _training_matrices(summaries, objects, config, cdir)
                 with stage("classifiers"):
-                    models, metrics = _train_models(workdir, ns, names, config, runner, progress)
+                    models, metrics, stats = _train_models(workdir, ns, names, config, runner, progress)
             finally:
                 shutil.rmtree(_training_dir(cdir, objects, config), ignore_errors=True)
     with stage("write library"):
@@ -636,7 +641,10 @@ def build_library(
             "n_samples": {n: summaries[n].n_samples for n in names},
             "skipped_views": {n: {str(k): v for k, v in summaries[n].skipped.items()} for n in names},
         }
-        path = write_library(out, manifest, models, overwrite=overwrite)
+        novelty, arrays = pack_stats(stats)
+        if novelty is not None:
+            manifest["novelty"] = novelty
+        path = write_library(out, manifest, models, overwrite=overwrite, arrays=arrays)
     return BuildReport(
         path=Path(path),
         stage_seconds=stage.total(),
