@@ -15,33 +15,74 @@ unchanged, the decision between groups (paper Sec. IV-D3, the most confident gro
 change.
 
 The temperatures are stored in the manifest under ``"calibration"`` (:class:`Calibration`,
-versioned: ``version`` 1; a library without the key loads as uncalibrated, and the manifest's
-sha256 sidecar covers the key like every other).  ``calibrate_library`` rewrites the library
-through :func:`thor.library.format.write_library` (atomic, checksummed).
+versioned: this thor writes ``version`` 2 and reads 1 and 2; a library without the key loads
+as uncalibrated, and the manifest's sha256 sidecar covers the key like every other).
+``calibrate_library`` rewrites the library through :func:`thor.library.format.write_library`
+(atomic, checksummed), keeping its array files (the Mahalanobis statistics of
+:mod:`thor.library.novelty`).  ``thor calibrate LIB`` runs it from the command line.
+
+Version 2 adds the open-set operating point.  On the same calibration scenes (all of whose
+instances are known) it stores the sorted support novelties and, for a library with
+Mahalanobis statistics, the sorted distances (``reference``), and the thresholds that accept
+``CalibrationParams.coverage`` (95 %) of those instances (``thresholds``, one per novelty kind),
+used by ``RecognizerParams(max_novelty="calibrated")``.  The combined novelty
+(:meth:`Calibration.combined`) is the mean of the two scores' mid-ranks among those known
+instances: nothing is fitted to unknowns (there are none at calibration time) and no weight
+or constant is chosen on a benchmark; each score only has to rank like itself on known
+objects.  A version-1 record has no thresholds (asking for them is
+:class:`~thor.errors.NotCalibratedError`) and the recognizer keeps the support novelty.
 
 Measured (``benches/bench_openset.py``: 12 procedural classes, 3 left out per seed, demo
-library config, calibration on 6 scenes of seed 9000 + s, test on 8 scenes of seed 5000 + s,
+library config, calibration on scenes of seed 9000 + s, test on 8 scenes of seed 5000 + s,
 demo scene configuration -- 4-6 objects on 0.9 x 0.6 m, both robot cameras, sensor noise;
-seeds 0, 1, 2; ECE with 15 bins of the answers on the known test instances): the fitted
-temperatures vary widely between libraries (per group 0.05-1.73, shared 0.25 / 1.30 / 0.81:
-the demo MLPs are as often under- as over-confident on scenes).  ECE per seed, uncalibrated /
-per group / shared: 0.067 / 0.017 / 0.005, 0.075 / 0.106 / 0.098, 0.082 / 0.080 / 0.084;
-pooled over the seeds 0.039 / 0.054 / 0.045, accuracy 92.1 / 91.5 / 92.1 %.  With ~40
-instances per group the per-group fit overfits (one temperature hit the 0.05 bound) and
-changes which group the decision trusts, hence the shared default.  Neither reaches the 0.05
-aimed at on every seed: temperature scaling fitted on 6 scenes does not transfer reliably to
-other scenes of the same generator; more calibration scenes are the next thing to measure.
+seeds 0, 1, 2; 240 test instances, 177 known, 63 unknown; ECE with 15 bins of the answers on
+the known test instances):
 
-The novelty score (:attr:`thor.recognize.InstanceRecognition.novelty`, one minus the mean
-probability the selected groups give the answer) was chosen on the same benchmark, AUROC of
-known vs left-out instances (mean ± std over the 3 seeds, uncalibrated models): 1 - probability
-(the softmax baseline, ``reject_below``) 0.802 ± 0.027, the novelty 0.831 ± 0.016, the groups'
-disagreement 0.821 ± 0.024, -energy (mean logsumexp of the logits) 0.804 ± 0.056.  Measured on
-seeds 0 and 1 only, a class-conditional Mahalanobis distance in the last hidden layer (class
-means and a shared covariance of the training views) scored 0.59 and 0.80 alone and 0.86 and
-0.91 summed by rank with the novelty; it needs per-model statistics stored at build time and
-is not in the library format yet.  The novelty costs ~4 us per instance beside the classify
-stage it shares.
+- Temperatures vary widely between libraries (per group 0.05-1.73, shared 0.25 / 1.30 / 0.81
+  from 6 calibration scenes; 0.83 / 0.95 / 0.72 from 24): the demo MLPs are as often under-
+  as over-confident on scenes.  ECE per seed, uncalibrated / per group / shared (6 scenes):
+  0.067 / 0.017 / 0.005, 0.075 / 0.106 / 0.098, 0.082 / 0.080 / 0.084; shared from 24 scenes
+  0.049, 0.083, 0.087 (0.073 +- 0.017; pooled over seeds 0.039 uncalibrated, 0.042).  With
+  ~40 instances per group the per-group fit overfits (one temperature hit the 0.05 bound) and
+  changes which group the decision trusts, hence the shared default.  The 0.05 aimed at is
+  not reached on every seed, and more calibration scenes do not get there: temperature
+  scaling on scenes of the same generator does not transfer reliably between scene seeds.
+- AUROC known vs left-out (mean +- std over the seeds): 1 - probability (the softmax baseline,
+  ``reject_below``) 0.802 +- 0.027, the support novelty 0.831 +- 0.016 (uncalibrated; 0.830
+  temperature-scaled), the groups' disagreement 0.834 +- 0.018, -energy 0.804 +- 0.056, the
+  Mahalanobis distance alone 0.722 +- 0.085, the combined novelty 0.876 +- 0.010 with a 6-scene
+  reference and 0.889 +- 0.015 with 24 (hence ``n_scenes = 12`` per seed, 2 seeds, by default;
+  a calibration of 24 scenes takes ~20 s).  Also measured, with the 6-scene reference: Fisher's
+  combination of the two ranks 0.842 (0.885 with 24), their maximum 0.815, the distance to the
+  answer's class instead of the closest 0.752 alone, the distance over all three groups instead
+  of the selected ones 0.713 alone.
+- At the threshold that keeps 95 % of the known test instances, accuracy on the accepted known
+  instances rises from 92.3 % (no rejection) to 94.2 % with the support novelty and 93.0 % with
+  the combined one, which keeps 49 % of the unknowns against 84 % (the +5 points aimed at are
+  not reached: the novelty separates unknown objects, not the known objects the answer gets
+  wrong).  The stored threshold (fitted on the calibration scenes, 24-scene reference) kept
+  96.6 +- 1.4 % of the known test instances, 92.5 % of them right, and 60 +- 20 % of the
+  unknowns.
+- A YCB check (17 of the 21 YCB-Video classes at 20 deg, the other 4 -- cracker_box,
+  mustard_bottle, pitcher_base, power_drill, drawn with ``default_rng(0)`` from the classes in
+  the real frames -- left out; calibrated on 2 x 12 scenes of the 17 meshes): on 24 synthetic
+  scenes of all 21 meshes (seed 5000, 224 instances, 44 unknown) AUROC 1 - probability 0.43,
+  support 0.70, distance 0.97, combined 0.93; the stored combined threshold kept every known
+  instance and 57 % of the unknowns.  On the 5 real YCB-Video frames (14 known, 9 unknown:
+  the 7 left-out instances and the 2 non-YCB objects) 0.53, 0.67, 0.88 and 0.76; the stored
+  threshold kept 13 of 14 known and 3 of 9 unknowns (both non-YCB objects accepted), and the
+  temperature (2.05) changed the ECE of the real known answers from 0.30 to 0.27.  The support
+  novelty is the better score on the procedural objects and the distance on the YCB ones; the
+  combination is never the worst and the only one above 0.85 on both synthetic sets.  The
+  21-class library of the README (built before the statistics: support novelty only),
+  calibrated the same way (T = 2.25, calibration-scene ECE 0.076 -> 0.047): on the real frames
+  (21 known, 2 non-YCB) AUROC 0.43, the stored threshold kept 18 of 21 known and 1 of 2
+  unknowns, and the temperature cost one right answer (16 -> 15 of 21) and raised the ECE of
+  the known answers from 0.20 to 0.23: on these few real frames calibration on synthetic
+  scenes does not help.
+
+The novelty costs ~4 us per instance and the distance with the combination ~45 us (three
+groups, median of 2000 calls) beside the classify stage they share.
 """
 
 from __future__ import annotations
@@ -57,7 +98,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from thor._files import brief
-from thor._validate import check_bool, check_int
+from thor._validate import check_bool, check_int, check_number
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.synthetic.views import GROUPS
 
@@ -71,18 +112,29 @@ __all__ = [
     "CALIBRATION_VERSION",
     "Calibration",
     "CalibrationParams",
+    "CalibrationReport",
     "ReliabilityBins",
     "calibrate_library",
+    "calibrate_library_report",
     "expected_calibration_error",
     "fit_temperature",
     "reliability_bins",
 ]
 
-#: The version of the manifest's ``"calibration"`` object this thor writes and reads.
-CALIBRATION_VERSION = 1
+#: The version of the manifest's ``"calibration"`` object this thor writes (it reads 1 and 2;
+#: version 1 has no thresholds and no novelty reference).
+CALIBRATION_VERSION = 2
 #: The temperatures a fit may return (below 0.05 or above 20 the data is degenerate).
 TEMPERATURE_RANGE = (0.05, 20.0)
-_KEYS = ("version", "temperatures", "n_instances", "seeds", "n_scenes", "ece_before", "ece_after")
+#: Most known instances a novelty reference keeps (more are thinned to evenly spaced order
+#: statistics).
+MAX_REFERENCE = 5000
+#: The novelty scores a calibration holds a threshold for: ``"support"`` (one minus the
+#: selected groups' mean support of the answer) and ``"combined"`` (with the Mahalanobis
+#: distance of :mod:`thor.library.novelty`; needs a library with its statistics).
+NOVELTY_KINDS = ("support", "combined")
+_KEYS_V1 = ("version", "temperatures", "n_instances", "seeds", "n_scenes", "ece_before", "ece_after")
+_KEYS = (*_KEYS_V1, "coverage", "thresholds", "reference")
 
 
 @dataclass(frozen=True)
@@ -90,7 +142,14 @@ class Calibration:
     """A library's calibration: ``temperatures`` (model group -> temperature, > 0; groups
     without one use 1), the known instances each group was fitted on (``n_instances``), the
     scene ``seeds`` and ``n_scenes`` per seed, and the ECE (15 bins) of the answers on those
-    scenes before and after (fractions)."""
+    scenes before and after (fractions).
+
+    Version 2 adds the open-set operating point: ``reference`` (score -> the sorted scores of
+    the known calibration instances, temperature-scaled: ``"support"``, and ``"distance"``
+    when the library has Mahalanobis statistics), and ``thresholds`` (novelty kind of
+    :data:`NOVELTY_KINDS` -> the novelty above which an answer is ``"unknown"``) that accept
+    ``coverage`` (a fraction) of those instances.  Version 1 records have neither (empty
+    mappings, ``coverage`` None)."""
 
     temperatures: Mapping[str, float]
     n_instances: Mapping[str, int]
@@ -98,11 +157,34 @@ class Calibration:
     n_scenes: int
     ece_before: float
     ece_after: float
-    version: int = CALIBRATION_VERSION
+    coverage: float | None = None
+    thresholds: Mapping[str, float] = field(default_factory=dict)
+    reference: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    #: 2 with an operating point (``coverage`` given), else 1 (computed)
+    version: int = field(init=False)
+    _sorted: dict[str, NDArray[np.float64]] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "version", 1 if self.coverage is None else CALIBRATION_VERSION)
+        kinds = {"support"} | ({"combined"} if "distance" in self.reference else set())
+        if self.coverage is not None and (
+            not set(self.reference) <= {"support", "distance"}
+            or "support" not in self.reference
+            or set(self.thresholds) != kinds
+        ):
+            raise CalibrationError(
+                f"Calibration: with a coverage, reference {sorted(self.reference)} must hold 'support' (and "
+                f"optionally 'distance') and thresholds {sorted(self.thresholds)} exactly {sorted(kinds)}"
+            )
+        if self.coverage is None and (self.reference or self.thresholds):
+            raise CalibrationError("Calibration: a reference or thresholds need the coverage they were fitted for")
+        object.__setattr__(
+            self, "_sorted", {k: np.sort(np.asarray(r, dtype=np.float64)) for k, r in self.reference.items()}
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The manifest's ``"calibration"`` object (plain JSON)."""
-        return {
+        out: dict[str, Any] = {
             "version": self.version,
             "temperatures": {g: float(t) for g, t in self.temperatures.items()},
             "n_instances": {g: int(k) for g, k in self.n_instances.items()},
@@ -111,20 +193,41 @@ class Calibration:
             "ece_before": self.ece_before,
             "ece_after": self.ece_after,
         }
+        if self.version >= 2:
+            out["coverage"] = self.coverage
+            out["thresholds"] = {k: float(t) for k, t in self.thresholds.items()}
+            out["reference"] = {k: [float(v) for v in r] for k, r in self.reference.items()}
+        return out
+
+    def combined(self, support: float, distance: float) -> float:
+        """The combined novelty in [0, 1]: the mean of the mid-ranks of ``support`` and
+        ``distance`` among the known calibration instances (:attr:`reference`; 0.5 is a
+        typical known instance, 1 beyond every one).  Raises
+        :class:`~thor.errors.CalibrationError` for a calibration without a distance reference."""
+        if "distance" not in self.reference:
+            raise CalibrationError(
+                "this calibration has no Mahalanobis distance reference (a version-1 record, or a library "
+                "without novelty statistics); rebuild the library with this thor and recalibrate it"
+            )
+        return _combine(self._sorted["support"], self._sorted["distance"], support, distance)
 
     @classmethod
     def from_dict(cls, doc: object, where: str = "calibration") -> Calibration:
         """Strictly parse the manifest's ``"calibration"`` object; raises
         :class:`~thor.errors.LibraryFormatError` naming the field."""
-        fix = "recalibrate the library (thor.library.calibration.calibrate_library) or rebuild it"
-        if not isinstance(doc, dict) or set(doc) != set(_KEYS):
+        fix = "recalibrate the library (thor calibrate LIB) or rebuild it"
+        version = doc.get("version") if isinstance(doc, dict) else None
+        if version not in (1, 2) or isinstance(version, bool):
             raise LibraryFormatError(
-                f"{where}: 'calibration' = {brief(doc)} must be an object with exactly the keys {list(_KEYS)}; {fix}"
+                f"{where}: calibration version {brief(version)} is not a version this thor reads "
+                f"(1, {CALIBRATION_VERSION}); {fix}"
             )
-        if doc["version"] != CALIBRATION_VERSION or isinstance(doc["version"], bool):
+        keys = _KEYS_V1 if version == 1 else _KEYS
+        assert isinstance(doc, dict)
+        if set(doc) != set(keys):
             raise LibraryFormatError(
-                f"{where}: calibration version {brief(doc['version'])} is not the version this thor reads "
-                f"({CALIBRATION_VERSION}); {fix}"
+                f"{where}: 'calibration' = {brief(doc)} (version {version}) must be an object with exactly the "
+                f"keys {list(keys)}; {fix}"
             )
         temps, counts = doc["temperatures"], doc["n_instances"]
         lo, hi = TEMPERATURE_RANGE
@@ -151,14 +254,66 @@ class Calibration:
         for key in ("ece_before", "ece_after"):
             if not (_is_number(doc[key]) and 0 <= doc[key] <= 1):
                 raise LibraryFormatError(f"{where}: calibration {key} = {brief(doc[key])} must be in [0, 1]; {fix}")
+        common: dict[str, Any] = {
+            "temperatures": {g: float(t) for g, t in temps.items()},
+            "n_instances": {g: int(k) for g, k in counts.items()},
+            "seeds": tuple(int(s) for s in seeds),
+            "n_scenes": int(doc["n_scenes"]),
+            "ece_before": float(doc["ece_before"]),
+            "ece_after": float(doc["ece_after"]),
+        }
+        if version == 1:
+            return cls(**common)
+        coverage, thresholds, reference = doc["coverage"], doc["thresholds"], doc["reference"]
+        if not (_is_number(coverage) and 0 < coverage <= 1):
+            raise LibraryFormatError(f"{where}: calibration coverage = {brief(coverage)} must be in (0, 1]; {fix}")
+        if not (
+            isinstance(reference, dict)
+            and "support" in reference
+            and set(reference) <= {"support", "distance"}
+            and all(
+                isinstance(r, list)
+                and 0 < len(r) <= MAX_REFERENCE
+                and all(_is_number(v) for v in r)
+                and all(a <= b for a, b in zip(r, r[1:], strict=False))
+                for r in reference.values()
+            )
+            and all(0 <= v <= 1 for v in reference["support"])
+        ):
+            raise LibraryFormatError(
+                f"{where}: calibration reference = {brief(reference)} must map 'support' (novelties in [0, 1]) and "
+                f"optionally 'distance' to sorted lists of 1..{MAX_REFERENCE} finite numbers; {fix}"
+            )
+        kinds = {"support"} | ({"combined"} if "distance" in reference else set())
+        if not (
+            isinstance(thresholds, dict)
+            and set(thresholds) == kinds
+            and all(_is_number(t) and 0 <= t <= 1 for t in thresholds.values())
+        ):
+            raise LibraryFormatError(
+                f"{where}: calibration thresholds = {brief(thresholds)} must give a novelty in [0, 1] for exactly "
+                f"{sorted(kinds)} (the scores its reference holds); {fix}"
+            )
         return cls(
-            temperatures={g: float(t) for g, t in temps.items()},
-            n_instances={g: int(k) for g, k in counts.items()},
-            seeds=tuple(int(s) for s in seeds),
-            n_scenes=int(doc["n_scenes"]),
-            ece_before=float(doc["ece_before"]),
-            ece_after=float(doc["ece_after"]),
+            **common,
+            coverage=float(coverage),
+            thresholds={k: float(t) for k, t in thresholds.items()},
+            reference={k: tuple(float(v) for v in r) for k, r in reference.items()},
         )
+
+
+def _combine(
+    support_ref: NDArray[np.float64], distance_ref: NDArray[np.float64], support: float, distance: float
+) -> float:
+    """The mean of the mid-ranks of ``support`` and ``distance`` in their sorted references."""
+    return 0.5 * (_mid_rank(support_ref, support) + _mid_rank(distance_ref, distance))
+
+
+def _mid_rank(reference: NDArray[np.float64], value: float) -> float:
+    """The fraction of ``reference`` (sorted) below ``value``, ties counted half."""
+    lo = int(np.searchsorted(reference, value, side="left"))
+    hi = int(np.searchsorted(reference, value, side="right"))
+    return 0.5 * (lo + hi) / reference.size
 
 
 def _is_number(v: object) -> bool:
@@ -266,18 +421,22 @@ class CalibrationParams:
             shared by the groups, fitted on all their instances (stored for each group); see
             the module docstring for the measurement behind the default.
         recognizer: how instances are read and recognized (``None``: ``RecognizerParams()``;
-            run in this process whatever its ``max_workers``).
+            run in this process whatever its ``max_workers``, without open-set rejection).
+        coverage: the fraction of the known calibration instances the stored novelty
+            thresholds accept (0.95: the operating point of the issue's goal).
     """
 
     seeds: tuple[int, ...] = (9000, 9001)
-    n_scenes: int = 6
+    n_scenes: int = 12
     scenes: SceneParams | None = None
     use_heuristics: bool = True
     recognizer: RecognizerParams | None = field(default=None, repr=False)
     per_group: bool = False
+    coverage: float = 0.95
 
     def __post_init__(self) -> None:
         owner = "CalibrationParams"
+        check_number(owner, "coverage", self.coverage, lo=0, lo_open=True, hi=1, unit="a fraction")
         if not isinstance(self.seeds, tuple) or not self.seeds:
             raise InvalidParameterError(f"{owner}.seeds = {self.seeds!r}: must be a non-empty tuple of seeds")
         for s in self.seeds:
@@ -294,6 +453,16 @@ class _Instance:
     logits: dict[str, tuple[NDArray[np.float64], NDArray[np.intp]]]
 
 
+@dataclass(frozen=True)
+class CalibrationReport:
+    """What :func:`calibrate_library_report` stored (``calibration``) and the reliability
+    bins (15) of the answers on its scenes ``before`` and ``after`` the temperatures."""
+
+    calibration: Calibration
+    before: ReliabilityBins
+    after: ReliabilityBins
+
+
 def calibrate_library(
     path: str | Path,
     meshes: Mapping[str, trimesh.Trimesh] | str | Path | None = None,
@@ -301,9 +470,20 @@ def calibrate_library(
 ) -> Calibration:
     """Fit per-group temperatures for the library at ``path`` on scenes of ``meshes`` (the
     library's own; ``None``: the embedded procedural objects, restricted to the library's
-    classes), store them in its manifest and return them.  Needs the ``train`` extra
-    (scenes are rendered).  Raises :class:`~thor.errors.CalibrationError` when the scenes
-    show no instance of the library's classes that a group's models can score."""
+    classes), and the open-set operating point (the novelty references and the thresholds
+    that accept ``params.coverage`` of the known instances); store them in its manifest and
+    return them.  Needs the ``train`` extra (scenes are rendered).  Raises
+    :class:`~thor.errors.CalibrationError` when the scenes show no instance of the
+    library's classes that a group's models can score."""
+    return calibrate_library_report(path, meshes, params).calibration
+
+
+def calibrate_library_report(
+    path: str | Path,
+    meshes: Mapping[str, trimesh.Trimesh] | str | Path | None = None,
+    params: CalibrationParams = CalibrationParams(),
+) -> CalibrationReport:
+    """:func:`calibrate_library`, also returning the reliability bins before and after."""
     from thor.frames import FrameParams, extract_instances
     from thor.library.format import _FORMAT_KEYS, write_library
     from thor.library.load import Library
@@ -315,7 +495,9 @@ def calibrate_library(
     from thor.synthetic.scenes import SceneParams, generate_scenes
 
     lib = Library.load(path)
-    rp = replace(params.recognizer or RecognizerParams(), max_workers=1)
+    rp = replace(
+        params.recognizer or RecognizerParams(), max_workers=1, max_novelty=None, reject_below=None, novelty="support"
+    )
     rec = Recognizer(lib, rp)
     objects: Any = default_objects(lib.classes_) if meshes is None else meshes
     scene_params = params.scenes or SceneParams(n_objects=(4, 6), region_m=(0.9, 0.6))
@@ -360,11 +542,21 @@ def calibrate_library(
             "can score; give the library's own meshes, or more scenes (n_scenes)"
         )
     before, after = [], []
+    support, distance = [], []
     for d in data:
-        plain = rec._decide(d.evidence, 0, {}, temperatures={})
-        scaled = rec._decide(d.evidence, 0, {}, temperatures=temps)
+        plain = rec._decide(d.evidence, 0, {}, temperatures={}, novelty_kind="support")
+        scaled = rec._decide(d.evidence, 0, {}, temperatures=temps, novelty_kind="support")
         before.append((plain.probability or 0.0, plain.label == lib.classes_[d.truth]))
         after.append((scaled.probability or 0.0, scaled.label == lib.classes_[d.truth]))
+        support.append(float(scaled.novelty or 0.0))
+        if scaled.distance is not None:
+            distance.append(scaled.distance)
+    reference = {"support": _thin(support)}
+    scores = {"support": support}
+    if lib.novelty_ and len(distance) == len(support):
+        reference["distance"] = _thin(distance)
+        refs = np.asarray(reference["support"]), np.asarray(reference["distance"])
+        scores["combined"] = [_combine(*refs, a, b) for a, b in zip(support, distance, strict=True)]
     cal = Calibration(
         temperatures=temps,
         n_instances=counts,
@@ -372,8 +564,23 @@ def calibrate_library(
         n_scenes=params.n_scenes,
         ece_before=expected_calibration_error([p for p, _ in before], [c for _, c in before]),
         ece_after=expected_calibration_error([p for p, _ in after], [c for _, c in after]),
+        coverage=params.coverage,
+        reference=reference,
+        thresholds={k: float(np.quantile(v, params.coverage, method="higher")) for k, v in scores.items()},
     )
     manifest = {k: v for k, v in lib.manifest.items() if k not in _FORMAT_KEYS}
     manifest["calibration"] = cal.to_dict()
-    write_library(path, manifest, lib.models_, overwrite=True)
-    return cal
+    write_library(path, manifest, lib.models_, overwrite=True, arrays=lib.arrays_)
+    return CalibrationReport(
+        calibration=cal,
+        before=reliability_bins([p for p, _ in before], [c for _, c in before]),
+        after=reliability_bins([p for p, _ in after], [c for _, c in after]),
+    )
+
+
+def _thin(values: Sequence[float]) -> tuple[float, ...]:
+    """``values`` sorted, at most :data:`MAX_REFERENCE` of them (evenly spaced order statistics)."""
+    v = np.sort(np.asarray(values, dtype=np.float64))
+    if v.size > MAX_REFERENCE:
+        v = v[np.linspace(0, v.size - 1, MAX_REFERENCE).round().astype(np.intp)]
+    return tuple(float(x) for x in v)
