@@ -269,3 +269,14 @@ def test_cli_evaluate_on_a_cluster_prints_the_local_summary(
         main(["evaluate", str(small_library.path), str(tmp_path / "scenes"), "--segment", "--scheduler", "local:2"])
     assert exc.value.code == 2
     assert "--scheduler cannot be combined with --segment" in capsys.readouterr().err
+
+
+def test_local_workers_run_without_dasks_malloc_trim_setting() -> None:
+    # Dask's nanny sets MALLOC_TRIM_THRESHOLD_, which made MLP fits ~45 % slower (thor.cluster).
+    import dask
+
+    with connect("local:1", progress=False) as client:
+        env = client.run(
+            lambda: (os.environ.get("MALLOC_TRIM_THRESHOLD_"), dask.config.get("distributed.worker.profile.enabled"))
+        )
+    assert list(env.values()) == [(None, False)]
