@@ -51,7 +51,8 @@ SCENES = SceneParams(n_objects=(4, 6), region_m=(0.9, 0.6))
 
 def _real_classes() -> list[str]:
     table = json.loads((REAL / "classes.json").read_text())
-    return sorted({c for frame in table.values() for c in frame.values() if c in YCBV_CLASSES})
+    frames = [v for k, v in table.items() if not k.startswith("_")]
+    return sorted({c for frame in frames for c in frame.values() if c in YCBV_CLASSES})
 
 
 def _library(args: argparse.Namespace) -> Library:
@@ -74,13 +75,14 @@ def _library(args: argparse.Namespace) -> Library:
 
 
 def _rows(lib: Library, frames: Any) -> list[dict[str, Any]]:
-    """One row per recognized ground-truth instance: its known flag, answers and scores."""
+    """One row per recognized instance: its known flag, answers and scores.  Instances the
+    dataset skips (the real frames' objects that are not YCB objects) are unknowns too."""
     comb = Recognizer(lib, RecognizerParams(max_workers=1, max_novelty="calibrated"))
     sup = Recognizer(lib, RecognizerParams(max_workers=1, novelty="support", max_novelty="calibrated"))
     raw = Recognizer(lib, RecognizerParams(max_workers=1, calibrated=False))
     rows = []
     for frame in frames:
-        ids = sorted(frame.instances)
+        ids = sorted(set(frame.instances) | set(frame.skipped))
         if not ids:
             continue
         fp = frame.frame_params(
@@ -93,7 +95,8 @@ def _rows(lib: Library, frames: Any) -> list[dict[str, Any]]:
         for x, y, z in zip(a, b, c, strict=True):
             if x.status == "failed" or not x.top_k:
                 continue
-            truth = frame.instances[x.instance_id].class_name
+            g = frame.instances.get(x.instance_id)
+            truth = None if g is None else g.class_name
             rows.append(
                 {
                     "known": truth in lib.classes_,
