@@ -133,40 +133,45 @@ def stack_slices(
 #: mirrored descriptors) for the paper's ideal views and 31 ms through the sensor model,
 #: 3 mm voxels and outlier removal (the default; 162 s for the 17 UW-IS objects at 10°,
 #: 10.4k views; the whole build took 1210 s, 6.1 GB peak).  Occluded copies are not
-#: modelled.  Per group and slice count, an MLP costs 6.3e-11 s per fitted
-#: sample x forward multiply-add x max_epochs (fits the 17-object 10-degree build: 1086 s
-#: measured, early stopping included); a calibrated SVM costs 1.9e-10 s per (fold
-#: samples)^2 x feature x fold (fits 547 s for 17 objects at 15 degrees; the measured
-#: growth is samples^1.81, so the quadratic model overestimates larger builds).
+#: modelled.  Per group and slice count, an MLP fitted on one core (the model tasks' one
+#: BLAS thread) costs 8.5e-11 s per fitted sample x forward multiply-add x max_epochs
+#: (``benches/bench_cluster.py``: the 17-object 20-degree build's 21 model tasks took 337 s
+#: of one core, early stopping included; the rate of 6.3e-11 measured before on 2 BLAS
+#: threads x 1.34); a calibrated SVM costs 1.9e-10 s per (fold samples)^2 x feature x fold
+#: (547 s for 17 objects at 15 degrees, libsvm being single-threaded; the measured growth is
+#: samples^1.81, so the quadratic model overestimates larger builds).  The model tasks run
+#: on min(n_jobs, 2) cores (the 20-degree build's classifiers: 171 s wall for 337 s of work).
 #: Constant-feature removal keeps ~66 % of the pixels; a group holds ~1.22/3 of the samples.
 _VIEW_CORE_SECONDS = 0.018
 _VIEW_CORE_SECONDS_SENSOR = 0.031
-_MLP_SECONDS_PER_MAC = 6.3e-11
+_MLP_SECONDS_PER_MAC = 8.5e-11
 _SVM_SECONDS_PER_PAIR_FEATURE = 1.9e-10
 _KEPT_FEATURES = 0.66
 _GROUP_SHARE = 1.22
 
 
 def estimate_build_seconds(n_objects: int, config: LibraryConfig, n_slices: int = 7) -> float:
-    """Estimated wall time (s) of a build on a 2-core machine, from the measured rates
+    """Estimated wall time (s) of a local build on a 2-core machine, from the measured rates
     above: samples, plus for each of the 3 groups and each slice count n = 1 .. n_slices
-    an MLP (``max_epochs`` epochs) or a calibrated SVM (quadratic in samples)."""
+    an MLP (``max_epochs`` epochs) or a calibrated SVM (quadratic in samples), the models
+    fitted ``min(n_jobs, 2)`` at a time (a cluster: ``benches/bench_cluster.py scale``)."""
     ts, cl = config.trainset, config.classifier
     views = n_objects * ts.n_views
     per_view = _VIEW_CORE_SECONDS_SENSOR if ts.noise is not None or ts.outlier_removal else _VIEW_CORE_SECONDS
     seconds = 5.0 + views * per_view / min(config.n_jobs, 2)
     train = views * (4 if ts.mirror else 1) * (1 - config.heldout_fraction) * _GROUP_SHARE / 3
+    fits = 0.0
     for n in range(1, n_slices + 1):
         feats = _KEPT_FEATURES * n * ts.tops.pi_size if cl.remove_constant else n * ts.tops.pi_size
         if cl.kind == "mlp":
             layers = (feats, *cl.hidden_layers, n_objects)
             macs = sum(a * b for a, b in zip(layers[:-1], layers[1:], strict=True))
             fit = train * (1 - cl.validation_fraction)
-            seconds += 3 * _MLP_SECONDS_PER_MAC * fit * macs * cl.max_epochs
+            fits += 3 * _MLP_SECONDS_PER_MAC * fit * macs * cl.max_epochs
         else:
             fold = train * (1 - 1 / cl.calibration_cv)
-            seconds += 3 * _SVM_SECONDS_PER_PAIR_FEATURE * fold**2 * feats * cl.calibration_cv
-    return seconds
+            fits += 3 * _SVM_SECONDS_PER_PAIR_FEATURE * fold**2 * feats * cl.calibration_cv
+    return seconds + fits / min(config.n_jobs, 2)
 
 
 def _resolve_meshes(
