@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from _library import CLASSES
+from _library import CLASSES, box_view
 from thor.errors import FrameError, InvalidParameterError, WorkerError
 from thor.library import Library
 from thor.normalize import NormalizedView
@@ -27,50 +27,29 @@ def library(small_library: Library) -> Library:
     return small_library
 
 
-def box_view(boundary_at: str | None, size: tuple[float, float, float] = (0.5, 0.2, 0.15)) -> NormalizedView:
-    """A normalized, camera-facing box surface (scaled units) with boundary flags at an end."""
-    rng = np.random.default_rng(0)
-    ex, ey, ez = size
-    pts = np.column_stack([rng.random(3000) * ex, rng.random(3000) * ey, np.zeros(3000)])
-    boundary = np.zeros(3000, dtype=bool)
-    if boundary_at == "low":
-        boundary[pts[:, 0] < 0.02] = True
-    elif boundary_at == "high":
-        boundary[pts[:, 0] > ex - 0.02] = True
-    pts[:, 2] = rng.random(3000) * 1e-3 + np.where(rng.random(3000) < 0.3, rng.random(3000) * ez, 0)
-    return NormalizedView(
-        points=pts,
-        transform=np.eye(4),
-        camera_position=np.array([ex / 2, ey / 2, -1.0]),
-        camera_direction=np.array([0.0, 0.0, 1.0]),
-        extents=pts.max(axis=0),
-        boundary=boundary,
-    )
-
-
 def test_occluded_end_detection() -> None:
-    assert occluded_end_is_low(box_view("low"))
-    assert not occluded_end_is_low(box_view("high"))
-    assert not occluded_end_is_low(box_view(None))
+    assert occluded_end_is_low(box_view(boundary_at="low"))
+    assert not occluded_end_is_low(box_view(boundary_at="high"))
+    assert not occluded_end_is_low(box_view())
 
 
 def test_flip_and_slice_count_choice(library: Library) -> None:
     rec = Recognizer(library, RecognizerParams(max_workers=1))
-    low = rec.recognize_view(box_view("low"))
+    low = rec.recognize_view(box_view(boundary_at="low"))
     assert low.occluded and low.flipped
-    high = rec.recognize_view(box_view("high"))
+    high = rec.recognize_view(box_view(boundary_at="high"))
     assert high.occluded and not high.flipped
     # Occluded: the models of the cloud's own slice count; unoccluded: Ns with padding.
     assert high.n_slices is not None and high.n_slices <= library.n_slices_
-    free = rec.recognize_view(box_view(None))
+    free = rec.recognize_view(box_view())
     assert not free.occluded and not free.flipped and free.n_slices == library.n_slices_
-    short = rec.recognize_view(box_view("high", size=(0.1, 0.08, 0.02)))
+    short = rec.recognize_view(box_view(boundary_at="high", size=(0.1, 0.08, 0.02)))
     assert short.n_slices is not None and short.n_slices < library.n_slices_
 
 
 def test_heuristics_switch_and_result_fields(library: Library) -> None:
     rec = Recognizer(library, RecognizerParams(max_workers=1))
-    view = box_view(None)
+    view = box_view()
     with_h = rec.recognize_view(view)
     without = rec.recognize_view(view, use_heuristics=False)
     assert without.groups == list(GROUPS)
@@ -83,7 +62,7 @@ def test_heuristics_switch_and_result_fields(library: Library) -> None:
 
 
 def test_product_decision_combines_the_selected_groups(library: Library) -> None:
-    view = box_view(None)
+    view = box_view()
     plain = Recognizer(library, RecognizerParams(max_workers=1, use_heuristics=False))
     prod = Recognizer(library, RecognizerParams(max_workers=1, use_heuristics=False, decision="product"))
     a, b = plain.recognize_view(view), prod.recognize_view(view)
@@ -96,9 +75,9 @@ def test_product_decision_combines_the_selected_groups(library: Library) -> None
 
 def test_open_set_rejection(library: Library) -> None:
     strict = Recognizer(library, RecognizerParams(reject_below=0.999999, max_workers=1))
-    r = strict.recognize_view(box_view(None, size=(0.3, 0.3, 0.3)))
+    r = strict.recognize_view(box_view(size=(0.3, 0.3, 0.3)))
     assert r.status == "unknown" and r.label is None and r.top_k
-    assert Recognizer(library, RecognizerParams(max_workers=1)).recognize_view(box_view(None)).status == "ok"
+    assert Recognizer(library, RecognizerParams(max_workers=1)).recognize_view(box_view()).status == "ok"
     with pytest.raises(InvalidParameterError, match="reject_below"):
         RecognizerParams(reject_below=1.5)
 
@@ -110,14 +89,14 @@ def test_size_check_excludes_classes_no_training_view_fits(library: Library) -> 
     on = Recognizer(library, RecognizerParams(max_workers=1, use_heuristics=False))
     off = Recognizer(library, RecognizerParams(max_workers=1, use_heuristics=False, size_check=False))
     smallest = int(np.argmin(ext.extents[:, 0]))
-    tiny = box_view(None, size=tuple(float(v) * library.params_.sigma_s for v in ext.extents[smallest]))
+    tiny = box_view(size=tuple(float(v) * library.params_.sigma_s for v in ext.extents[smallest]))
     fits = ext.plausible(tiny.extents / library.params_.sigma_s, False, 0.15, 0.005)
     assert fits[ext.owner[smallest]]
     r = on.recognize_view(tiny)
     assert r.size_excluded == len(CLASSES) - int(fits.sum()) and fits[library.classes_.index(r.label)]
     assert off.recognize_view(tiny).size_excluded is None
     # a view larger than every object: no class fits, so none is excluded and the answer is the unchecked one
-    giant = box_view(None, size=(0.5, 0.45, 0.4))  # 20 x 18 x 16 cm
+    giant = box_view(size=(0.5, 0.45, 0.4))  # 20 x 18 x 16 cm
     assert not ext.plausible(giant.extents / library.params_.sigma_s, False, 0.15, 0.005).any()
     g_on, g_off = on.recognize_view(giant), off.recognize_view(giant)
     assert g_on.size_excluded is None and (g_on.label, g_on.probability) == (g_off.label, g_off.probability)

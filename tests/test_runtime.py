@@ -18,22 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _library import CLASSES
 from thor._extras import EXTRAS, check_extra, requires
 from thor.errors import MissingExtraError
-from thor.library import LibraryConfig, build_library
-from thor.library.classifiers import ClassifierConfig
-from thor.library.config import TrainsetConfig
+from thor.library import Library
 from thor.synthetic.procedural import make_object
 from thor.synthetic.scene_format import read_frame
 from thor.synthetic.scenes import SceneParams, generate_scenes
-
-CLASSES = ("cracker_box", "soup_can", "bottle")
-CONFIG = LibraryConfig(
-    trainset=TrainsetConfig(view_step_deg=30.0, polar_min_deg=30.0, polar_max_deg=150.0),
-    classifier=ClassifierConfig(hidden_layers=(64,), max_epochs=60, patience=8),
-    heldout_fraction=0.0,
-    n_jobs=1,
-)
 
 #: Modules the base install does not have; the blocker refuses each, and its submodules.
 BLOCKED = sorted(EXTRAS["train"] - {"joblib"} | EXTRAS["report"])  # joblib: a scikit-learn dependency
@@ -61,15 +52,14 @@ def _run(code: str, *args: str) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """A small library and a 2-frame scene folder (built with the extras, in this process)."""
+def built(tmp_path_factory: pytest.TempPathFactory, small_library: Library) -> tuple[Path, Path]:
+    """The session's small library and a 2-frame scene folder (made with the extras, in this process)."""
     root = tmp_path_factory.mktemp("runtime")
     meshes = {n: make_object(n) for n in CLASSES}
-    build_library(meshes, root / "lib", CONFIG, progress=False)
     generate_scenes(
         meshes, root / "scenes", n=1, seed=5, params=SceneParams(n_objects=(3, 3), cameras=SceneParams().cameras)
     )
-    return root / "lib", root / "scenes"
+    return small_library.path, root / "scenes"
 
 
 def test_recognition_path_runs_without_the_extras(built: tuple[Path, Path]) -> None:

@@ -13,29 +13,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from thor.library import LibraryConfig, build_library
-from thor.library.classifiers import ClassifierConfig
-from thor.library.config import TrainsetConfig
+from _library import CLASSES
+from thor.library import Library
 from thor.synthetic.procedural import make_object
 from thor.synthetic.scene_format import read_frame
 from thor.synthetic.scenes import SceneParams, generate_scenes
 
-CLASSES = ("cracker_box", "soup_can", "bottle")
-CONFIG = LibraryConfig(
-    trainset=TrainsetConfig(view_step_deg=30.0, polar_min_deg=30.0, polar_max_deg=150.0),
-    classifier=ClassifierConfig(hidden_layers=(64,), max_epochs=60, patience=8),
-    heldout_fraction=0.0,
-    n_jobs=1,
-)
-
 
 class Setup:
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, lib: Path) -> None:
         self.root = root
-        self.lib = root / "lib"
+        self.lib = lib  # the session's small library (read-only)
         self.scenes = root / "scenes"
         meshes = {n: make_object(n) for n in CLASSES}
-        build_library(meshes, self.lib, CONFIG, progress=False)
         generate_scenes(meshes, self.scenes, n=1, seed=6, params=SceneParams(n_objects=(3, 3)))
         self.frames = []
         for k, path in enumerate(sorted(self.scenes.glob("*.json"))):
@@ -49,8 +39,8 @@ class Setup:
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory: pytest.TempPathFactory) -> Setup:
-    return Setup(tmp_path_factory.mktemp("serve"))
+def setup(tmp_path_factory: pytest.TempPathFactory, small_library: Library) -> Setup:
+    return Setup(tmp_path_factory.mktemp("serve"), small_library.path)
 
 
 def thor(*args: object, stdin: str = "", cwd: Path) -> subprocess.CompletedProcess[str]:
