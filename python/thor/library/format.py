@@ -335,25 +335,33 @@ def canonical_dump(model: BaseEstimator) -> bytes:
                 return [renumber(v) for v in node]
             return node
 
-        schema = renumber(schema)
-        members = []
+        schema_bytes = json.dumps(renumber(schema), indent=2).encode("utf-8")
+        arrays = []
         for info in src.infolist():
             name = info.filename
+            if name == "schema.json":
+                head = (name, info.compress_type, schema_bytes)
+                continue
             if name.endswith(".npy") and name[:-4].isdigit():
                 if int(name[:-4]) not in ids:
                     raise LibraryFormatError(
                         f"skops dump of {type(model).__name__}: member {name} is not in its schema"
                     )
                 name = f"{ids[int(name[:-4])]}.npy"
-            members.append((name, info.compress_type, src.read(info) if info.filename != "schema.json" else None))
+            arrays.append((name, info.compress_type, src.read(info)))
+    return _stable_zip([head, *sorted(arrays)])
+
+
+def _stable_zip(members: list[tuple[str, int, bytes]]) -> bytes:
+    """A zip of ``(name, compression, data)`` members in the given order, each dated at the zip
+    epoch with fixed permissions: bytes that depend on the members alone."""
     out = io.BytesIO()
     with zipfile.ZipFile(out, "w") as dst:
-        for name, compression, data in sorted(members, key=lambda m: (m[0] != "schema.json", m[0])):
+        for name, compression, data in members:
             info = zipfile.ZipInfo(name, date_time=_ZIP_EPOCH)
             info.compress_type = compression
             info.external_attr = 0o644 << 16
-            payload = json.dumps(schema, indent=2).encode("utf-8") if data is None else data
-            dst.writestr(info, payload)
+            dst.writestr(info, data)
     return out.getvalue()
 
 
@@ -645,15 +653,12 @@ def _npz_bytes(arrays: Mapping[str, np.ndarray[Any, Any]]) -> bytes:
     """An uncompressed ``.npz`` (what :func:`numpy.load` reads) whose bytes depend on the
     arrays alone: members in name order with a fixed timestamp (``numpy.savez`` stamps the
     time of writing), so a library's files are the same whenever and wherever it is built."""
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as archive:
-        for name in sorted(arrays):
-            member = io.BytesIO()
-            np.lib.format.write_array(member, np.ascontiguousarray(arrays[name]), allow_pickle=False)
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.external_attr = 0o644 << 16
-            archive.writestr(info, member.getvalue())
-    return buf.getvalue()
+    members = []
+    for name in sorted(arrays):
+        member = io.BytesIO()
+        np.lib.format.write_array(member, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+        members.append((f"{name}.npy", zipfile.ZIP_STORED, member.getvalue()))
+    return _stable_zip(members)
 
 
 def load_arrays(
