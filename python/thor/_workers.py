@@ -17,10 +17,11 @@ died before the call.  The thread costs one wake-up per half second.
 from __future__ import annotations
 
 import os
+import resource
 import threading
 import time
 
-__all__ = ["exit_with_parent"]
+__all__ = ["exit_with_parent", "peak_rss_mib"]
 
 _WATCHING: int | None = None  # the owner pid this process watches, once started
 
@@ -61,3 +62,11 @@ def exit_with_parent(owner_pid: int, poll_s: float = 0.5) -> None:
             time.sleep(poll_s)
 
     threading.Thread(target=watch, name="thor-exit-with-parent", daemon=True).start()
+
+
+def peak_rss_mib(children: bool = False) -> float:
+    """Peak resident memory (MiB) of this process, or of it and its finished children."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    if children:
+        peak = max(peak, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+    return peak / 1024.0

@@ -31,7 +31,6 @@ from __future__ import annotations
 import logging
 import os
 import re
-import resource
 import socket
 import sys
 import time
@@ -46,6 +45,7 @@ from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from thor._extras import requires
+from thor._workers import exit_with_parent, peak_rss_mib
 from thor.errors import ClusterError, ThorError, WorkerError
 
 if TYPE_CHECKING:
@@ -102,18 +102,19 @@ class TaskStats:
         }
 
 
-def _call(fn: Callable[..., Any], args: tuple[Any, ...], owner_pid: int | None) -> tuple[Any, float, str, float]:
-    """Run one task with one BLAS thread: (result, seconds, worker, peak RSS MiB)."""
+def _call(
+    fn: Callable[..., Any], args: tuple[Any, ...], kind: str, label: str, owner_pid: int | None
+) -> tuple[Any, TaskStats]:
+    """Run one task, ``fn(*args)``, with one BLAS thread: (its result, where and how long it
+    ran).  The arguments come apart, not as a :class:`Task`: Dask replaces the futures (shared
+    data) inside a tuple of arguments, not inside other objects."""
     if owner_pid is not None:
-        from thor._workers import exit_with_parent
-
         exit_with_parent(owner_pid)  # a killed local run takes its joblib workers with it
     t = time.perf_counter()
     with threadpool_limits(1):
         result = fn(*args)
     seconds = time.perf_counter() - t
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return result, seconds, f"{socket.gethostname()}:{os.getpid()}", peak
+    return result, TaskStats(kind, label, seconds, f"{socket.gethostname()}:{os.getpid()}", peak_rss_mib())
 
 
 def _relabel(exc: BaseException, label: str) -> BaseException:
@@ -171,17 +172,17 @@ class LocalRunner:
         listed = list(tasks)
         owner = os.getpid() if self.n_workers > 1 else None
         results = Parallel(n_jobs=self.n_workers, return_as="generator")(
-            delayed(_call)(t.fn, t.args, owner) for t in listed
+            delayed(_call)(t.fn, t.args, t.kind, t.label, owner) for t in listed
         )
         bar = _bar(len(listed) if total is None else total, desc, unit, progress)
         finished = False
         try:
             for task in listed:
                 try:
-                    result, seconds, worker, peak = next(results)
+                    result, stats = next(results)
                 except Exception as exc:
                     raise _relabel(exc, task.label) from exc
-                self.stats.append(TaskStats(task.kind, task.label, seconds, worker, peak))
+                self.stats.append(stats)
                 bar.update(1)
                 yield result
             next(results, None)  # run joblib's generator to its end: closing it early warns
@@ -231,7 +232,7 @@ class DaskRunner:
         source = iter(tasks)
         limit = max(1, window) if window is not None else None
         pending: dict[Any, tuple[int, Task]] = {}
-        done: dict[int, tuple[Task, Any]] = {}
+        done: dict[int, tuple[Any, TaskStats]] = {}
         submitted = 0
         next_out = 0
         queue = as_completed()
@@ -243,7 +244,9 @@ class DaskRunner:
                 task = next(source, None)
                 if task is None:
                     return
-                fut = self.client.submit(_call, task.fn, task.args, None, key=self._key(task), pure=False, retries=0)
+                fut = self.client.submit(
+                    _call, task.fn, task.args, task.kind, task.label, None, key=self._key(task), pure=False, retries=0
+                )
                 pending[fut] = (submitted, task)
                 queue.add(fut)
                 submitted += 1
@@ -252,9 +255,8 @@ class DaskRunner:
             submit_more()
             while pending or done:
                 while next_out in done:
-                    task, value = done.pop(next_out)
-                    result, seconds, worker, peak = value
-                    self.stats.append(TaskStats(task.kind, task.label, seconds, worker, peak))
+                    result, stats = done.pop(next_out)
+                    self.stats.append(stats)
                     next_out += 1
                     submit_more()
                     yield result
@@ -276,7 +278,7 @@ class DaskRunner:
                         "holding it, or the scheduler restarted); run the build again (the cache resumes it)"
                     )
                 try:
-                    done[index] = (task, fut.result())
+                    done[index] = fut.result()
                 except FutureCancelledError as exc:
                     raise ClusterError(f"{task.label}: the task was cancelled on the cluster ({exc})") from exc
                 fut.release()

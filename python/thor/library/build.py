@@ -25,7 +25,6 @@ import hashlib
 import json
 import logging
 import os
-import resource
 import shutil
 import tempfile
 import time
@@ -42,6 +41,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.pipeline import Pipeline
 
 from thor._extras import requires
+from thor._workers import peak_rss_mib
 from thor.cluster import DaskRunner, LocalRunner, Runner, Task, TaskStats, connect, parse_scheduler, worker_peaks
 from thor.errors import CacheMismatchError, ClusterError, LibraryCostWarning, LibraryInputError, MeshError
 from thor.library.classifiers import make_classifier
@@ -256,14 +256,6 @@ def heldout_masks(samples: Mapping[str, ObjectSamples], config: LibraryConfig) -
     return {n: np.isin(samples[n].view, held[n]) for n in sorted(samples)}
 
 
-def _peak_rss_mib(children: bool = True) -> float:
-    """Peak resident memory (MiB) of this process, or of it and its finished children."""
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    if children:
-        peak = max(peak, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
-    return peak / 1024.0
-
-
 class _Stages:
     """Wall time and peak memory of each named stage of a build."""
 
@@ -277,7 +269,7 @@ class _Stages:
         t = time.perf_counter()
         yield
         self.seconds[name] = time.perf_counter() - t
-        self.peak_mib[name] = _peak_rss_mib(children=False)
+        self.peak_mib[name] = peak_rss_mib()
 
     def total(self) -> dict[str, float]:
         return {**self.seconds, "total": time.perf_counter() - self._t0}
@@ -335,8 +327,9 @@ def _all_samples(
     names = sorted(objects)
     cached = [n for n in names if (cdir / f"{n}.npz").exists()]
     todo = [n for n in names if n not in cached]
-    chunks_per = max(1, 2 * runner.n_workers)
+    chunks = view_chunks(config.trainset.n_views, max(1, 2 * runner.n_workers))
     handles = {n: runner.share(MeshPayload.of(n, objects[n])) for n in todo}
+    owners = [n for n in todo for _ in chunks]
     tasks = [
         Task(
             "samples",
@@ -345,13 +338,11 @@ def _all_samples(
             (handles[n], ch, config.trainset, config.face_tolerance),
         )
         for n in todo
-        for ch in view_chunks(config.trainset.n_views, chunks_per)
+        for ch in chunks
     ]
-    owners = [n for n in todo for _ in view_chunks(config.trainset.n_views, chunks_per)]
-    remaining = {n: owners.count(n) for n in todo}
     parts: dict[str, list[ObjectSamples]] = {n: [] for n in todo}
     summaries: dict[str, _ObjectSummary] = {}
-    writes = [0.0]
+    writes = 0.0
     results = runner.run(
         tasks,
         total=len(tasks),
@@ -362,14 +353,13 @@ def _all_samples(
     )
     for n, part in zip(owners, results, strict=True):
         parts[n].append(part)
-        remaining[n] -= 1
-        if remaining[n] == 0:  # object complete: cache it now, so a crash loses only the rest
+        if len(parts[n]) == len(chunks):  # object complete: cache it now, so a crash loses only the rest
             t = time.perf_counter()
             samples = ObjectSamples.concatenate(parts.pop(n))
             store_samples(n, objects[n], samples, cdir)
             summaries[n] = _ObjectSummary.of(samples)
             del samples
-            writes[0] += time.perf_counter() - t
+            writes += time.perf_counter() - t
     for n in cached:
         summaries[n] = _ObjectSummary.of(load_cached_samples(n, objects[n], cdir))
     for n in names:
@@ -380,7 +370,7 @@ def _all_samples(
                 len(summaries[n].skipped),
                 next(iter(summaries[n].skipped.values())),
             )
-    return {n: summaries[n] for n in names}, cached, writes[0]
+    return {n: summaries[n] for n in names}, cached, writes
 
 
 def _training_dir(cdir: Path, objects: Mapping[str, trimesh.Trimesh], config: LibraryConfig) -> Path:
@@ -395,11 +385,13 @@ def _training_matrices(
     objects: Mapping[str, trimesh.Trimesh],
     config: LibraryConfig,
     cdir: Path,
-) -> tuple[Path, int]:
-    """Write each group's training matrix -- the slice images of its samples of every class,
-    padded to Ns slices -- as a ``.npy`` the model tasks memory-map, with its labels, slice
-    counts, occluded and held-out flags beside it.  Streams the cache one object at a time
-    (the build never holds all samples, let alone twice).  Returns (folder, Ns)."""
+    workdir: Path,
+) -> int:
+    """Write into ``workdir`` each group's training matrix -- the slice images of its
+    samples of every class, padded to Ns slices -- as a ``.npy`` the model tasks
+    memory-map, with its labels, slice counts, occluded and held-out flags beside it.
+    Streams the cache one object at a time (the build never holds all samples, let alone
+    twice).  Returns Ns."""
     names = sorted(summaries)
     ns = max(s.n_slices_max for s in summaries.values())
     pixels = {s.pixels for s in summaries.values()}
@@ -410,7 +402,6 @@ def _training_matrices(
         )
     p = pixels.pop()
     held = heldout_views({n: summaries[n].views for n in names}, config)
-    workdir = _training_dir(cdir, objects, config)
     if workdir.exists():  # left by an interrupted build: made again
         shutil.rmtree(workdir)
     workdir.mkdir()
@@ -446,7 +437,7 @@ def _training_matrices(
                 f"group {g!r} has training views of {present.size} class(es) only; use a finer view_step_deg"
             )
     del images
-    return workdir, ns
+    return ns
 
 
 def _model_task(
@@ -626,13 +617,14 @@ def build_library(
             _check_visible(runner, cdir)
             with stage("views -> descriptors"):
                 summaries, cached, write_s = _all_samples(objects, config, cdir, runner, progress)
+            workdir = _training_dir(cdir, objects, config)
             try:
                 with stage("training matrices"):
-                    workdir, ns = _training_matrices(summaries, objects, config, cdir)
+                    ns = _training_matrices(summaries, objects, config, cdir, workdir)
                 with stage("classifiers"):
                     models, metrics, stats = _train_models(workdir, ns, names, config, runner, progress)
             finally:
-                shutil.rmtree(_training_dir(cdir, objects, config), ignore_errors=True)
+                shutil.rmtree(workdir, ignore_errors=True)
     with stage("write library"):
         manifest = {
             "params": config.trainset.tops.to_dict(),
@@ -653,7 +645,7 @@ def build_library(
     return BuildReport(
         path=Path(path),
         stage_seconds=stage.total(),
-        peak_rss_mib=_peak_rss_mib(),
+        peak_rss_mib=peak_rss_mib(children=True),
         stage_peak_rss_mib=stage.peak_mib,
         n_samples={n: summaries[n].n_samples for n in names},
         metrics=metrics,
