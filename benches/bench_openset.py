@@ -22,7 +22,7 @@ curve (AURC: mean error on the accepted known instances over all coverages).  Sc
 groups, the Mahalanobis ``distance`` of :mod:`thor.library.novelty` and the ``combined``
 novelty (its rank and the support's among the known calibration instances).  Then the stored
 operating point: ``max_novelty="calibrated"`` (the combined threshold
-:func:`thor.library.calibration.calibrate_library` fitted to keep 95 % of the known
+:func:`thor.calibrate.calibrate_library` fitted to keep 95 % of the known
 calibration instances) -- the fraction of known test instances it accepts, their accuracy and
 the fraction of unknowns it accepts.  Each library is calibrated on ``--cal-scenes`` scenes of
 seed ``9000 + s`` (recalibrated when its calibration is of another size or version;
@@ -71,8 +71,9 @@ from typing import Any
 
 import numpy as np
 
+from thor.calibrate import CalibrationParams, calibrate_library
 from thor.library import DEMO_CONFIG, DEMO_QUICK_CONFIG, Library, build_library
-from thor.library.calibration import CalibrationParams, calibrate_library, reliability_bins
+from thor.library.calibration import reliability_bins
 from thor.recognize import Recognizer, RecognizerParams, _novelty
 from thor.synthetic.procedural import CLASS_NAMES, default_objects
 from thor.synthetic.scene_format import read_frame

@@ -38,9 +38,10 @@ import numpy as np
 
 from _common import SHARED_DATA, ycb_meshes
 from bench_openset import at_coverage, auroc
+from thor.calibrate import CalibrationParams, calibrate_library
 from thor.datasets import YCBV_CLASSES, open_dataset
 from thor.library import Library, LibraryConfig, build_library
-from thor.library.calibration import CalibrationParams, calibrate_library, reliability_bins
+from thor.library.calibration import reliability_bins
 from thor.library.config import TrainsetConfig
 from thor.recognize import Recognizer, RecognizerParams
 from thor.synthetic.scenes import SceneParams, generate_scenes

@@ -21,6 +21,7 @@ from sklearn.neural_network import MLPClassifier
 from sklearn.pipeline import Pipeline
 
 from _library import CLASSES, box_view
+from thor.calibrate import CalibrationParams, calibrate_library_report
 from thor.cli.entry import main
 from thor.errors import (
     CalibrationError,
@@ -33,13 +34,7 @@ from thor.evaluation.records import InstanceRecord
 from thor.evaluation.report import calibration_summary
 from thor.figures.reliability import reliability_figure, save_reliability_figure
 from thor.library import Library
-from thor.library.calibration import (
-    MAX_REFERENCE,
-    Calibration,
-    CalibrationParams,
-    calibrate_library_report,
-    reliability_bins,
-)
+from thor.library.calibration import MAX_REFERENCE, Calibration, reliability_bins
 from thor.library.format import _FORMAT_KEYS, load_arrays, verify_library, write_library
 from thor.library.forward import compile_forward
 from thor.library.novelty import NOVELTY_METHOD, fit_model_stats, pack_stats, stats_file_name, unpack_stats

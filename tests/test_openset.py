@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from _library import CLASSES, box_view
+from thor.calibrate import CalibrationParams, calibrate_library
 from thor.cli.entry import main
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.evaluation.openset import summarize_open_set
@@ -23,8 +24,6 @@ from thor.library import Library
 from thor.library.calibration import (
     TEMPERATURE_RANGE,
     Calibration,
-    CalibrationParams,
-    calibrate_library,
     expected_calibration_error,
     fit_temperature,
     reliability_bins,

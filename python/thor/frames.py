@@ -1,9 +1,9 @@
 """RGB-D frame -> per-instance object clouds with occlusion-boundary flags (paper Sec. VI-A4, IV-D3).
 
-:func:`extract_instances` back-projects every instance of a label map in one compiled
-pass over the image and flags occlusion-boundary points; :func:`process_frame`
-runs the whole per-instance chain (extraction, :mod:`thor.preprocess`,
-:func:`thor.normalize.normalize_view`).  Both return one :class:`InstanceResult` per
+:func:`extract_instances` back-projects every instance of a label map and flags
+occlusion-boundary points; :func:`process_instance` is the one instance-view chain
+(:mod:`thor.preprocess`, then :func:`thor.normalize.normalize_view`) and
+:func:`process_frame` runs both over a frame.  All return one :class:`InstanceResult` per
 instance id: an instance that fails (no valid depth, too few points, coplanar, ...) gets
 its typed error and the stage it failed at, and never stops the others.  Frame-level
 problems (images of different shapes, bad parameters) raise :class:`FrameError` /
@@ -16,38 +16,20 @@ a 4-neighbour belongs to another instance whose depth is valid and smaller by mo
 image border.  Background labels (``background_ids``) never occlude, and a neighbour
 without a valid depth reading says nothing about occlusion.
 
-**Implementation** (issue 13: the extraction runs serially before any worker starts, so it
-bounds the frame latency).  :func:`extract_instances` and :func:`occlusion_boundary` call a
-Rust kernel (``crates/thor-kernels/src/frame.rs`` through ``thor._tops``) instead of the
-dozen full-image NumPy passes of the first version (instance mask, ``flatnonzero``, a stable
-argsort by id, the boundary pairs, per-instance gathers and stacks), which stays as the
-oracle :func:`thor.reference.numpy_extract_instances`.  The kernel cuts each row into runs
-of equal labels, looks each run's label up once and counts the instance pixels; a second
-pass fills per-instance arrays sized to those counts, testing the up/down neighbours inside
-a run and the left/right ones only at its ends, and gathers the colours; each instance's
-arrays reach NumPy without a copy.  It performs the oracle's float operations in the same
-order (metres ``raw * depth_unit``, the ray slopes of :func:`thor.camera.pixels_to_points`),
-so the points are bit-identical and the boundary flags, pixel order, colours, instance sets
-and errors are the same (``tests/test_frames_kernel.py``).  Measured (medians, the two
-interleaved back to back on the same frames, shared 2-core machine, 180 calls each): six
-synthetic 1280x720 frames with six objects (4k-45k pixels each) 4.4 ms -> 1.2 ms, with a
-uint8 colour image 5.3 -> 1.9 ms; the YCB frame of ``benches/bench_frames.py`` (164k
-instance pixels) 8.1 -> 2.3 ms and 11.5 -> 2.0 ms in two runs at different loads.  Depth
-uint16/float32/float64, labels uint8/16/32/64 and int32/64 and colours uint8/float32/float64
-are read in place; the other accepted dtypes are first converted by the cast the oracle
-itself applies (``astype(np.float64)``; int8/int16 labels to int64), so the results do not
-depend on the dtype path.  No threads inside the kernel: the instances
-are processed by worker processes afterwards, and both cores are theirs.
+The extraction is one compiled pass (``crates/thor-kernels/src/frame.rs``), bit-identical
+to the NumPy oracle :func:`thor.testing.oracles.numpy_extract_instances`; see
+``docs/decisions.md`` ("Frame extraction in one compiled pass").
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from thor import _tops
 from thor._arrays import Float64Array
@@ -64,6 +46,7 @@ __all__ = [
     "extract_instances",
     "occlusion_boundary",
     "process_frame",
+    "process_instance",
 ]
 
 Stage = Literal["extract", "preprocess", "normalize"]
@@ -114,13 +97,23 @@ class ObjectCloud:
     colors: Float64Array | None
     n_pixels: int
 
+    @classmethod
+    def from_points(cls, points: ArrayLike, instance_id: int = 0) -> ObjectCloud:
+        """A cloud that comes without a frame (a point-cloud file): ``points`` (n, 3) metres,
+        no boundary flags, no colours, pixel indices ``0 .. n-1``.  The points are checked
+        where they are used (:func:`thor.preprocess.preprocess_cloud`)."""
+        pts = np.asarray(points, dtype=np.float64)
+        n = int(pts.shape[0]) if pts.ndim >= 1 else 0
+        return cls(instance_id, pts, np.zeros(n, dtype=bool), np.arange(n, dtype=np.intp), None, n)
+
 
 @dataclass(frozen=True)
 class InstanceResult:
     """The outcome for one instance: what was computed, or the typed error and its stage.
 
     ``ok`` is True when the last requested stage succeeded.  ``reason`` is the error
-    message (naming the instance id and the cause) or ``None``.
+    message (naming the instance id and the cause) or ``None``.  ``timings_ms``: wall time
+    (ms) of each finished stage of :func:`process_instance`.
     """
 
     instance_id: int
@@ -129,6 +122,7 @@ class InstanceResult:
     view: NormalizedView | None = None
     error: ThorValueError | None = field(default=None, compare=False)
     stage: Stage | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -323,6 +317,54 @@ def _typed(exc: Exception, name: str, stage: str) -> ThorValueError:
     return err
 
 
+def process_instance(
+    res: InstanceResult,
+    preprocess: PreprocessParams = REAL_SENSOR,
+    *,
+    keep_colors: bool = True,
+    orient_x: bool = True,
+    pca: Literal["hull", "points"] = "hull",
+    name: str | None = None,
+) -> InstanceResult:
+    """One extracted instance -> its view-normalized cloud: the instance-view chain.
+
+    :func:`thor.preprocess.preprocess_cloud` (points end in metres x σs; colours carried
+    along when ``keep_colors``), then :func:`thor.normalize.normalize_view` (``orient_x``,
+    ``pca``) with the camera at the origin looking along +z.  Every caller that turns a
+    frame's instance into a view (recognition, calibration, the demo, ``thor describe``) goes
+    through here, so a failure mode or a timing is handled once.
+
+    Returns ``res`` with ``processed`` and ``view`` set and ``timings_ms`` holding the
+    ``"preprocess"`` and ``"normalize"`` wall times (ms) of the stages that finished.  A
+    :class:`ThorValueError`, or a numeric ``ValueError`` / ``ArithmeticError`` from NumPy or
+    SciPy (recorded as an :class:`InvalidCloudError` naming it), is recorded in the result
+    (``error``, ``stage``); other exceptions are bugs and propagate.  A result without a
+    cloud (failed extraction) is returned unchanged.  ``name`` (default ``"instance ID"``)
+    names the instance in error messages.
+    """
+    if res.cloud is None:
+        return res
+    inst, cloud = res.instance_id, res.cloud
+    label = f"instance {inst}" if name is None else name
+    timings = dict(res.timings_ms)
+    t = time.perf_counter()
+    try:
+        colors = cloud.colors if keep_colors else None
+        processed = preprocess_cloud(cloud.points, preprocess, cloud.boundary, colors, name=label)
+    except _NUMERIC_FAILURES as exc:  # recorded per instance, not swallowed
+        err = _typed(exc, label, "preprocess")
+        return InstanceResult(inst, cloud=cloud, error=err, stage="preprocess", timings_ms=timings)
+    timings["preprocess"] = (time.perf_counter() - t) * 1e3
+    t = time.perf_counter()
+    try:
+        view = normalize_view(processed.points, boundary=processed.boundary, orient_x=orient_x, pca=pca, name=label)
+    except _NUMERIC_FAILURES as exc:
+        err = _typed(exc, label, "normalize")
+        return InstanceResult(inst, cloud=cloud, processed=processed, error=err, stage="normalize", timings_ms=timings)
+    timings["normalize"] = (time.perf_counter() - t) * 1e3
+    return InstanceResult(inst, cloud=cloud, processed=processed, view=view, timings_ms=timings)
+
+
 def process_frame(
     depth: NDArray[Any],
     labels: NDArray[Any],
@@ -337,38 +379,9 @@ def process_frame(
 ) -> dict[int, InstanceResult]:
     """Frame -> view-normalized object clouds, one :class:`InstanceResult` per instance.
 
-    Per instance: :func:`extract_instances`, :func:`thor.preprocess.preprocess_cloud`
-    (points end in metres x σs), :func:`thor.normalize.normalize_view` (``orient_x``,
-    ``pca`` passed on) with the camera at the origin looking along +z.  A
-    :class:`ThorValueError` of one instance -- or a numeric ``ValueError`` /
-    ``ArithmeticError`` from NumPy or SciPy, recorded as an :class:`InvalidCloudError` naming
-    it -- is recorded in its result (``error``, ``stage``) and the others go on; other
-    exceptions are bugs and propagate.
+    :func:`extract_instances`, then :func:`process_instance` on every extracted instance
+    (its error policy and timings).  Returns ``{id: InstanceResult}`` in id order; frame-level
+    problems raise as :func:`extract_instances` says.
     """
     results = extract_instances(depth, labels, intrinsics, color, params=params, instance_ids=instance_ids)
-    out: dict[int, InstanceResult] = {}
-    for inst, res in results.items():
-        if res.cloud is None:
-            out[inst] = res
-            continue
-        name = f"instance {inst}"
-        try:
-            processed = preprocess_cloud(res.cloud.points, preprocess, res.cloud.boundary, res.cloud.colors, name=name)
-        except _NUMERIC_FAILURES as exc:  # recorded per instance, not swallowed
-            out[inst] = InstanceResult(inst, cloud=res.cloud, error=_typed(exc, name, "preprocess"), stage="preprocess")
-            continue
-        try:
-            view = normalize_view(
-                processed.points,
-                boundary=processed.boundary,
-                orient_x=orient_x,
-                pca=pca,
-                name=name,
-            )
-        except _NUMERIC_FAILURES as exc:
-            out[inst] = InstanceResult(
-                inst, cloud=res.cloud, processed=processed, error=_typed(exc, name, "normalize"), stage="normalize"
-            )
-            continue
-        out[inst] = InstanceResult(inst, cloud=res.cloud, processed=processed, view=view)
-    return out
+    return {inst: process_instance(res, preprocess, orient_x=orient_x, pca=pca) for inst, res in results.items()}

@@ -8,7 +8,7 @@ instances included, with their reason, never dropped.
 Open set (not in the paper, whose decision, Sec. IV-D3, always answers a library class):
 every answer carries a ``novelty`` in [0, 1] beside its probability, and
 ``RecognizerParams(max_novelty=...)`` / ``reject_below`` answer ``"unknown"``; a library
-calibrated by :func:`thor.library.calibration.calibrate_library` has its groups' logits
+calibrated by :func:`thor.calibrate.calibrate_library` has its groups' logits
 temperature-scaled (``RecognizerParams.calibrated``), and its stored threshold is
 ``max_novelty="calibrated"``.  With a library built with Mahalanobis statistics
 (:mod:`thor.library.novelty`) and calibrated by this thor, the novelty is the combined score
@@ -47,16 +47,17 @@ from thor.curvature import surface_flows
 from thor.descriptor import diagrams, stack_diagrams
 from thor.errors import FrameError, InvalidParameterError, NotCalibratedError, WorkerError
 from thor.faces import FaceParams, FaceRelation, analyze_faces, model_sets
-from thor.frames import FrameParams, InstanceResult, extract_instances
+from thor.frames import FrameParams, InstanceResult, extract_instances, process_instance
 from thor.library import Library
-from thor.normalize import NormalizedView, mirror, normalize_view, occluded_end_is_low
-from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud
+from thor.normalize import NormalizedView, mirror, occluded_end_is_low
+from thor.preprocess import REAL_SENSOR, PreprocessParams
 from thor.synthetic.views import GROUPS
 
 if TYPE_CHECKING:
     from thor.segment import Segmentation, SegmentParams
 
 __all__ = [
+    "Evidence",
     "FrameRecognition",
     "InstanceRecognition",
     "Recognizer",
@@ -233,9 +234,10 @@ def _restrict(proba: NDArray[np.float64], allowed: NDArray[np.bool_]) -> NDArray
 
 
 @dataclass(frozen=True, eq=False)
-class _Evidence:
-    """One instance as the models see it: descriptor ``x`` of ``n`` slices, the selected
-    model ``groups``, the face relation, and the (possibly flipped) view."""
+class Evidence:
+    """One instance as the models see it (:meth:`Recognizer.evidence`): the descriptor ``x``
+    of ``n`` slices, the selected model ``groups``, the face relation, whether the view is
+    ``occluded`` (has boundary points) and was ``flipped`` (occluded end last), and the view."""
 
     x: NDArray[np.floating]
     n: int
@@ -323,6 +325,14 @@ def _start_worker(library_path: str, params: RecognizerParams) -> Callable[[Inst
 def _work(res: InstanceResult, use_heuristics: bool) -> InstanceRecognition:
     assert _WORKER is not None, "worker process without a library (set-up not run)"
     return _WORKER._instance(res, use_heuristics)
+
+
+def _failed_stage(stage: str, timings: Mapping[str, float]) -> str:
+    """Where an instance failed: ``stage`` of the chain, or -- once the view exists -- the
+    first stage of :meth:`Recognizer.recognize_view` that recorded no time."""
+    if stage != "descriptor":
+        return stage
+    return next((s for s in ("descriptor", "faces", "classify") if s not in timings), "classify")
 
 
 def _size(res: InstanceResult) -> int:
@@ -496,25 +506,28 @@ class Recognizer:
         return seg, replace(result, timings_ms={**result.timings_ms, "segment": sum(seg.timings_ms.values())})
 
     def _instance(self, res: InstanceResult, use_heuristics: bool) -> InstanceRecognition:
-        timings: dict[str, float] = {}
         stage = "extract"
-        name = f"instance {res.instance_id}"
+        timings: dict[str, float] = {}
         try:
-            if res.cloud is None:
-                raise res.error if res.error is not None else InvalidParameterError(f"{name}: no cloud")
-            stage = "preprocess"
-            with _timed(timings, stage):
-                pre = preprocess_cloud(res.cloud.points, self.params.preprocess, res.cloud.boundary, name=name)
-            stage = "normalize"
-            with _timed(timings, stage):
-                view = normalize_view(pre.points, boundary=pre.boundary, name=name)
-            return self.recognize_view(view, res.instance_id, use_heuristics=use_heuristics, timings=timings)
+            # the instance-view chain of every caller (its error policy and its timings);
+            # colours are not carried: recognition reads geometry only
+            res = process_instance(res, self.params.preprocess, keep_colors=False)
+            timings = dict(res.timings_ms)
+            if res.view is None:
+                stage = res.stage or "extract"
+                raise (
+                    res.error
+                    if res.error is not None
+                    else InvalidParameterError(f"instance {res.instance_id}: no view")
+                )
+            stage = "descriptor"
+            return self.recognize_view(res.view, res.instance_id, use_heuristics=use_heuristics, timings=timings)
         except Exception as exc:  # every failure becomes a result with its reason, never a dropped instance
             return InstanceRecognition(
                 instance_id=res.instance_id,
                 status="failed",
                 reason=f"{type(exc).__name__}: {exc}",
-                stage=stage,
+                stage=_failed_stage(stage, timings),
                 timings_ms=timings,
             )
 
@@ -529,8 +542,8 @@ class Recognizer:
         """Recognize one view-normalized cloud (scaled units, boundary flags set)."""
         heur = self.params.use_heuristics if use_heuristics is None else use_heuristics
         timings = dict(timings or {})
-        ev = self._evidence(view, instance_id, heur, timings)
-        return self._decide(ev, instance_id, timings)
+        ev = self.evidence(view, instance_id, use_heuristics=heur, timings=timings)
+        return self.decide(ev, instance_id, timings=timings)
 
     def _choose(
         self, probas: Mapping[str, NDArray[np.float64]], groups: list[str], code: int
@@ -552,10 +565,21 @@ class Recognizer:
         chosen = max(candidates, key=lambda g: (probas[g][best[g]], -groups.index(g)))
         return probas[chosen], best[chosen], best
 
-    def _evidence(self, view: NormalizedView, instance_id: int, heur: bool, timings: dict[str, float]) -> _Evidence:
+    def evidence(
+        self,
+        view: NormalizedView,
+        instance_id: int = 0,
+        *,
+        use_heuristics: bool | None = None,
+        timings: dict[str, float] | None = None,
+    ) -> Evidence:
         """The descriptor and face stages of :meth:`recognize_view`: what the models see
-        (also what :func:`thor.library.calibration.calibrate_library` fits on)."""
+        (also what :func:`thor.calibrate.calibrate_library` fits on).  ``timings`` (ms per
+        stage) is filled in place when given.  Raises the descriptor's and face analysis'
+        typed errors (:class:`~thor.errors.ThorValueError`) for a view they cannot read."""
         lib, p = self.library, self.params
+        heur = p.use_heuristics if use_heuristics is None else use_heuristics
+        timings = {} if timings is None else timings
         with _timed(timings, "descriptor"):
             occluded = bool(view.boundary.any())
             flipped = occluded and occluded_end_is_low(view, p.end_bin, p.end_bins)
@@ -573,20 +597,24 @@ class Recognizer:
                 groups = list(model_sets(relation, flows))
             else:
                 groups = list(GROUPS)
-        return _Evidence(x=x, n=n, groups=groups, relation=relation, occluded=occluded, flipped=flipped, view=view)
+        return Evidence(x=x, n=n, groups=groups, relation=relation, occluded=occluded, flipped=flipped, view=view)
 
-    def _decide(
+    def decide(
         self,
-        ev: _Evidence,
-        instance_id: int,
-        timings: dict[str, float],
+        ev: Evidence,
+        instance_id: int = 0,
+        *,
+        timings: dict[str, float] | None = None,
         temperatures: Mapping[str, float] | None = None,
         novelty_kind: Literal["support", "combined"] | None = None,
     ) -> InstanceRecognition:
-        """The classify stage of :meth:`recognize_view`: model scores (divided by the group's
-        temperature: ``temperatures``, else the library's calibration when ``params.calibrated``),
-        the decision, the novelty (of ``novelty_kind``, else the recognizer's)."""
+        """The classify stage of :meth:`recognize_view` on :meth:`evidence`: model scores
+        (each group's logits divided by its temperature: ``temperatures``, else the library's
+        calibration when ``params.calibrated``; ``{}``: the models' own), the decision (paper
+        Sec. IV-D3), the size check and the novelty (of ``novelty_kind``, else the
+        recognizer's), and open-set rejection.  ``timings`` gains ``"classify"`` (ms)."""
         lib, p = self.library, self.params
+        timings = {} if timings is None else timings
         x, n, groups, relation, view = ev.x, ev.n, ev.groups, ev.relation, ev.view
         occluded, flipped = ev.occluded, ev.flipped
         temps: Mapping[str, float] = {}

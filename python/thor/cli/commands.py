@@ -505,8 +505,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- calibrate
 def cmd_calibrate(args: argparse.Namespace) -> int:
     check_extra("train", "thor calibrate (it renders the calibration scenes)")
+    from thor.calibrate import CalibrationParams, calibrate_library_report
     from thor.errors import MissingExtraError
-    from thor.library.calibration import CalibrationParams, calibrate_library_report
     from thor.synthetic.meshes import load_mesh_set
     from thor.synthetic.procedural import CLASS_NAMES, default_objects
     from thor.synthetic.scenes import SceneParams
