@@ -74,7 +74,8 @@ import numpy as np
 from thor.calibrate import CalibrationParams, calibrate_library
 from thor.library import DEMO_CONFIG, DEMO_QUICK_CONFIG, Library, build_library
 from thor.library.calibration import reliability_bins
-from thor.recognize import Recognizer, RecognizerParams, _novelty
+from thor.recognize import Recognizer, RecognizerParams
+from thor.recognize.decision import support_novelty
 from thor.synthetic.procedural import CLASS_NAMES, default_objects
 from thor.synthetic.scene_format import read_frame
 from thor.synthetic.scenes import SceneParams, generate_scenes
@@ -192,14 +193,14 @@ def distance_cost_us(lib_dir: Path, n: int = 2000) -> float:
 
 
 def novelty_cost_us(n: int = 2000) -> float:
-    """Median microseconds of :func:`thor.recognize._novelty` on three 12-class groups."""
+    """Median microseconds of :func:`thor.recognize.decision.support_novelty` on three 12-class groups."""
     rng = np.random.default_rng(0)
     probas = {g: rng.dirichlet(np.ones(12)) for g in ("front", "side", "top")}
     groups = list(probas)
     times = []
     for _ in range(n):
         t = time.perf_counter()
-        _novelty(probas, groups, 3)
+        support_novelty(probas, groups, 3)
         times.append(time.perf_counter() - t)
     return 1e6 * float(np.median(times))
 

@@ -30,7 +30,8 @@ from thor.library.calibration import (
 )
 from thor.library.format import _FORMAT_KEYS, write_library
 from thor.library.forward import compile_forward
-from thor.recognize import Recognizer, RecognizerParams, _novelty
+from thor.recognize import Recognizer, RecognizerParams
+from thor.recognize.decision import support_novelty
 from thor.synthetic.procedural import make_object
 from thor.synthetic.scenes import SceneParams, generate_scenes
 from thor.synthetic.views import GROUPS
@@ -56,13 +57,13 @@ def test_novelty_is_one_minus_the_mean_support_of_the_answer(rows: list[list[flo
     probas = {g: np.asarray(r) / sum(r) for g, r in zip(GROUPS, rows, strict=False)}
     groups = list(probas)
     label %= len(rows[0])
-    nov = _novelty(probas, groups, label)
+    nov = support_novelty(probas, groups, label)
     assert 0.0 <= nov <= 1.0
     assert nov == pytest.approx(1.0 - np.mean([probas[g][label] for g in groups]), abs=1e-12)
     # Full, unanimous support is novelty 0; no support at all is novelty 1.
     one_hot = {g: np.eye(len(rows[0]))[label] for g in groups}
-    assert _novelty(one_hot, groups, label) == 0.0
-    assert _novelty(one_hot, groups, (label + 1) % len(rows[0])) == 1.0
+    assert support_novelty(one_hot, groups, label) == 0.0
+    assert support_novelty(one_hot, groups, (label + 1) % len(rows[0])) == 1.0
 
 
 def test_predict_scores_agree_with_predict_proba(library: Library) -> None:

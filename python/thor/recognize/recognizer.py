@@ -1,38 +1,20 @@
-"""Test-time recognition (paper Sec. IV-D): per instance, occluded-end flip, slice count, face
-analysis, model-set selection, and the decision by face-area relation then probability.
-
-``Recognizer(Library.load("lib/")).recognize_frame(depth, labels, intrinsics)`` returns a
-:class:`FrameRecognition` with one :class:`InstanceRecognition` per instance -- failed
-instances included, with their reason, never dropped.
-
-Open set (not in the paper, whose decision, Sec. IV-D3, always answers a library class):
-every answer carries a ``novelty`` in [0, 1] beside its probability, and
-``RecognizerParams(max_novelty=...)`` / ``reject_below`` answer ``"unknown"``; a library
-calibrated by :func:`thor.calibrate.calibrate_library` has its groups' logits
-temperature-scaled (``RecognizerParams.calibrated``), and its stored threshold is
-``max_novelty="calibrated"``.  With a library built with Mahalanobis statistics
-(:mod:`thor.library.novelty`) and calibrated by this thor, the novelty is the combined score
-(support and distance ranked against the known calibration instances); otherwise it is the
-support novelty.  The measured choice of the score is recorded in
-:mod:`thor.library.calibration`.
+"""The :class:`Recognizer`: one loaded library, frames in, one answer per instance out.
 
 Parallelism: ``RecognizerParams(max_workers=2)`` spreads a frame's instances over a bounded
-pool.  The default executor is processes (started once per :class:`Recognizer`, each loading
-the library itself and pinned to ``blas_threads``): the per-instance work is mostly Python
-and NumPy under the GIL, so threads do not scale.  The processes are :mod:`thor._pool`
-workers, which import only thor's runtime and never re-run the caller's script, so a plain
+pool of processes (started once per recognizer, each loading the library itself and pinned
+to ``blas_threads``; the per-instance work is mostly Python under the GIL, so threads do not
+scale).  The workers import only thor's runtime and never re-run the caller's script, so a
 script without an ``if __name__ == "__main__":`` guard starts them safely.  Use the
-recognizer as a context manager (or call :meth:`Recognizer.close`) to stop the workers.
+recognizer as a context manager (or call :meth:`Recognizer.close`) to stop them.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import replace
 from functools import partial
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -41,250 +23,21 @@ from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController, threadpool_limits
 
 from thor._pool import WorkerPool
-from thor._validate import check_bool, check_choice, check_int, check_number
 from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
 from thor.descriptor import diagrams, stack_diagrams
-from thor.errors import FrameError, InvalidParameterError, NotCalibratedError, WorkerError
-from thor.faces import FaceParams, FaceRelation, analyze_faces, model_sets
+from thor.errors import FrameError, InvalidParameterError, WorkerError
+from thor.faces import analyze_faces, model_sets
 from thor.frames import FrameParams, InstanceResult, extract_instances, process_instance
 from thor.library import Library
 from thor.normalize import NormalizedView, mirror, occluded_end_is_low
-from thor.preprocess import REAL_SENSOR, PreprocessParams
+from thor.recognize.decision import choose, open_set, restrict, support_novelty
+from thor.recognize.params import RecognizerParams
+from thor.recognize.results import Evidence, FrameRecognition, InstanceRecognition
 from thor.synthetic.views import GROUPS
 
 if TYPE_CHECKING:
     from thor.segment import Segmentation, SegmentParams
-
-__all__ = [
-    "Evidence",
-    "FrameRecognition",
-    "InstanceRecognition",
-    "Recognizer",
-    "RecognizerParams",
-    "occluded_end_is_low",
-]
-
-Status = Literal["ok", "unknown", "failed"]
-
-
-@dataclass(frozen=True)
-class RecognizerParams:
-    """How instances are recognized.
-
-    Attributes:
-        use_heuristics: select model sets by face areas and curvature flow (paper Sec. IV-D2);
-            ``False`` uses all three groups, as the ablation of paper Sec. VI-C does.
-        reject_below: open-set threshold: a best probability below it answers
-            ``"unknown"`` (``None``: off, the paper's behaviour).
-        max_novelty: open-set threshold on the novelty score (see :class:`InstanceRecognition`;
-            a number in [0, 1]): a novelty above it answers ``"unknown"`` (``None``: off);
-            ``"calibrated"``: the threshold the library's calibration fitted for the novelty
-            in use (it keeps the calibration's ``coverage``, 95 % by default, of the known
-            calibration instances; needs ``calibrated=True`` and a library calibrated by
-            this thor, else :class:`~thor.errors.NotCalibratedError` when the recognizer is made).
-        novelty: which novelty score answers carry and ``max_novelty`` thresholds:
-            ``"support"`` (one minus the selected groups' mean support of the answer),
-            ``"combined"`` (the support and the Mahalanobis distance ranked against the
-            calibration's known instances, :meth:`thor.library.calibration.Calibration.combined`;
-            needs a library with statistics and a version-2 calibration, and ``calibrated``),
-            ``"auto"`` (default): ``"combined"`` when the library allows it, else ``"support"``.
-        top_k: how many (class, probability) pairs to report.
-        end_bin: width of the x bins that locate the occluded end (scaled units; 0.01).
-        end_bins: how many bins at each end of x count as that end (5 -> 0.05 = 2 cm).
-        frame: how the depth/label images are read.
-        preprocess: real-sensor preprocessing (its ``sigma_s`` must be the library's).
-        faces: neighbourhood and area tolerance of the face analysis.
-        max_workers: workers over a frame's instances (1: in the caller's thread).
-        executor: ``"process"`` (default; scales with cores) or ``"thread"``.
-        blas_threads: BLAS threads while classifying (1: a one-sample prediction gains
-            nothing from more, and idle BLAS threads spinning against busy cores cost
-            ~8 ms per prediction here); ``None`` leaves the BLAS setting alone.
-        decision: how the selected model groups' probabilities become one answer.
-            ``"max"`` (the paper's, Sec. IV-D3): the groups whose best class agrees with
-            the face-area rule codes, then the single most confident group.
-            ``"product"``: the class maximizing the sum of log-probabilities over the
-            selected groups (each group an independent view of the same object), after
-            the same rule-code filter; the reported probability is the renormalized
-            product.
-        size_check: exclude the classes that no training view of the library could have
-            produced at the instance's physical size (see :meth:`thor.library.load.ViewExtents.plausible`):
-            a visible part is never larger than the object, and an unoccluded view is
-            about as large as some training view of it.  Needs a library whose manifest
-            records its view extents (``view_extents_mm``); libraries built before that
-            have no size check.  When no class is plausible, none is excluded.
-        size_tolerance: relative slack of the size check (0.15 = 15 %: segmentation
-            bleed, sensor noise and voxelization make real views larger or smaller).
-        size_margin_m: absolute slack of the size check (metres, 0.005).
-        calibrated: divide each model group's logits by the temperature the library's
-            calibration stored (:mod:`thor.library.calibration`; a library without one is
-            used as it is); ``False``: the models' own probabilities.
-    """
-
-    use_heuristics: bool = True
-    reject_below: float | None = None
-    max_novelty: float | Literal["calibrated"] | None = None
-    novelty: Literal["auto", "support", "combined"] = "auto"
-    top_k: int = 3
-    end_bin: float = 0.01
-    end_bins: int = 5
-    frame: FrameParams = field(default_factory=FrameParams)
-    preprocess: PreprocessParams = REAL_SENSOR
-    faces: FaceParams = field(default_factory=FaceParams)
-    max_workers: int = 1
-    executor: Literal["process", "thread"] = "process"
-    blas_threads: int | None = 1
-    decision: Literal["max", "product"] = "max"
-    size_check: bool = True
-    size_tolerance: float = 0.15
-    size_margin_m: float = 0.005
-    calibrated: bool = True
-
-    def __post_init__(self) -> None:
-        owner = "RecognizerParams"
-        if self.reject_below is not None:
-            check_number(owner, "reject_below", self.reject_below, lo=0, hi=1, unit="a probability, or None")
-        if isinstance(self.max_novelty, str):
-            check_choice(owner, "max_novelty", self.max_novelty, ("calibrated",))
-        elif self.max_novelty is not None:
-            check_number(
-                owner, "max_novelty", self.max_novelty, lo=0, hi=1, unit="a novelty in [0, 1], 'calibrated', or None"
-            )
-        check_choice(owner, "novelty", self.novelty, ("auto", "support", "combined"))
-        check_int(owner, "top_k", self.top_k, lo=1)
-        check_number(owner, "end_bin", self.end_bin, lo=0, lo_open=True, unit="scaled units")
-        check_int(owner, "end_bins", self.end_bins, lo=1)
-        check_int(owner, "max_workers", self.max_workers, lo=1)
-        check_choice(owner, "executor", self.executor, ("process", "thread"))
-        check_choice(owner, "decision", self.decision, ("max", "product"))
-        for name in ("use_heuristics", "size_check", "calibrated"):
-            check_bool(owner, name, getattr(self, name))
-        if not self.calibrated and (self.max_novelty == "calibrated" or self.novelty == "combined"):
-            raise InvalidParameterError(
-                f"{owner}: max_novelty = {self.max_novelty!r} / novelty = {self.novelty!r} with calibrated = False: "
-                "the calibration's thresholds and references were fitted on temperature-scaled answers; "
-                "set calibrated=True or give a numeric max_novelty and novelty='support'"
-            )
-        check_number(owner, "size_tolerance", self.size_tolerance, lo=0, hi=1, hi_open=True, unit="a fraction")
-        check_number(owner, "size_margin_m", self.size_margin_m, lo=0, hi=1, unit="metres")
-        if self.blas_threads is not None:
-            check_int(owner, "blas_threads", self.blas_threads, lo=1, what="or None")
-
-
-@dataclass(frozen=True)
-class InstanceRecognition:
-    """The answer for one instance.  ``status`` is ``"ok"``, ``"unknown"`` (open-set
-    rejection; ``label`` None, ``top_k`` still filled) or ``"failed"`` (``reason`` says
-    why, ``stage`` where).  Timings in milliseconds per stage.
-
-    ``novelty`` (in [0, 1]; higher: less like anything in the library) is the score
-    ``novelty_kind`` names (:attr:`RecognizerParams.novelty`): ``"support"``, one minus the
-    mean probability the selected model groups give the answer, or ``"combined"``, the mean
-    rank of that and of ``distance`` among the known instances of the library's calibration
-    (see :mod:`thor.library.calibration` for the measurements behind them).  ``distance`` is
-    the mean over the selected groups of the Mahalanobis distance of the last hidden layer
-    (:mod:`thor.library.novelty`; log scale, 0 = a median training view; ``None`` for a
-    library without statistics); ``uncalibrated`` is the (label, probability) the models' own
-    probabilities would have answered (``None`` when no temperature was applied: the answer
-    is the same); ``energy`` is the mean over the selected groups of each
-    model's ``logsumexp`` of logits (``None`` for models without logits, the SVM)."""
-
-    instance_id: int
-    status: Status
-    label: str | None = None
-    probability: float | None = None
-    novelty: float | None = None
-    novelty_kind: Literal["support", "combined"] | None = None
-    distance: float | None = None
-    uncalibrated: tuple[str, float] | None = None
-    energy: float | None = None
-    top_k: list[tuple[str, float]] = field(default_factory=list)
-    groups: list[str] = field(default_factory=list)
-    n_slices: int | None = None
-    occluded: bool | None = None
-    flipped: bool | None = None
-    relation: int | None = None
-    predictions: dict[str, tuple[str, float]] = field(default_factory=dict)
-    size_excluded: int | None = None
-    reason: str | None = None
-    stage: str | None = None
-    timings_ms: dict[str, float] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class FrameRecognition:
-    """All instances of a frame, in id order, and the frame's wall time (ms)."""
-
-    instances: list[InstanceRecognition]
-    total_ms: float
-    timings_ms: dict[str, float] = field(default_factory=dict)
-
-    def to_json(self) -> str:
-        """The results as a JSON document."""
-        return json.dumps(asdict(self), indent=1)
-
-
-def _restrict(proba: NDArray[np.float64], allowed: NDArray[np.bool_]) -> NDArray[np.float64]:
-    """``proba`` with the classes not ``allowed`` set to 0, not renormalized: a model that
-    put its mass on excluded classes keeps only its (low) confidence in the others, so it
-    cannot outvote a model that was confident in a plausible class.  Unchanged if the
-    model gives the allowed classes no mass at all (it has nothing to say about them)."""
-    kept = np.where(allowed, proba, 0.0)
-    return kept if float(kept.sum()) > 0 else proba
-
-
-@dataclass(frozen=True, eq=False)
-class Evidence:
-    """One instance as the models see it (:meth:`Recognizer.evidence`): the descriptor ``x``
-    of ``n`` slices, the selected model ``groups``, the face relation, whether the view is
-    ``occluded`` (has boundary points) and was ``flipped`` (occluded end last), and the view."""
-
-    x: NDArray[np.floating]
-    n: int
-    groups: list[str]
-    relation: FaceRelation
-    occluded: bool
-    flipped: bool
-    view: NormalizedView
-
-
-def _novelty(probas: dict[str, NDArray[np.float64]], groups: list[str], label_index: int) -> float:
-    """One minus the mean probability the selected groups give class ``label_index``, in [0, 1]:
-    low when every selected model agrees on the answer with confidence, high when they
-    disagree or none is sure."""
-    support = float(np.mean([probas[g][label_index] for g in groups]))
-    return min(1.0, max(0.0, 1.0 - support))
-
-
-def _open_set(library: Library, p: RecognizerParams) -> tuple[Literal["support", "combined"], float | None]:
-    """The novelty kind and the numeric ``max_novelty`` a recognizer with ``p`` uses on ``library``."""
-    cal = library.calibration_ if p.calibrated else None
-    can_combine = cal is not None and "distance" in cal.reference and bool(library.novelty_)
-    kind: Literal["support", "combined"]
-    if p.novelty == "auto":
-        kind = "combined" if can_combine else "support"
-    elif p.novelty == "combined" and not can_combine:
-        why = (
-            "was built without Mahalanobis statistics (rebuild it with this thor, then run thor calibrate on it)"
-            if not library.novelty_
-            else f"has no novelty reference in its calibration (run: thor calibrate {library.path})"
-        )
-        raise NotCalibratedError(f"novelty='combined' asked of library {library.path}, which {why}")
-    else:
-        kind = "support" if p.novelty == "support" else "combined"
-    if p.max_novelty != "calibrated":
-        return kind, p.max_novelty
-    if cal is None or kind not in cal.thresholds:
-        state = (
-            "was never calibrated"
-            if cal is None
-            else f"has a version-{cal.version} calibration without a {kind!r} threshold"
-        )
-        raise NotCalibratedError(
-            f"max_novelty='calibrated' asked of library {library.path}, which {state}; run: thor calibrate "
-            f"{library.path} (or give a numeric max_novelty)"
-        )
-    return kind, cal.thresholds[kind]
 
 
 #: Environment variables that set the BLAS / OpenMP thread counts of a worker process.
@@ -349,7 +102,7 @@ class Recognizer:
         self.library = library
         self.params = params
         self._pool: WorkerPool | ThreadPoolExecutor | None = None
-        self.novelty_kind_, self.max_novelty_ = _open_set(library, params)
+        self.novelty_kind_, self.max_novelty_ = open_set(library, params)
 
     def __enter__(self) -> Recognizer:
         return self
@@ -545,26 +298,6 @@ class Recognizer:
         ev = self.evidence(view, instance_id, use_heuristics=heur, timings=timings)
         return self.decide(ev, instance_id, timings=timings)
 
-    def _choose(
-        self, probas: Mapping[str, NDArray[np.float64]], groups: list[str], code: int
-    ) -> tuple[NDArray[np.float64], int, dict[str, int]]:
-        """The decision (paper Sec. IV-D3, or ``decision="product"``) over the selected groups'
-        probabilities: (the answer's class probabilities, its class index, each group's best)."""
-        lib, p = self.library, self.params
-        best = {g: int(np.argmax(pr)) for g, pr in probas.items()}
-        candidates = list(groups)
-        if len({best[g] for g in groups}) > 1:
-            valid = [g for g in groups if code in lib.rule_codes_.get(lib.classes_[best[g]], frozenset())]
-            if 0 < len(valid) < len(groups):
-                candidates = valid
-        if p.decision == "product":
-            # log of 0 (a class a group's model never saw) stays finite, so one group cannot veto
-            logp = sum(np.log(np.maximum(probas[g], 1e-12)) for g in candidates)
-            pr = np.exp(logp - np.max(logp))
-            return pr / pr.sum(), int(np.argmax(pr)), best
-        chosen = max(candidates, key=lambda g: (probas[g][best[g]], -groups.index(g)))
-        return probas[chosen], best[chosen], best
-
     def evidence(
         self,
         view: NormalizedView,
@@ -639,21 +372,21 @@ class Recognizer:
                 )
                 if fits.any():
                     excluded = int(np.count_nonzero(~fits))
-                    probas = {g: _restrict(pr, fits) for g, pr in probas.items()}
-        pr, label_index, best = self._choose(probas, groups, relation.code)
+                    probas = {g: restrict(pr, fits) for g, pr in probas.items()}
+        pr, label_index, best = choose(lib, p, probas, groups, relation.code)
         uncalibrated = None
         if temps and any(temps.get(g, 1.0) != 1.0 for g in groups):
             raw = {g: pr_[0] for g, (_, _, _, pr_) in scores.items()}
             if excluded is not None and fits is not None:
-                raw = {g: _restrict(r, fits) for g, r in raw.items()}
-            raw_pr, raw_index, _ = self._choose(raw, groups, relation.code)
+                raw = {g: restrict(r, fits) for g, r in raw.items()}
+            raw_pr, raw_index, _ = choose(lib, p, raw, groups, relation.code)
             uncalibrated = (lib.classes_[raw_index], float(raw_pr[raw_index]))
         order = np.argsort(-pr, kind="stable")[: p.top_k]
         top = [(lib.classes_[i], float(pr[i])) for i in order]
         prob = float(pr[label_index])
         distance = float(np.mean(distances)) if len(distances) == len(groups) else None
         kind = self.novelty_kind_ if novelty_kind is None else novelty_kind
-        novelty = _novelty(probas, groups, label_index)
+        novelty = support_novelty(probas, groups, label_index)
         cal = lib.calibration_
         if kind == "combined":
             if distance is None or cal is None:  # the recognizer checked the library; a model without statistics
