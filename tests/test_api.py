@@ -14,7 +14,15 @@ import sys
 
 import pytest
 
-PACKAGES = ["thor", "thor.synthetic", "thor.library", "thor.evaluation", "thor.datasets", "thor.errors"]
+PACKAGES = [
+    "thor",
+    "thor.synthetic",
+    "thor.library",
+    "thor.evaluation",
+    "thor.datasets",
+    "thor.errors",
+    "thor.recognize",
+]
 HEAVY = ["sklearn", "open3d", "trimesh", "matplotlib"]
 
 
