@@ -184,42 +184,47 @@ class Calibration:
         }
         if version == 1:
             return cls(**common)
-        coverage, thresholds, reference = doc["coverage"], doc["thresholds"], doc["reference"]
-        if not (_is_number(coverage) and 0 < coverage <= 1):
-            raise LibraryFormatError(f"{where}: calibration coverage = {brief(coverage)} must be in (0, 1]; {fix}")
-        if not (
-            isinstance(reference, dict)
-            and "support" in reference
-            and set(reference) <= {"support", "distance"}
-            and all(
-                isinstance(r, list)
-                and 0 < len(r) <= MAX_REFERENCE
-                and all(_is_number(v) for v in r)
-                and all(a <= b for a, b in zip(r, r[1:], strict=False))
-                for r in reference.values()
-            )
-            and all(0 <= v <= 1 for v in reference["support"])
-        ):
-            raise LibraryFormatError(
-                f"{where}: calibration reference = {brief(reference)} must map 'support' (novelties in [0, 1]) and "
-                f"optionally 'distance' to sorted lists of 1..{MAX_REFERENCE} finite numbers; {fix}"
-            )
-        kinds = {"support"} | ({"combined"} if "distance" in reference else set())
-        if not (
-            isinstance(thresholds, dict)
-            and set(thresholds) == kinds
-            and all(_is_number(t) and 0 <= t <= 1 for t in thresholds.values())
-        ):
-            raise LibraryFormatError(
-                f"{where}: calibration thresholds = {brief(thresholds)} must give a novelty in [0, 1] for exactly "
-                f"{sorted(kinds)} (the scores its reference holds); {fix}"
-            )
-        return cls(
-            **common,
-            coverage=float(coverage),
-            thresholds={k: float(t) for k, t in thresholds.items()},
-            reference={k: tuple(float(v) for v in r) for k, r in reference.items()},
+        return cls(**common, **_operating_point(doc, where, fix))
+
+
+def _operating_point(doc: dict[str, Any], where: str, fix: str) -> dict[str, Any]:
+    """The version-2 fields of a calibration object (``coverage``, ``reference``,
+    ``thresholds``), strictly checked; raises :class:`~thor.errors.LibraryFormatError`."""
+    coverage, thresholds, reference = doc["coverage"], doc["thresholds"], doc["reference"]
+    if not (_is_number(coverage) and 0 < coverage <= 1):
+        raise LibraryFormatError(f"{where}: calibration coverage = {brief(coverage)} must be in (0, 1]; {fix}")
+    if not (
+        isinstance(reference, dict)
+        and "support" in reference
+        and set(reference) <= {"support", "distance"}
+        and all(
+            isinstance(r, list)
+            and 0 < len(r) <= MAX_REFERENCE
+            and all(_is_number(v) for v in r)
+            and all(a <= b for a, b in zip(r, r[1:], strict=False))
+            for r in reference.values()
         )
+        and all(0 <= v <= 1 for v in reference["support"])
+    ):
+        raise LibraryFormatError(
+            f"{where}: calibration reference = {brief(reference)} must map 'support' (novelties in [0, 1]) and "
+            f"optionally 'distance' to sorted lists of 1..{MAX_REFERENCE} finite numbers; {fix}"
+        )
+    kinds = {"support"} | ({"combined"} if "distance" in reference else set())
+    if not (
+        isinstance(thresholds, dict)
+        and set(thresholds) == kinds
+        and all(_is_number(t) and 0 <= t <= 1 for t in thresholds.values())
+    ):
+        raise LibraryFormatError(
+            f"{where}: calibration thresholds = {brief(thresholds)} must give a novelty in [0, 1] for exactly "
+            f"{sorted(kinds)} (the scores its reference holds); {fix}"
+        )
+    return {
+        "coverage": float(coverage),
+        "thresholds": {k: float(t) for k, t in thresholds.items()},
+        "reference": {k: tuple(float(v) for v in r) for k, r in reference.items()},
+    }
 
 
 def combined_rank(
