@@ -1,24 +1,18 @@
 """RGB-D frame -> per-instance object clouds with occlusion-boundary flags (paper Sec. VI-A4, IV-D3).
 
-:func:`extract_instances` back-projects every instance of a label map and flags
+:func:`extract_instances` back-projects every instance of a label map and flags its
 occlusion-boundary points; :func:`process_instance` is the one instance-view chain
-(:mod:`thor.preprocess`, then :func:`thor.normalize.normalize_view`) and
-:func:`process_frame` runs both over a frame.  All return one :class:`InstanceResult` per
-instance id: an instance that fails (no valid depth, too few points, coplanar, ...) gets
-its typed error and the stage it failed at, and never stops the others.  Frame-level
-problems (images of different shapes, bad parameters) raise :class:`FrameError` /
-:class:`InvalidParameterError` at once, because no instance could be processed.
+(:mod:`thor.preprocess`, then :func:`thor.normalize.normalize_view`); :func:`process_frame`
+runs both.  Each returns one :class:`InstanceResult` per instance id: an instance that fails
+gets its typed error and stage and never stops the others; frame-level problems (images of
+different shapes, bad parameters) raise :class:`FrameError` / :class:`InvalidParameterError`.
 
-**Occlusion boundary** (paper Sec. IV-D3, which says only "neighboring pixels"; 4-neighbours as
-in the authors' reference code): a pixel of instance k is on the occlusion boundary if
-a 4-neighbour belongs to another instance whose depth is valid and smaller by more than
-``occlusion_margin`` metres (default 0: strictly smaller, as in the paper), or if the pixel lies on the
-image border.  Background labels (``background_ids``) never occlude, and a neighbour
-without a valid depth reading says nothing about occlusion.
-
-The extraction is one compiled pass (``crates/thor-kernels/src/frame.rs``), bit-identical
-to the NumPy oracle :func:`thor.testing.oracles.numpy_extract_instances`; see
-``docs/decisions.md`` ("Frame extraction in one compiled pass").
+**Occlusion boundary** (paper Sec. IV-D3: "neighboring pixels"; 4-neighbours as in the
+authors' reference code): a pixel of instance k is on it if a 4-neighbour belongs to another
+instance whose valid depth is smaller by more than ``occlusion_margin`` metres, or if it lies
+on the image border.  Background labels never occlude; a neighbour without valid depth says
+nothing.  Extraction is one compiled pass, bit-identical to a NumPy oracle (docs/decisions.md,
+"Frame extraction in one compiled pass").
 """
 
 from __future__ import annotations
