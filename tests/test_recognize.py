@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -202,6 +203,21 @@ def test_parallel_executors_give_the_serial_answers(library: Library, scene_fram
         second = rec.recognize_frame(f.depth, f.labels, f.intrinsics)  # the same pool serves again
     assert len(serial.instances) == 3
     assert _answers(first) == _answers(serial) == _answers(second)
+
+
+def test_the_worker_start_up_is_reported_once_and_not_in_the_first_frame(library: Library, scene_frame) -> None:  # type: ignore[no-untyped-def]
+    f = scene_frame
+    with Recognizer(library, RecognizerParams(max_workers=2)) as rec:
+        assert rec.startup_ms_ is None
+        t = time.perf_counter()
+        first = rec.recognize_frame(f.depth, f.labels, f.intrinsics)
+        wall_ms = (time.perf_counter() - t) * 1e3
+        assert rec.startup_ms_ is not None and rec.startup_ms_ > 0
+        # both clocks lie inside the call, one after the other: the frame's excludes the start-up
+        assert first.total_ms + rec.startup_ms_ <= wall_ms
+        startup = rec.startup_ms_
+        rec.recognize_frame(f.depth, f.labels, f.intrinsics)
+        assert rec.startup_ms_ == startup  # the running pool is not started again
 
 
 def test_requested_ids_absent_from_the_labels_are_a_frame_error(library: Library, scene_frame) -> None:  # type: ignore[no-untyped-def]

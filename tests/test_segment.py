@@ -458,6 +458,8 @@ def test_recognize_depth_segments_then_recognizes(tiny: tuple[Path, Path]) -> No
     seg, result = rec.recognize_depth(frame.depth, frame.intrinsics, SegmentParams(depth_unit=frame.depth_unit))
     assert [r.instance_id for r in result.instances] == list(range(1, seg.n_instances + 1))
     assert seg.n_instances >= 2 and "segment" in result.timings_ms
+    # the frame's total is the frame's: segmentation, extraction and the instances
+    assert result.total_ms >= result.timings_ms["segment"] + result.timings_ms["extract"]
     matches, _ = match_segments(seg.labels, frame.labels, frame.background_ids)
     assert len(matches) >= 2
 

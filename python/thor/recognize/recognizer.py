@@ -95,13 +95,17 @@ def _size(res: InstanceResult) -> int:
 class Recognizer:
     """Recognizes the instances of frames with one loaded :class:`~thor.library.Library`.
 
-    With ``params.max_workers > 1`` the worker pool starts on the first frame and lives
-    until :meth:`close` (or the end of a ``with`` block)."""
+    With ``params.max_workers > 1`` the worker pool starts on the first frame (or at
+    :meth:`start`) and lives until :meth:`close` (or the end of a ``with`` block).  Its
+    start-up is never part of a frame's ``total_ms``: ``startup_ms_`` holds the wall time (ms)
+    of the last pool start (``None`` before any)."""
 
     def __init__(self, library: Library, params: RecognizerParams = RecognizerParams()) -> None:
         self.library = library
         self.params = params
         self._pool: WorkerPool | ThreadPoolExecutor | None = None
+        self._running = False
+        self.startup_ms_: float | None = None
         self.novelty_kind_, self.max_novelty_ = open_set(library, params)
 
     def __enter__(self) -> Recognizer:
@@ -111,23 +115,30 @@ class Recognizer:
         self.close()
 
     def start(self) -> Recognizer:
-        """Start the worker pool now (it otherwise starts on the first frame, whose time
-        then includes loading the library in every worker); returns ``self``."""
+        """Start the worker pool now (it otherwise starts on the first frame, before that
+        frame's clock starts); ``startup_ms_`` records how long it took.  Returns ``self``."""
         if self.params.max_workers > 1:
             pool = self._executor()
             if isinstance(pool, WorkerPool):
                 self._start(pool)
+            else:
+                self._running = True
         return self
 
     def _start(self, pool: WorkerPool) -> None:
+        t = time.perf_counter()
         try:
             pool.start()
         except WorkerError as exc:
             raise self._broken(exc) from exc
+        if not self._running:
+            self._running = True
+            self.startup_ms_ = (time.perf_counter() - t) * 1e3
 
     def _broken(self, exc: WorkerError) -> WorkerError:
         """Forget a broken pool (the next frame starts a new one) and say what happened."""
         self._pool = None
+        self._running = False
         return WorkerError(
             f"library {self.library.path}: {exc}; run with max_workers=1 to see the error in this process"
         )
@@ -139,6 +150,7 @@ class Recognizer:
         elif self._pool is not None:
             self._pool.close()
         self._pool = None
+        self._running = False
 
     def _executor(self) -> WorkerPool | ThreadPoolExecutor:
         if self._pool is None:
@@ -181,6 +193,8 @@ class Recognizer:
         :class:`~thor.errors.FrameError`; any per-instance problem is a ``"failed"`` result.
         """
         self._check()
+        if self.params.max_workers > 1 and not self._running:
+            self.start()  # the pool's start-up is the recognizer's (startup_ms_), not this frame's
         t0 = time.perf_counter()
         fp = self.params.frame if frame_params is None else frame_params
         if instance_ids is not None:
@@ -256,7 +270,10 @@ class Recognizer:
         result = self.recognize_frame(
             depth, seg.labels, intrinsics, color, instance_ids=ids, use_heuristics=use_heuristics, frame_params=fp
         )
-        return seg, replace(result, timings_ms={**result.timings_ms, "segment": sum(seg.timings_ms.values())})
+        t_segment = sum(seg.timings_ms.values())
+        return seg, replace(
+            result, total_ms=result.total_ms + t_segment, timings_ms={**result.timings_ms, "segment": t_segment}
+        )
 
     def _instance(self, res: InstanceResult, use_heuristics: bool) -> InstanceRecognition:
         stage = "extract"

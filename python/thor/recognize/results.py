@@ -58,7 +58,12 @@ class InstanceRecognition:
 
 @dataclass(frozen=True)
 class FrameRecognition:
-    """All instances of a frame, in id order, and the frame's wall time (ms)."""
+    """All instances of a frame, in id order, and the frame's wall time.
+
+    ``total_ms``: milliseconds from the frame's arrival to its last answer -- extraction and
+    every instance, plus segmentation for a segmented frame -- never the worker pool's
+    start-up (:attr:`thor.recognize.Recognizer.startup_ms_`).  ``timings_ms``: the frame-level
+    stages (``"extract"``, ``"segment"``)."""
 
     instances: list[InstanceRecognition]
     total_ms: float
