@@ -1,20 +1,17 @@
 """Checked readers of the files users pass: one place per kind of file.
 
-Each reader bounds what it allocates by what the file *declares*, before allocating: a
-small file must never expand into gigabytes (YAML aliases, a PNG or ``.npy`` header that
-claims a huge size, a PLY/STL header that declares 10^9 vertices, a zip member that
-inflates 1000-fold).  Every problem is one typed error (``error=``, a
-:class:`~thor.errors.ThorError` subclass the caller chooses, e.g.
-:class:`~thor.errors.DatasetError`) whose one-line message names the file and the limit.
-Nothing here echoes unbounded input: see :func:`brief`.
+Each reader bounds what it allocates by what the file *declares*, before allocating, so a
+small file never expands into gigabytes (YAML aliases, a PNG or ``.npy`` header claiming a
+huge size, a PLY/STL header declaring 10^9 vertices, a zip member inflating 1000-fold).
+Every problem is one typed error (``error=``, a :class:`~thor.errors.ThorError` subclass the
+caller chooses, e.g. :class:`~thor.errors.DatasetError`) whose one-line message names the
+file and the limit; nothing echoes unbounded input (:func:`brief`).
 
-Limits (module constants, documented so that a file refused for its size can be
-explained): text documents (JSON, YAML, CSV) up to :data:`MAX_TEXT_BYTES` and
+Limits (module constants): text documents (JSON, YAML, CSV) up to :data:`MAX_TEXT_BYTES` and
 :data:`MAX_NESTING` levels deep, YAML up to :data:`MAX_YAML_NODES` nodes and never with
 aliases; images up to :data:`MAX_IMAGE_PIXELS`; arrays up to :data:`MAX_ARRAY_BYTES`; mesh
 and cloud files up to :data:`MAX_ELEMENTS` vertices or faces; zip archives (skops models,
-``.npz`` caches) up to :data:`MAX_ZIP_BYTES` uncompressed and :data:`MAX_ZIP_RATIO` times
-their compressed size.
+``.npz`` caches) up to :data:`MAX_ZIP_BYTES` uncompressed and :data:`MAX_ZIP_RATIO` x packed.
 """
 
 from __future__ import annotations

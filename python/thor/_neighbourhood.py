@@ -1,42 +1,17 @@
 """Ball neighbourhoods, their covariances and closed-form 3x3 eigen-analysis (private).
 
-One helper shared by :mod:`thor.faces` (normals) and :mod:`thor.curvature` (curvature and
-its gradient), so the neighbourhood statistics are computed once per cloud.
+Shared by :mod:`thor.faces` (normals) and :mod:`thor.curvature` (curvature, its gradient).
 
 - **Neighbourhood** of point i: every point within Euclidean distance ``radius`` (closed
-  ball, ``d2 <= radius**2`` with ``d2`` summed x, y, z; the point itself included) -- the
-  kd-tree neighbourhood of paper Sec. IV-D1, a fixed-radius ball here.  The Rust grid
-  kernels (crates/thor-kernels: a uniform grid of cell edge ~radius, points sorted by cell
-  key once, the 27-cell block as 9 contiguous runs) test each pair of points once (half
-  stencil) and add to both: ``thor._tops.radius_moments`` gives every ball's count and
-  first and second moments of the offsets ``p_j - p_i`` (the normals), and
-  ``thor._tops.radius_sums`` any other per-point neighbour sums (the curvature gradient's
-  14 columns); no neighbour lists are built.  On 36 instance views of rendered 1280x720
-  frames (3.4k points, 56 neighbours each, median), one core, interleaved: moments
-  1.34 ms against 2.0 ms for the full-stencil graph with its moments
-  (``thor._tops.radius_graph``), and 14-column sums 1.47 ms against 2.7 ms for the graph
-  plus ``thor._tops.csr_sums``; the graph in turn replaced SciPy's ``cKDTree.query_pairs``
-  and two sparse COO x dense products (6.5-10 ms per view; :func:`thor.reference.scipy_offset_moments`
-  is the tests' oracle, ``benches/bench_neighbours.py``).
-- **Covariance**: the (biased, 1/count) covariance of the neighbourhood, from the sums of
-  the offsets ``p_j - p_i`` and their products: no cancellation from the cloud's extent
-  (sums of ``p p^T`` about the cloud's centroid, as before, lost ~(cloud size / radius)^2
-  x 1e-16 in relative precision).
-- **Eigenvalues**: closed form for symmetric 3x3 matrices (Smith 1961, trigonometric),
-  returned **sorted ascending** by construction.  Batched LAPACK (``np.linalg.eigh``) costs
-  ~1.4 us per 3x3 matrix here -- 4 ms for 3k points -- against ~0.2 ms for the closed form.
-  The smallest eigenvalue, the one curvature and normals need, is accurate to ~1e-16 of
-  the trace (tested against ``eigh``).  The pipeline runs it, with the normal, in Rust
-  (``thor._tops.sym3_eigen``, the same formulas): 0.73 ms against 1.65 ms for
-  :func:`sym3_eigenvalues` + :func:`sym3_smallest_eigenvector` (kept here as its oracle)
-  on 3k-9k-point views; they agree to ~1e-15 of the trace, ~1e-8 of the largest entry
-  at a repeated eigenvalue, where ``acos`` is ill-conditioned.
-- **Normal**: the eigenvector of the smallest eigenvalue (the largest cross product of two
-  rows of ``cov - lambda_min I``), oriented towards the camera.
+  ball, ``d2 <= radius**2``, the point itself included; paper Sec. IV-D1), summed by the Rust
+  grid kernels ``thor._tops.radius_moments`` and ``radius_sums``; no neighbour lists are built.
+- **Covariance**: biased (1/count), from the sums of the offsets ``p_j - p_i``.
+- **Eigenvalues**: Smith's closed form for symmetric 3x3 matrices, sorted ascending.
+- **Normal**: the eigenvector of the smallest eigenvalue, oriented towards the camera.
 
 A point is **valid** if its ball holds at least ``min_neighbours`` points (itself included)
-and the neighbourhood is not collinear (middle eigenvalue > :data:`COLLINEAR_TOL` x trace);
-invalid points get NaN normals.
+and is not collinear (middle eigenvalue > :data:`COLLINEAR_TOL` x trace); else NaN normals.
+Measurements: docs/decisions/docstrings.md ("Ball neighbourhoods: grid kernels, offsets, closed form").
 """
 
 from __future__ import annotations

@@ -1,19 +1,17 @@
 """The one validation layer of thor's parameter objects and clouds.
 
 Every frozen ``*Params`` / ``*Config`` dataclass checks its fields in ``__post_init__``
-through the functions below, so a bad value gives the same kind of message everywhere --
+through the functions below, so a bad value gives the same message everywhere --
 ``Owner.field = value: must be <requirement> (<unit>)`` -- and the same error class
-(:class:`~thor.errors.InvalidParameterError` unless the caller names another).  Each
-check also rejects the wrong *type* (a string, a bool where a number is meant, NaN) with
-that typed error instead of letting a ``TypeError`` escape from a comparison.
-
+(:class:`~thor.errors.InvalidParameterError` unless the caller names another), a wrong
+*type* (a string, a bool where a number is meant, NaN) included: never a ``TypeError``.
 :func:`as_cloud` is the one check of an (n, 3) point cloud that every stage uses, and
 :func:`check_fields` the strict half of every ``from_dict`` (unknown and missing fields are
 errors).
 
-Naming rule: ``*Params`` says how a step runs (``TopsParams``, ``PreprocessParams``,
-``RecognizerParams``, ``SceneParams``, ...); ``*Config`` says what a library build produces
-and is stored in its manifest (``TrainsetConfig``, ``ClassifierConfig``, ``LibraryConfig``).
+Naming rule: ``*Params`` says how a step runs (``TopsParams``, ``PreprocessParams``, ...);
+``*Config`` says what a library build produces and is stored in its manifest
+(``TrainsetConfig``, ``ClassifierConfig``, ``LibraryConfig``).
 """
 
 from __future__ import annotations

@@ -3,24 +3,15 @@
 Conventions: the camera frame is OpenCV's -- x right, y down, z forward (the viewing
 direction), origin at the optical centre, units metres.  Pixel ``(row, col)`` has its
 centre at image coordinates ``u = col``, ``v = row`` (Open3D's and OpenCV's convention),
-so ``x = (u - cx) z / fx`` and ``y = (v - cy) z / fy``.
+so ``x = (u - cx) z / fx`` and ``y = (v - cy) z / fy`` (:func:`pixels_to_points`).
 
 Invalid depth: :func:`depth_to_metres` returns ``NaN`` for every pixel without a usable
 reading (raw 0, negative, non-finite, or outside the depth range), never 0, so a depth of
 0 m can never be mistaken for a measurement.  :func:`backproject` skips non-finite and
 non-positive depths, so it accepts either convention.  (With ``depth_range=None`` a raw
-``+inf`` stays ``+inf``: it passes ``<= inf``; :func:`backproject` and
-:func:`thor.frames.extract_instances` drop it as non-finite.)
-
-Back-projection arithmetic (paper Sec. VI-A4): :func:`pixels_to_points` computes one ray
-slope per column and per row, ``(u - cx) / fx`` and ``(v - cy) / fy``, and multiplies it by
-``z`` -- two roundings, no fused multiply-add.  The Rust frame kernel behind
-:func:`thor.frames.extract_instances` performs exactly these operations in this order, so
-its points are bit-identical to :func:`pixels_to_points` (property-tested on random
-intrinsics, ``tests/test_frames_kernel.py``); keeping the formula is what made the kernel a
-drop-in replacement (4.4 ms -> 1.2 ms per 1280x720 six-object frame; figures in
-:mod:`thor.frames`).  :func:`backproject` and the renderer keep the NumPy version: they
-run offline or once per image, not per frame of a live recognizer.
+``+inf`` stays ``+inf``; :func:`backproject` and :func:`thor.frames.extract_instances`
+drop it as non-finite.)
+Measurements: docs/decisions/docstrings.md ("Back-projection: one formula in NumPy and Rust").
 """
 
 from __future__ import annotations
@@ -439,7 +430,13 @@ def backproject(
 def pixels_to_points(
     pixels: NDArray[np.integer[Any]], z: NDArray[np.float64], intrinsics: CameraIntrinsics
 ) -> NDArray[np.float64]:
-    """Points (n, 3) metres for flat pixel indices (n,) with depths ``z`` (n,) in metres."""
+    """Points (n, 3) metres for flat pixel indices (n,) with depths ``z`` (n,) in metres.
+
+    One ray slope per column and per row, ``(u - cx) / fx`` and ``(v - cy) / fy``, multiplied
+    by ``z``: two roundings, no fused multiply-add (paper Sec. VI-A4).  The Rust frame kernel
+    behind :func:`thor.frames.extract_instances` performs exactly these operations in this
+    order, so its points are bit-identical (property-tested, ``tests/test_frames_kernel.py``).
+    """
     # Float division is exact here (a multiple of width divides exactly; otherwise the
     # fraction is >= 1/width, far from rounding up) and twice as fast as divmod.
     rows = (pixels / float(intrinsics.width)).astype(np.intp)

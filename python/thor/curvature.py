@@ -1,29 +1,15 @@
 """Point curvature and the curvature flow of a view's box-face surfaces (paper Sec. IV-D1, Eqs. (6)-(8)).
 
 - **Curvature** of a point: ``C = lambda_min / (lambda_1 + lambda_2 + lambda_3)`` of the
-  covariance of its ball neighbourhood (the one :mod:`thor.faces` uses for normals; see
-  :mod:`thor._neighbourhood`).  :func:`point_curvature` sorts the eigenvalues itself (the
-  reference took the first value of an unsorted ``eig``).  0 on a plane, at most 1/3.
-- **Gradient** of C at a point: the least-squares plane ``C(q) - C(p) = g . (q - p)`` over
-  its neighbours q, solved in the point's tangent plane (two unknowns; the normal
-  component of a surface-sampled gradient is not determined by the data and is 0 by
-  construction).  The 2x2 normal equations get a ridge of ``FlowParams.ridge`` x their
-  trace so a neighbourhood of nearly collinear offsets stays finite.
-- **Flow** of a point on a face whose box normal is along axis ``n`` (in-plane axes u, v),
-  the paper's curvature-constancy constraint::
-
-      dC/dn = -(dC/du * du/dn + dC/dv * dv/dn)
-
-  with ``(du, dv, dn)`` the displacement along the point's **surface normal** N: the
-  curvature of a neighbourhood is a property of the surface, so C is constant when the
-  surface point is displaced along its normal -- the analogue of brightness constancy
-  along the motion.  Hence ``du/dn = N_u / N_n`` and ``dv/dn = N_v / N_n``: the surface's
-  tilt against the face plane.  No epsilon is needed: a point belongs to the face of the
-  largest ``|N_a|``, so ``|N_n| >= 1/sqrt(3)`` and ``|du/dn|, |dv/dn| <= 1``.  (With a
-  tangent gradient this flow equals the gradient's component along n.)
-- A **surface's flow** is the interquartile range (NumPy's linear percentiles 75 - 25) of
-  ``|flow|`` over the points assigned to the face; NaN if the face has fewer than
-  ``FlowParams.min_face_points`` points with a finite flow.
+  covariance of its ball neighbourhood (:mod:`thor._neighbourhood`, shared with
+  :mod:`thor.faces`); 0 on a plane, at most 1/3 (:func:`point_curvatures`).
+- **Gradient** of C: the least-squares plane of ``C(q) - C(p)`` over the neighbours q, in
+  the point's tangent plane (:func:`curvature_gradients`).
+- **Flow** of a point on a face whose box normal is along axis ``n``: the paper's
+  curvature-constancy constraint ``dC/dn = -(dC/du * du/dn + dC/dv * dv/dn)``, for a
+  displacement along the point's surface normal (:func:`curvature_flow`).
+- A **surface's flow**: the interquartile range of ``|flow|`` over the points assigned to
+  the face (:func:`surface_flows`).
 
 Units: C is unitless; gradients and flows are per cloud unit (scaled units).
 """
@@ -76,7 +62,7 @@ class FlowParams:
 
 
 def point_curvature(eigenvalues: ArrayLike) -> Float64Array:
-    """Curvature (n,) from covariance eigenvalues (n, 3) in **any** order.
+    """Curvature (n,) from covariance eigenvalues (n, 3) in **any** order (they are sorted here).
 
     ``C = min / sum``; NaN where the sum is not positive (a single point or coincident
     points: no neighbourhood shape).  Tiny negative eigenvalues (rounding) count as 0.
@@ -121,8 +107,12 @@ def curvature_gradients(
 ) -> Float64Array:
     """Tangent-plane gradient (n, 3) of ``curvature`` (n,) over the ball neighbourhoods.
 
-    Neighbours with NaN curvature are left out; NaN rows for points with a NaN curvature
-    or normal, or no neighbour left.
+    The least-squares plane ``C(q) - C(p) = g . (q - p)`` over the neighbours q, solved in the
+    point's tangent plane (two unknowns: the normal component of a surface-sampled gradient is
+    not determined by the data and is 0 by construction).  The 2x2 normal equations get a ridge
+    of ``params.ridge`` x their trace, so a neighbourhood of nearly collinear offsets stays
+    finite.  Neighbours with NaN curvature are left out; NaN rows for points with a NaN
+    curvature or normal, or no neighbour left.
     """
     n = geometry.n_points
     c = np.asarray(curvature, dtype=np.float64)
@@ -182,8 +172,18 @@ def _sym_apply(m6: Float64Array, vec: Float64Array) -> Float64Array:
 def curvature_flow(gradients: ArrayLike, normals: ArrayLike, axis: int) -> Float64Array:
     """Per-point flow (n,) for a face whose box normal is along ``axis`` (0, 1, 2).
 
-    ``-(g_u N_u + g_v N_v) / N_n`` (module docstring); NaN where the gradient or normal is
-    NaN or ``N_n`` is 0 (a point of another face: its normal lies in the face plane).
+    With the face's in-plane axes u, v and the point's surface normal N::
+
+        dC/dn = -(dC/du * du/dn + dC/dv * dv/dn) = -(g_u N_u + g_v N_v) / N_n
+
+    ``(du, dv, dn)`` is a displacement along N: a neighbourhood's curvature is a property of the
+    surface, so C is constant when the surface point moves along its normal (the analogue of
+    brightness constancy along the motion), hence ``du/dn = N_u / N_n`` and ``dv/dn = N_v / N_n``,
+    the surface's tilt against the face plane.  A point belongs to the face of the largest
+    ``|N_a|``, so ``|N_n| >= 1/sqrt(3)`` and ``|du/dn|, |dv/dn| <= 1``: no epsilon is needed.
+    (With a tangent gradient this flow equals the gradient's component along n.)  NaN where the
+    gradient or normal is NaN or ``N_n`` is 0 (a point of another face: its normal lies in the
+    face plane).
     """
     g = np.asarray(gradients, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
@@ -202,9 +202,9 @@ def curvature_flow(gradients: ArrayLike, normals: ArrayLike, axis: int) -> Float
 def surface_flows(view: NormalizedView, analysis: FaceAnalysis, params: FlowParams = FlowParams()) -> Float64Array:
     """Overall curvature flow (3,) of the chosen faces' surfaces, by axis x, y, z.
 
-    The IQR of ``|flow|`` over each face's points (module docstring); NaN for a face with
-    fewer than ``params.min_face_points`` points of finite flow.  ``analysis`` must come
-    from :func:`thor.faces.analyze_faces` on ``view``.
+    The interquartile range (NumPy's linear percentiles 75 - 25) of ``|flow|`` over each face's
+    points; NaN for a face with fewer than ``params.min_face_points`` points of finite flow.
+    ``analysis`` must come from :func:`thor.faces.analyze_faces` on ``view``.
     """
     n = analysis.geometry.n_points
     if view.points.shape != (n, 3):

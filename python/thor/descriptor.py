@@ -1,21 +1,17 @@
 """TOPS descriptors of view-normalized clouds (paper Sec. IV-B; PI parameters Sec. VI-A2).
 
-Diagrams come from the Rust core (:mod:`thor._tops`); persistence images are computed
-here, vectorized, with exactly persim's definition (Gaussian kernel integrated over each
-pixel, weight persistence ** power) on the grid of :class:`~thor.params.TopsParams`.
+Diagrams come from the Rust core (:mod:`thor._tops`); persistence images are computed here
+with exactly persim's definition (Gaussian kernel integrated over each pixel, weight
+persistence ** power) on the grid of :class:`~thor.params.TopsParams`.
 
-Shapes: a cloud is (n, 3) in scaled units (metres x sigma_s), already view-normalized;
-a diagram is (k, 2) (birth, death); an image is (nb, np) indexed [birth, persistence];
-a descriptor is 1-D, n_slices x nb x np values, slice after slice, each image
-flattened in C order.
+Shapes: a cloud is (n, 3) in scaled units (metres x sigma_s), already view-normalized; a
+diagram is (k, 2) (birth, death); an image is (nb, np) indexed [birth, persistence]; a
+descriptor is 1-D, n_slices x nb x np values, slice after slice, each image in C order.
 
-Limits (fixed in the core, :data:`thor._tops.MAX_SLICES` etc.): a cloud may have at most
-``MAX_SLICES`` = 1,000 slices after the alpha rotation (more raises
-:class:`SliceCountError`), at most ``MAX_STRIPS`` = 100,000 strips along x and sigma2 widths
-along y (more raises :class:`GridRangeError`) and coordinates of magnitude at most
-``MAX_MAGNITUDE`` = 1e300 (more raises :class:`InvalidCloudError`) -- checked from the
-extents before anything is allocated, so no cloud costs more than O(n + MAX_SLICES).  A
-descriptor holds at most ``MAX_SLICES`` slices too.
+Limits (:data:`thor._tops.MAX_SLICES` etc., checked from the extents before allocating, so no
+cloud costs more than O(n + MAX_SLICES)): ``MAX_SLICES`` = 1,000 slices per cloud or descriptor
+(else :class:`SliceCountError`), ``MAX_STRIPS`` = 100,000 strips along x and sigma2 widths along
+y (else :class:`GridRangeError`), magnitude ``MAX_MAGNITUDE`` = 1e300 (else :class:`InvalidCloudError`).
 """
 
 from __future__ import annotations

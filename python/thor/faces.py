@@ -2,63 +2,16 @@
 
 Steps of :func:`analyze_faces` on a :class:`~thor.normalize.NormalizedView`:
 
-1. **Normals**: per point, the smallest-eigenvalue eigenvector of the covariance of its
-   ball neighbourhood (every point within ``FaceParams.radius``, itself included; see
-   :mod:`thor._neighbourhood`), oriented towards the camera: ``n . (camera - p) >= 0``.
-   Points with fewer than ``min_neighbours`` points in the ball, or a collinear ball, get
-   no normal (NaN) and no face (:data:`NO_FACE`).
+1. **Normals** per point, oriented towards the camera (:func:`point_normals`).
 2. **Face clustering**: each point goes to the nearest of the six axis-aligned box normals
-   by angle -- the axis of the largest ``|n_a|``, on the side of the sign of ``n_a``.
-   Face ids: ``2 * axis + (1 if the normal points to -axis else 0)``, i.e.
-   0 = +x, 1 = -x, 2 = +y, 3 = -y, 4 = +z, 5 = -z (:data:`FACE_NAMES`).
-3. **Primary face** (the face in direct view): the line of sight ``s`` from the camera to
-   the centre of the cloud's axis-aligned box picks the axis of the largest ``|s_a|`` (the
-   main axis nearest to the viewing direction, as :func:`thor.synthetic.render.view_groups` assigns
-   views), on the side facing the camera (``-a`` if ``s_a > 0``).  With the camera below
-   the cloud this is -z.  If the camera lies inside the box (no meaningful line of sight,
-   e.g. an object-frame cloud with the default camera at the origin) the tracked
-   ``camera_direction`` is used instead.
-4. **Other two axes**: the side (+ or -) with more assigned points; a tie goes to the side
-   facing the camera (``-a`` if the camera is on the low side of the box centre, or level
-   with it).
-5. **Face areas** (scaled units squared): for the chosen face on axis ``a`` with in-plane
-   axes ``u < v`` (the other two), the area of the axis-aligned 2-D bounding box of the
-   ``(u, v)`` coordinates of the points assigned to that face -- i.e. the face's points
-   projected onto the face's plane.  A face with fewer than ``min_face_points`` (3) points
-   has area 0.
-6. **Relation** (:func:`face_relation`): the paper's >, <, = between the primary face's area
-   P and the other two, L (the larger) and S (the smaller); "=" (*similar*) when
-   ``min(a, b) >= (1 - tolerance) * max(a, b)``, i.e. they differ by at most
-   ``tolerance`` x the larger (0.2, paper Sec. VI-A4).
+   (:func:`assign_faces`; face ids :data:`FACE_NAMES`).
+3. **Primary face**, the face in direct view of the camera (:func:`primary_face`).
+4. **Other two axes**: the side with more assigned points (a tie: the side facing the camera).
+5. **Face areas** in scaled units squared (:func:`face_areas`), and their **relation**: one
+   of 11 codes comparing the primary's area with the other two (:func:`face_relation`).
 
-Relation code table (:data:`RELATION_LABELS`; ``code`` is the index).  Each label gives the
-relations P?L, P?S, L?S.  These 11 patterns are all that can occur for any tolerance in
-[0, 1] (L >= S rules out ``L<S``; e.g. ``P>L`` forces ``P>S``):
-
-====  ==============  ===========  ==========================================
-code  label           rank         meaning
-====  ==============  ===========  ==========================================
-0     ``P>L P>S L>S``  max          primary largest, all distinct
-1     ``P>L P>S L=S``  max          primary largest, the other two similar
-2     ``P=L P>S L>S``  max          primary and L similar, both above S
-3     ``P=L P>S L=S``  max          chain P~L~S with P above S
-4     ``P=L P=S L=S``  mid (all ~)  all three similar
-5     ``P=L P=S L>S``  mid          chain L~P~S with L above S (P in between)
-6     ``P<L P>S L>S``  mid          primary strictly in the middle
-7     ``P<L P=S L>S``  min          primary and S similar, both below L
-8     ``P<L P=S L=S``  min          chain L~S~P with P below L
-9     ``P<L P<S L>S``  min          primary smallest, all distinct
-10    ``P<L P<S L=S``  min          primary smallest, the other two similar
-====  ==============  ===========  ==========================================
-
-``rank`` is the primary's effective rank: *max* if no other area is larger and dissimilar
-but some area is smaller and dissimilar; *min* symmetrically; *mid* otherwise (strictly in
-the middle, similar to both ends of a chain, or all similar).
-
-Model sets (:func:`model_sets`, paper Sec. IV-D2): all similar -> ``("front",)``; max ->
-``("front", "side")``; min -> ``("side", "top")`` -- which covers "two similar and larger
-(smaller) than the third"; mid -> by curvature flow (:mod:`thor.curvature`): the primary
-surface has the least flow -> ``("side", "top")``, else ``("front", "side")``.
+:func:`model_sets` turns the relation (and, for a primary in the middle, the curvature flows
+of :mod:`thor.curvature`) into the model sets to recognize the view with (paper Sec. IV-D2).
 """
 
 from __future__ import annotations
@@ -101,7 +54,7 @@ FACE_NAMES: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")
 #: Face id of a point without a reliable normal.
 NO_FACE = -1
 
-#: (P?L, P?S, L?S) per code; see the module docstring's table.
+#: (P?L, P?S, L?S) per code; see the table of :func:`face_relation`.
 _PATTERNS: tuple[tuple[str, str, str], ...] = (
     (">", ">", ">"),
     (">", ">", "="),
@@ -173,7 +126,7 @@ def _check_tolerance(tolerance: float, what: str) -> None:
 
 @dataclass(frozen=True)
 class FaceRelation:
-    """The face-area relation of a view (see the module docstring's code table).
+    """The face-area relation of a view (the code table is :func:`face_relation`'s).
 
     - ``primary_axis``: axis (0, 1, 2 = x, y, z) of the primary face (not part of ``code``).
     - ``primary_rank``: the primary's effective rank, ``"max"``, ``"mid"`` or ``"min"``.
@@ -204,8 +157,28 @@ def _relation(a: float, b: float, keep: float) -> str:
 def face_relation(areas: ArrayLike, primary_axis: int, tolerance: float = 0.2) -> FaceRelation:
     """The relation of three face areas (3,) (by axis x, y, z; >= 0) given the primary's axis.
 
-    Similar: ``min >= (1 - tolerance) max`` (equal to "differ by <= tolerance x the larger";
-    this form is monotone in floating point, so no impossible pattern can arise).
+    P is the primary's area, L and S the larger and smaller other; two are similar ("=") when
+    ``min >= (1 - tolerance) max`` (paper Sec. VI-A4; monotone in floating point, so no impossible
+    pattern arises).  The 11 codes (:data:`RELATION_LABELS`) are all that occur for any tolerance:
+
+    ====  ===============  ====  ==========================================
+    code  label            rank  meaning
+    ====  ===============  ====  ==========================================
+    0     ``P>L P>S L>S``  max   primary largest, all distinct
+    1     ``P>L P>S L=S``  max   primary largest, the other two similar
+    2     ``P=L P>S L>S``  max   primary and L similar, both above S
+    3     ``P=L P>S L=S``  max   chain P~L~S with P above S
+    4     ``P=L P=S L=S``  mid   all three similar
+    5     ``P=L P=S L>S``  mid   chain L~P~S with L above S (P in between)
+    6     ``P<L P>S L>S``  mid   primary strictly in the middle
+    7     ``P<L P=S L>S``  min   primary and S similar, both below L
+    8     ``P<L P=S L=S``  min   chain L~S~P with P below L
+    9     ``P<L P<S L>S``  min   primary smallest, all distinct
+    10    ``P<L P<S L=S``  min   primary smallest, the other two similar
+    ====  ===============  ====  ==========================================
+
+    ``rank`` (:data:`RELATION_RANKS`): *max* if no other area is larger and dissimilar but some
+    is smaller and dissimilar; *min* symmetrically; *mid* otherwise.
     """
     arr = np.asarray(areas, dtype=np.float64)
     if arr.shape != (3,) or not np.isfinite(arr).all() or (arr < 0).any():
@@ -232,11 +205,14 @@ def face_relation(areas: ArrayLike, primary_axis: int, tolerance: float = 0.2) -
 def model_sets(relation: FaceRelation, curvature_flows: ArrayLike | None = None) -> tuple[str, ...]:
     """Model sets to recognize a view with (paper Sec. IV-D2), from its face relation.
 
-    ``curvature_flows`` (3,): overall flow of the chosen faces' surfaces by axis (x, y, z),
-    as :func:`thor.curvature.surface_flows` returns -- needed only when the primary is in
-    the middle (rank ``"mid"``, not all similar).  There, the primary surface "has the
-    least flow" if its flow is <= every other finite flow (NaN marks a face without enough
-    points: no surface to compare with) -> ``("side", "top")``; else ``("front", "side")``.
+    All similar -> ``("front",)``; primary rank max -> ``("front", "side")``; min ->
+    ``("side", "top")``, which covers "two similar and larger (smaller) than the third".  Mid ->
+    by curvature flow: ``curvature_flows`` (3,) is the overall flow of the chosen faces'
+    surfaces by axis (x, y, z), as :func:`thor.curvature.surface_flows` returns, needed only
+    here.  The primary surface "has the least flow" if its flow is <= every other finite flow
+    (NaN marks a face without enough points: no surface to compare with) -> ``("side", "top")``;
+    else ``("front", "side")``.  Raises :class:`InvalidParameterError` when a mid relation comes
+    without (3,) flows or with a non-finite primary flow.
     """
     if relation.all_similar:
         return ("front",)
@@ -295,7 +271,12 @@ def point_normals(
 ) -> Float64Array:
     """Unit normals (n, 3) of ``points`` (n, 3), oriented towards ``camera_position`` (3,).
 
-    NaN rows for points without a valid ball neighbourhood (see the module docstring).
+    Per point, the smallest-eigenvalue eigenvector of the covariance of its ball neighbourhood
+    (every point within ``radius``, itself included; :mod:`thor._neighbourhood`), oriented so
+    that ``n . (camera - p) >= 0``.  NaN rows for points with fewer than ``min_neighbours``
+    points in the ball or a collinear ball (no face: :data:`NO_FACE`).  Raises
+    :class:`DegenerateCloudError` when the cloud has fewer than ``min_neighbours`` points or no
+    valid point.
     """
     FaceParams(radius=radius, min_neighbours=min_neighbours)
     pts = as_cloud(points, name)
@@ -307,7 +288,9 @@ def point_normals(
 def assign_faces(normals: ArrayLike) -> NDArray[np.int8]:
     """Face id (n,) int8 of the box normal nearest by angle to each normal (n, 3).
 
-    Rows with a NaN get :data:`NO_FACE`.
+    The axis of the largest ``|n_a|``, on the side of the sign of ``n_a``: face id
+    ``2 * axis + (1 if the normal points to -axis else 0)``, i.e. 0 = +x, 1 = -x, 2 = +y,
+    3 = -y, 4 = +z, 5 = -z (:data:`FACE_NAMES`).  Rows with a NaN get :data:`NO_FACE`.
     """
     nrm = np.asarray(normals, dtype=np.float64)
     if nrm.ndim != 2 or nrm.shape[1] != 3:
@@ -324,7 +307,16 @@ def assign_faces(normals: ArrayLike) -> NDArray[np.int8]:
 def primary_face(
     points: ArrayLike, camera_position: ArrayLike, camera_direction: ArrayLike, *, name: str = "cloud"
 ) -> int:
-    """Face id of the box face in direct view of the camera (see the module docstring, step 3)."""
+    """Face id of the box face in direct view of the camera.
+
+    The line of sight ``s`` from the camera to the centre of the cloud's axis-aligned box picks
+    the axis of the largest ``|s_a|`` (the main axis nearest to the viewing direction, as
+    :func:`thor.synthetic.views.view_groups` assigns views), on the side facing the camera
+    (``-a`` if ``s_a > 0``); with the camera below the cloud this is -z.  If the camera lies
+    inside the box (no meaningful line of sight, e.g. an object-frame cloud with the default
+    camera at the origin) ``camera_direction`` is used instead.  Raises
+    :class:`InvalidCloudError` for an empty cloud.
+    """
     pts = as_cloud(points, name)
     if pts.shape[0] == 0:
         raise InvalidCloudError(f"{name}: the cloud is empty (0 points)")
@@ -353,8 +345,10 @@ def face_areas(
 ) -> Float64Array:
     """Areas (3,) by axis of the chosen faces (``chosen[a]``: a face id on axis ``a``).
 
-    The area of the 2-D axis-aligned bounding box of the assigned points' in-plane
-    coordinates; 0 for a face with fewer than ``min_face_points`` points.
+    For the face on axis ``a`` with in-plane axes ``u < v``, the area of the 2-D axis-aligned
+    bounding box of its assigned points' ``(u, v)`` coordinates (the points projected onto the
+    face's plane; squared units of ``points``); 0 for a face with fewer than
+    ``min_face_points`` points.
     """
     pts = np.asarray(points, dtype=np.float64)
     fc = np.asarray(faces)
@@ -412,7 +406,9 @@ class FaceAnalysis:
 def analyze_faces(view: NormalizedView, params: FaceParams = FaceParams(), *, name: str = "view") -> FaceAnalysis:
     """Normals, face clusters, chosen faces, areas and relation of a normalized view.
 
-    ``name`` labels the input in error messages (e.g. ``"instance 3"``).
+    On each axis other than the primary's, the face kept is the side (+ or -) with more
+    assigned points; a tie goes to the side facing the camera (``-a`` if the camera is on the
+    low side of the box centre, or level with it).  ``name`` labels the input in error messages (e.g. ``"instance 3"``).
     """
     pts = as_cloud(view.points, name)
     cam = as_vector3(view.camera_position, "camera_position", name)

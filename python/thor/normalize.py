@@ -3,29 +3,15 @@
 :func:`normalize_view` maps an object cloud to a canonical pose by one rigid transform
 ``p' = R p + t`` (``R`` a proper rotation, det +1), built in this order:
 
-1. **PCA box**: principal axes of the convex-hull vertices (Open3D's
-   ``OrientedBoundingBox.create_from_points`` does the same; ``pca="points"`` uses all
-   points and skips the 3-D hull), sorted by variance so that x is the largest and z the
-   smallest axis.
-2. **Fine-tuning**: rotate about z so the exact minimum-area rectangle of the x-y
-   projection is axis-aligned with its longer side along x; then rotate about x so the
-   minimum-area rectangle of the y-z projection is axis-aligned with its longer side
-   along y.  The rectangle is exact: a minimum-area enclosing rectangle has a side on an
-   edge of the 2-D convex hull (Freeman & Shapira 1975), so every hull edge direction is
-   tried -- no rasterization, no OpenCV angle convention (the authors' reference code
-   erodes a 224 x 224 raster and calls ``cv2.minAreaRect``).
-3. **Camera below**: if the camera lies above the box centre along z, rotate pi about x,
-   so the camera is on the -z side of the box centre (z <= centre z; for views, whose
-   thinnest axis is the depth direction, the camera is below the whole cloud).
-4. **x orientation** (``orient_x``, on by default; the paper leaves the sign open): if
-   the centroid lies on the -x side of the box centre, rotate pi about z, so that the
-   same cloud in any pose gets the same normalized cloud.  Mirroring augmentation
-   (:func:`mirror`) covers the sign choices for training.
+1. **PCA box**: principal axes sorted by variance, x the largest and z the smallest axis.
+2. **Fine-tuning**: rotate about z so the exact minimum-area rectangle of the x-y projection
+   is axis-aligned, longer side along x; then about x likewise for y-z, longer side along y.
+3. **Camera below**: rotate pi about x if the camera lies above the box centre along z.
+4. **x orientation** (``orient_x``; the paper leaves the sign open): rotate pi about z if
+   the centroid lies on the -x side of the box centre; :func:`mirror` covers the signs.
 5. **First octant**: translate so min x = min y = min z = 0.
 
-Units are those of the input (metres or scaled units); the transform is rigid so the
-extents are in the same units.  The camera position and viewing direction are carried
-through every step, and per-point boundary flags keep their order.
+Units are the input's; the camera position and direction and the boundary flags follow every step.
 """
 
 from __future__ import annotations
@@ -108,11 +94,12 @@ def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array
 
     Returns ``(axis, sides)``: ``axis`` (2,) is the unit direction of the rectangle's
     longer side (with ``axis[0] >= 0``; ``(0, 1)`` if vertical), ``sides`` (2,) the side
-    lengths (longer, shorter).  Every convex-hull edge direction is tried, in Rust
-    (:func:`thor._tops.min_area_rectangle`: a monotone-chain hull and the projections of
-    its vertices on each edge frame, ~10 us for the ~125 hull vertices of a view against
-    0.14 ms for the NumPy + Qhull version it replaced, :func:`thor.reference.numpy_min_area_rectangle`,
-    which the tests compare it with).  Raises :class:`DegenerateCloudError` for collinear input.
+    lengths (longer, shorter).  A minimum-area enclosing rectangle has a side on an edge of the
+    convex hull (Freeman & Shapira 1975), so every hull edge direction is tried, in Rust
+    (:func:`thor._tops.min_area_rectangle`; :func:`thor.reference.numpy_min_area_rectangle` is
+    the tests' oracle): no rasterization, no angle convention.  Raises
+    :class:`DegenerateCloudError` for collinear input.
+    Measurements: docs/decisions/docstrings.md ("Exact minimum-area rectangles in Rust").
     """
     pts = np.require(points_2d, dtype=np.float64, requirements=("C", "A"))
     if pts.ndim != 2 or pts.shape[1] != 2:
@@ -169,14 +156,15 @@ def normalize_view(
     ``points`` (n, 3) in any frame and unit; the defaults for ``camera_position`` and
     ``camera_direction`` are the camera frame's (origin, +z).  ``boundary`` (n,) bool
     flags are carried along (all False if ``None``).  ``pca``: principal axes of the
-    convex-hull vertices (``"hull"``, Open3D's ``create_from_points``, insensitive to
-    sampling density) or of all points (``"points"``: no 3-D hull, about twice as fast;
-    the rectangles are the same either way, as the hull of a projection is the
-    projection of the hull).  ``flatness_tol``: a cloud whose
-    second (third) principal standard deviation (of its convex-hull vertices, or of all
-    points if the hull is flat) is at most this fraction of the first is rejected as
-    collinear (coplanar).  ``name`` labels the input in error messages (e.g.
-    ``"instance 3"``).
+    convex-hull vertices (``"hull"``, as Open3D's ``OrientedBoundingBox.create_from_points``,
+    insensitive to sampling density) or of all points (``"points"``: no 3-D hull, about twice
+    as fast; the rectangles are the same either way, as the hull of a projection is the
+    projection of the hull).  After step 3 the camera is on the -z side of the box centre (for
+    views, whose thinnest axis is the depth direction, below the whole cloud).
+    ``flatness_tol``: a cloud whose second (third) principal standard deviation (of its
+    convex-hull vertices, or of all points if the hull is flat) is at most this fraction of the
+    first is rejected as collinear (coplanar).  ``name`` labels the input in error messages
+    (e.g. ``"instance 3"``).
     """
     if pca not in ("hull", "points"):
         raise InvalidParameterError(f"{name}: pca={pca!r} must be 'hull' or 'points'")

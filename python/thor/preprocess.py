@@ -1,37 +1,17 @@
 """Cloud preprocessing that keeps per-point occlusion-boundary flags (paper Sec. VI-A4, IV-D3).
 
-Steps: voxel downsampling and radius outlier removal (paper Sec. VI-A4), then scaling by σs
-(Sec. IV-D; the paper does not state the order, the authors' reference code scales last).
+Steps (:func:`preprocess_cloud`): voxel downsampling and radius outlier removal (paper
+Sec. VI-A4), then scaling by σs (Sec. IV-D; the paper does not state the order, the
+authors' reference code scales last).  Units: metres in, metres x σs out.
 
-Boundary flags (:data:`~numpy.bool_` per point) survive every step:
-
-- **Voxel downsampling** (:func:`voxel_downsample`): each occupied voxel yields one point,
-  the centroid of its points (colours averaged), and that point is a boundary point if
-  *any* point in the voxel was.  The grid is Open3D's: anchored at the cloud's minimum
-  corner minus half a voxel, so the output equals ``voxel_down_sample`` point for point.
-  The Rust kernel ``thor._tops.voxel_downsample`` (crates/thor-kernels) sums each voxel in
-  input order as ``numpy.bincount`` did, so its output is bit-identical to the NumPy
-  version kept as :func:`thor.reference.numpy_voxel_downsample` (tested): 0.55 ms against
-  0.85 ms on 21k-point rendered views.
-- **Radius outlier removal** (:func:`remove_radius_outliers`): a point is kept if at least
-  ``min_neighbours`` other points lie within ``radius`` (Open3D's ``nb_points``; the
-  kept set equals ``remove_radius_outlier``'s).
-  Boundary points are filtered like any other (flying pixels gather at occlusion edges),
-  but a removed boundary point hands its flag to the nearest kept point within
-  ``radius``, so the boundary is never lost where the object survives.
-  Counts are ``thor._tops.radius_counts``: a uniform grid of cell edge ~radius, points
-  sorted by cell key once, each pair tested once (half of the 27-cell block), closed ball
-  ``d2 <= radius**2`` -- 1.1 ms against 6.6-14 ms for the ``cKDTree.query_pairs`` +
-  ``bincount`` it replaced (:func:`thor.reference.scipy_radius_counts`, equal counts;
-  5.7k-point views, ``benches/bench_neighbours.py``).  The hand-over is
-  ``thor._tops.nearest_within``: the nearest kept point strictly within ``radius`` (open
-  ball, as ``cKDTree.query(distance_upper_bound=radius)``; equally near points go to the
-  smallest index), 0.44 ms against 1.0 ms for the tree.
-
-Scale-awareness: the 220 neighbours within 5 cm of paper Sec. VI-A4 assume dense clouds;
-after a voxel grid of size v a surface holds about ``pi (r / v)^2`` points within r, so
-:func:`scale_aware_outlier_params` derives ``(radius, min_neighbours)`` from v (5 v and
-~38 % of that density: 1.5 cm and 30 for v = 3 mm, the values that kept objects intact).
+Boundary flags (``bool`` per point) survive every step: a voxel's point is a boundary point
+if any point in the voxel was (:func:`voxel_downsample`); boundary points are filtered like
+any other by :func:`remove_radius_outliers` (flying pixels gather at occlusion edges), but a
+removed one hands its flag to the nearest kept point within ``radius``, so the boundary is
+never lost where the object survives.  :func:`scale_aware_outlier_params` derives the outlier
+parameters from the voxel size.
+Measurements: docs/decisions/docstrings.md ("Preprocessing kernels in Rust", "Scale-aware
+outlier removal").
 """
 
 from __future__ import annotations
@@ -71,9 +51,12 @@ _DENSITY_FRACTION = 30.0 / (math.pi * _RADIUS_VOXELS**2)
 def scale_aware_outlier_params(voxel_size: float) -> tuple[float, int]:
     """``(radius, min_neighbours)`` for radius outlier removal after a voxel grid (metres).
 
-    ``radius = 5 voxel_size`` and ``min_neighbours = round(0.382 * pi * 5^2) = 30``: the
-    neighbour count a surface sampled at voxel spacing reaches is independent of the voxel
-    size once the radius scales with it.
+    After a voxel grid of size v a surface holds about ``pi (r / v)^2`` points within r, so
+    ``radius = 5 v`` and ``min_neighbours = round(0.382 * pi * 5^2) = 30`` (~38 % of that
+    density; 1.5 cm and 30 for v = 3 mm): the neighbour count a surface sampled at voxel spacing
+    reaches is independent of the voxel size once the radius scales with it.  The 220 neighbours
+    within 5 cm of paper Sec. VI-A4 assume dense, not voxelized, clouds.  Raises
+    :class:`InvalidParameterError` for a voxel size that is not finite and > 0.
     """
     if not (math.isfinite(voxel_size) and voxel_size > 0):
         raise InvalidParameterError(f"voxel_size={voxel_size!r} must be a finite number > 0 (metres)")
@@ -182,8 +165,13 @@ def voxel_downsample(
 ) -> tuple[Float64Array, BoolArray, Float64Array | None]:
     """Voxel-grid downsampling keeping boundary flags (any-in-voxel rule).
 
-    ``points`` (n, 3) and ``voxel_size`` in the same unit.  Returns ``(points (m, 3)
-    centroids, boundary (m,), colors (m, 3) | None)``, voxels in lexicographic order.
+    ``points`` (n, 3) and ``voxel_size`` in the same unit.  Each occupied voxel yields one
+    point, the centroid of its points (colours averaged), flagged as boundary if *any* of its
+    points was.  The grid is Open3D's, anchored at the cloud's minimum corner minus half a
+    voxel, so the output equals ``voxel_down_sample`` point for point; the Rust kernel sums each
+    voxel in input order, bit-identical to :func:`thor.reference.numpy_voxel_downsample`.
+    Returns ``(points (m, 3) centroids, boundary (m,), colors (m, 3) | None)``, voxels in
+    lexicographic order.
     """
     if not (math.isfinite(voxel_size) and voxel_size > 0):
         raise InvalidParameterError(f"{name}: voxel_size={voxel_size!r} must be > 0")
@@ -219,10 +207,12 @@ def remove_radius_outliers(
 ) -> tuple[NDArray[np.intp], BoolArray]:
     """Radius outlier removal keeping the boundary.
 
-    Keeps points with at least ``min_neighbours`` other points within ``radius`` (same
-    unit as ``points``).  Returns ``(kept, boundary)``: the kept indices
-    (increasing) and the boundary flags of the kept points; with ``transfer_boundary`` a
-    removed boundary point flags its nearest kept point within ``radius``.
+    Keeps points with at least ``min_neighbours`` other points within ``radius`` (same unit as
+    ``points``; closed ball, Open3D's ``nb_points``: the kept set equals
+    ``remove_radius_outlier``'s).  Returns ``(kept, boundary)``: the kept indices (increasing)
+    and the boundary flags of the kept points; with ``transfer_boundary`` a removed boundary
+    point flags its nearest kept point strictly within ``radius`` (open ball, as
+    ``cKDTree.query(distance_upper_bound=radius)``; equally near points go to the smallest index).
     """
     if not (math.isfinite(radius) and radius > 0):
         raise InvalidParameterError(f"{name}: outlier radius={radius!r} must be > 0")
@@ -244,9 +234,8 @@ def preprocess_cloud(
 
     ``points`` (n, 3) metres.  The scale is about the frame's origin, so a cloud in the
     camera frame keeps the camera at the origin.  Raises :class:`InvalidCloudError` for
-    an empty input or when outlier removal removes every point.
-    The input is checked once here (the steps' public functions check theirs again: 0.05 ms
-    per check of a frame cloud of 4k-21k points; it ran three times per instance before).
+    an empty input or when outlier removal removes every point.  The input is checked once
+    here, not again by each step.
     """
     pts, flags, cols = _check(points, boundary, colors, name)
     n_input = pts.shape[0]

@@ -1,67 +1,17 @@
 """A scikit-learn transformer from point clouds to TOPS descriptors (optional convenience).
 
-:class:`TopsTransformer` turns a sequence of view-normalized object clouds into the matrix
-of their TOPS descriptors, the slicing-based topological descriptor of Samani & Banerjee,
-"Persistent Homology Meets Object Unity: Object Recognition in Clutter" (THOR), IEEE
-Transactions on Robotics, 2023.  It is a thin, sklearn-shaped wrapper of
-:func:`thor.descriptor.tops_descriptors` (diagrams in parallel in Rust, deterministic), in
-the spirit of ``persim.PersistenceImager`` being a transformer, so that descriptors can sit
-in a :class:`~sklearn.pipeline.Pipeline` and their parameters can be searched with
+:class:`TopsTransformer` wraps :func:`thor.descriptor.tops_descriptors` (the TOPS descriptor
+of paper Sec. IV-B; diagrams in parallel in Rust, deterministic) so that descriptors can sit in
+a :class:`~sklearn.pipeline.Pipeline` and their parameters can be searched with
 :class:`~sklearn.model_selection.GridSearchCV` (``topstransformer__sigma1``, ...)::
-
-    from sklearn.neural_network import MLPClassifier
-    from sklearn.pipeline import make_pipeline
-
-    from thor.transformer import TopsTransformer
 
     model = make_pipeline(TopsTransformer(), MLPClassifier())
     model.fit(train_clouds, train_labels)  # clouds: list of (n_i, 3) arrays, scaled units
     predicted = model.predict(test_clouds)
 
-Input.  ``X`` is a sequence (list, tuple, 1-D object array, or an (m, n, 3) array of
-equal-sized clouds) of (n_i, 3) clouds, *already* scaled (metres x ``sigma_s``) and
-view-normalized (:mod:`thor.normalize`), exactly what :func:`~thor.descriptor.tops_descriptors`
-takes.  ``sigma_s`` is a parameter only so that the fitted :class:`~thor.params.TopsParams`
-(``params_``) is the complete parameter set (to compare against a library's, and for error
-messages); it is never applied to ``X``.
-
-Output.  ``transform`` returns a float64 array (len(X), n_slices_ * pi_size): per cloud, the
-flattened persistence image of each slice, slice after slice, each image in C order indexed
-[birth pixel, persistence pixel]; slices a cloud does not have hold ``pad_value``.
-:meth:`TopsTransformer.get_feature_names_out` names the columns ``slice{s}_b{i}_p{j}``.
-
-Fitting.  The only thing learned is the descriptor length: with ``n_slices=None`` (the
-default) ``n_slices_`` is the largest slice count among the training clouds.  A cloud with
-more slices than ``n_slices_`` at transform time (a taller object) raises
-:class:`~thor.errors.SliceCountError`, as ``tops_descriptors`` does; pass an explicit
-``n_slices`` to size the descriptor for taller objects than the training set holds.
-
-Errors.  Bad input raises thor's typed errors (all :class:`~thor.errors.ThorValueError`, a
-``ValueError``): :class:`~thor.errors.InvalidCloudError` for ``X`` that is not a sequence of
-finite, non-empty (n, 3) numeric clouds (messages name the cloud as ``clouds[k]``, ``k`` its
-position in ``X``), :class:`~thor.errors.InvalidParameterError` for a bad parameter (checked
-in :meth:`~TopsTransformer.fit`, never in ``__init__`` or ``set_params``, as sklearn asks),
-:class:`~thor.errors.GridRangeError` for an object too wide for the image grid.  ``transform``
-before ``fit`` raises :class:`sklearn.exceptions.NotFittedError`.
-
-scikit-learn estimator checks.  The estimator follows sklearn's API rules (every ``__init__``
-argument stored unchanged as a public attribute of the same name, no validation before
-``fit``, fitted attributes end in ``_``, ``fit`` returns ``self``), so the API checks that
-only construct, clone, repr, get/set parameters or call unfitted methods apply and pass:
-``check_estimator_cloneable``, ``check_estimator_repr``, ``check_estimator_tags_renamed``,
-``check_valid_tag_types``, ``check_mixin_order``, ``check_no_attributes_set_in_init``,
-``check_do_not_raise_errors_in_init_or_set_params``, ``check_parameters_default_constructible``,
-``check_get_params_invariance``, ``check_set_params``, ``check_transformers_unfitted``,
-``check_get_feature_names_out_error`` (scikit-learn 1.9).  The generic checks that fit on
-random 2-D numeric arrays (``check_fit2d_*``, ``check_transformer_general``,
-``check_fit_idempotent``, ``check_estimators_pickle``, ``check_dont_overwrite_parameters``,
-``check_n_features_in*``, ...) do not apply: a sample here is a whole variable-size cloud, not
-a row of features, and a 2-D array is rejected (it is one cloud, not a batch).  The estimator
-says so through its tags (``input_tags.two_d_array = False``), so
-:func:`sklearn.utils.estimator_checks.check_estimator` skips it with a ``SkipTestWarning``;
-``tests/test_transformer.py`` runs the properties those checks test (idempotent fit, pickling,
-fit does not touch parameters, subset invariance) on real clouds instead.  There is no
-``n_features_in_``: the inputs have no fixed feature count.
+A sample is a whole variable-size cloud, not a row of features, so sklearn's generic checks
+on 2-D arrays do not apply (the tags say so); which checks pass: docs/decisions/docstrings.md
+("TopsTransformer and scikit-learn's estimator checks").
 """
 
 from __future__ import annotations
@@ -132,19 +82,28 @@ def _check_nonempty(clouds: Sequence[object]) -> None:
 class TopsTransformer(TransformerMixin, BaseEstimator):  # type: ignore[misc]
     """Point clouds -> TOPS descriptors, as a scikit-learn transformer.
 
+    ``X`` is a sequence (list, tuple, 1-D object array, or an (m, n, 3) array of equal-sized
+    clouds) of (n_i, 3) clouds, *already* scaled (metres x ``sigma_s``) and view-normalized
+    (:mod:`thor.normalize`).  Errors are thor's (all ``ValueError``):
+    :class:`~thor.errors.InvalidCloudError` for ``X`` that is not a sequence of finite, non-empty
+    (n, 3) clouds (naming ``clouds[k]``, ``k`` its position in ``X``),
+    :class:`~thor.errors.InvalidParameterError` for a bad parameter (raised by :meth:`fit`, never
+    by ``__init__`` or ``set_params``), :class:`~thor.errors.GridRangeError` for an object too
+    wide for the image grid; ``transform`` before ``fit`` raises ``NotFittedError``.
+
     Parameters (all keyword-only; stored unchanged, validated by :meth:`fit`):
         n_slices: descriptor length in slices (at most ``thor._tops.MAX_SLICES`` = 1,000), or
-            None (default) to learn it in :meth:`fit` as the largest slice count among the
-            training clouds.
+            None (default) to learn it in :meth:`fit`.
         sigma_s, sigma1, sigma2, alpha, pi_birth_range, pi_pers_range, pi_pixel_size,
             pi_variance, pi_weight_power, pad_value: the fields of :class:`~thor.params.TopsParams`,
-            same meaning and defaults (``sigma_s`` is recorded, not applied: ``X`` is already
-            scaled).  :meth:`from_params` builds a transformer from a ``TopsParams``.
+            same meaning and defaults (``sigma_s`` is recorded, never applied to ``X``, so that
+            ``params_`` is the complete parameter set).  :meth:`from_params` builds one from a ``TopsParams``.
 
     Fitted attributes:
         params_: the validated :class:`~thor.params.TopsParams`.
         n_slices_: the descriptor length in slices.
-        n_features_out_: ``n_slices_ * params_.pi_size``, the number of output columns.
+        n_features_out_: ``n_slices_ * params_.pi_size``, the number of output columns (there is
+            no ``n_features_in_``: clouds have no fixed feature count).
     """
 
     params_: TopsParams
@@ -219,9 +178,10 @@ class TopsTransformer(TransformerMixin, BaseEstimator):  # type: ignore[misc]
     def fit(self, X: Clouds, y: object = None) -> TopsTransformer:
         """Validate the parameters and the clouds and fix the descriptor length; returns ``self``.
 
-        Computes the clouds' diagrams (to learn ``n_slices_`` when ``n_slices`` is None, to
-        check them against it otherwise: a taller cloud raises :class:`SliceCountError`).
-        ``y`` is ignored.
+        The descriptor length is the only thing learned: with ``n_slices=None`` ``n_slices_`` is the
+        largest slice count among the clouds' diagrams; an explicit ``n_slices`` sizes the
+        descriptor for taller objects than ``X`` holds, and a cloud with more slices raises
+        :class:`SliceCountError`.  ``y`` is ignored.
         """
         params, n_slices = self._validated()
         clouds = _as_clouds(X)
@@ -254,8 +214,10 @@ class TopsTransformer(TransformerMixin, BaseEstimator):  # type: ignore[misc]
     def transform(self, X: Clouds) -> NDArray[np.float64]:
         """Descriptors of the clouds: float64 (len(X), n_features_out_), row i from cloud i only.
 
-        Equal to ``tops_descriptors(X, self.params_, self.n_slices_)``; a cloud with more
-        than ``n_slices_`` slices raises :class:`SliceCountError`.
+        Per cloud, the flattened persistence image of each slice, slice after slice, each image in
+        C order indexed [birth pixel, persistence pixel]; slices a cloud does not have hold
+        ``pad_value``.  Equal to ``tops_descriptors(X, self.params_, self.n_slices_)``; a cloud with
+        more than ``n_slices_`` slices raises :class:`SliceCountError`.
         """
         check_is_fitted(self)
         return tops_descriptors(_as_clouds(X), self.params_, self.n_slices_)
