@@ -1,19 +1,10 @@
 """Segmentation quality, and recognition from depth alone (``thor evaluate --segment``).
 
-The metrics are those of the tabletop instance-segmentation literature (OCID / OSD), per frame
-and overall:
-
-- **Matching**: a predicted segment and a ground-truth instance match when their IoU is >= 0.5,
-  one to one (above 0.5 a match is unique; at exactly 0.5 two instances can tie for one
-  segment, and the pairs are then taken in decreasing IoU, each side once).  Precision =
-  matched / predicted segments, recall = matched / ground-truth instances; unmatched segments
-  are false positives, unmatched instances misses.
-- **Over-segmentation**: a ground-truth instance that is the majority (> 50 % of the pixels) of
-  two or more predicted segments.  **Under-segmentation**: a predicted segment holding the
-  majority of two or more ground-truth instances.
-- **Boundary F-measure**: the pixels where the label changes between 4-neighbours (instance
-  side), predicted against ground truth, each counted as right when a boundary pixel of the
-  other is within ``boundary_tolerance_px`` (default 3 px); F = 2PR / (P + R).
+The metrics of the tabletop instance-segmentation literature (OCID / OSD), per frame
+(:func:`score_segmentation`) and overall (:func:`summarize_segmentation`): IoU >= 0.5
+matches, one to one (:func:`match_segments`); precision = matched / predicted segments,
+recall = matched / ground-truth instances; over- and under-segmentation; the boundary
+F-measure (:func:`boundary_f`).
 
 Every non-background id of the ground-truth label map is an object for these metrics (an
 object of no known class included); recognition is scored only on the instances with a
@@ -61,8 +52,9 @@ IOU_THRESHOLD = 0.5
 
 @dataclass(frozen=True)
 class FrameSegmentationScore:
-    """One frame's segmentation quality (module docstring).  ``matches`` maps ground-truth id
-    to predicted id; ``best_iou`` every ground-truth id to its best IoU with any segment."""
+    """One frame's segmentation quality (:func:`score_segmentation`).  ``matches`` maps ground-truth
+    id to predicted id; ``best_iou`` every ground-truth id to its best IoU with any segment.
+    """
 
     frame_id: str
     n_truth: int
@@ -129,7 +121,12 @@ def match_segments(
     pred: NDArray[Any], truth: NDArray[Any], background: Sequence[int] = (0,)
 ) -> tuple[dict[int, int], dict[int, float]]:
     """``({truth id: pred id}, {truth id: best IoU})``: the IoU >= 0.5 matches (``pred`` 0 is
-    background; ``background`` the ground truth's background ids)."""
+    background; ``background`` the ground truth's background ids).
+
+    One to one: above 0.5 a match is unique; at exactly 0.5 two instances can tie for one
+    segment, and the pairs are then taken in decreasing IoU, each side once.  Unmatched
+    segments are false positives, unmatched instances misses.
+    """
     t_ids, p_ids, table, t_size, p_size = _contingency(pred, truth, background)
     union = t_size[:, None] + p_size[None, :] - table
     iou = np.where(union > 0, table / np.maximum(union, 1), 0.0)
@@ -158,7 +155,13 @@ def _boundary(labels: NDArray[Any], objects: NDArray[np.bool_]) -> NDArray[np.bo
 def boundary_f(
     pred: NDArray[Any], truth: NDArray[Any], background: Sequence[int] = (0,), tolerance_px: float = 3.0
 ) -> tuple[float, float, float]:
-    """Boundary (precision, recall, F) of a predicted label image against ground truth."""
+    """Boundary (precision, recall, F) of a predicted label image against ground truth.
+
+    Boundary pixels are where the label changes between 4-neighbours (instance side); each
+    counts as right when a boundary pixel of the other image is within ``tolerance_px``
+    (pixels, default 3); F = 2PR / (P + R).  Raises :class:`InvalidParameterError` for a
+    negative or non-finite tolerance.
+    """
     if not (np.isfinite(tolerance_px) and tolerance_px >= 0):
         raise InvalidParameterError(f"boundary tolerance_px = {tolerance_px!r}: must be a finite number >= 0 (pixels)")
     pb = _boundary(pred, pred != 0)
@@ -184,7 +187,12 @@ def score_segmentation(
     tolerance_px: float = 3.0,
     merges: int = 0,
 ) -> FrameSegmentationScore:
-    """All the metrics of the module docstring for one frame."""
+    """Every metric of one frame: matches, precision, recall, boundary F, over/under-segmentation.
+
+    Over-segmentation: a ground-truth instance that is the majority (> 50 % of the pixels) of
+    two or more predicted segments.  Under-segmentation: a predicted segment holding the
+    majority of two or more ground-truth instances.
+    """
     pred, truth = np.asarray(pred), np.asarray(truth)
     t_ids, p_ids, table, t_size, p_size = _contingency(pred, truth, background)
     matches, best = match_segments(pred, truth, background)

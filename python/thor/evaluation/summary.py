@@ -1,16 +1,13 @@
 """Evaluation numbers (the metric of paper Sec. VI, Tables II-VIII): records -> :class:`EvaluationSummary`.
 
-Decisions:
-
 - Accuracy is the *mean per-class accuracy*: the mean over the classes present in the
   records' ground truth of each class's fraction of correct answers.  A class without
   records is not in the mean (no NaN).
 - "mean ± std" is over folds (seeds): the mean per-class accuracy of each fold on its own,
   then the mean and the *population* standard deviation (``ddof=0``, ``numpy.std``'s
-  default, as ``benches/bench_accuracy.py`` does) of those values.  With one fold the std
-  is 0 and ``n_folds`` is 1.  ``pooled`` is the same accuracy over all folds' records at
-  once.  A breakdown cell (attribute value) is averaged over the folds that have records
-  with that value; its ``n_folds`` says how many.
+  default) of those values; one fold has std 0.  ``pooled`` is the same accuracy over all
+  folds' records at once.  A breakdown cell (attribute value) is averaged over the folds
+  that have records with that value; its ``n_folds`` says how many.
 - Everything is ordered (classes, folds, attribute values, failures) so a summary does not
   depend on the order of the records.
 """

@@ -1,5 +1,6 @@
 """Depth frame -> instance label image: support plane, height band, grid clustering, size
-limits, split-mask merging.  The decisions and their measurements are in :mod:`thor.segment`."""
+limits, split-mask merging (:mod:`thor.segment`; measurements: docs/decisions/docstrings.md).
+"""
 
 from __future__ import annotations
 
@@ -366,8 +367,21 @@ def segment_depth(
 
     ``depth`` (H, W) raw (metres = raw x ``params.depth_unit``), the shape of ``intrinsics``.
     ``params``: :class:`SegmentParams` (``None``: the defaults).  ``plane``: the support plane,
-    if known (else RANSAC).  ``accept_merge``: a check every split-mask merge candidate must
-    also pass (``None``: the geometric rule alone).
+    if known (else RANSAC, :func:`~thor.segment.plane.fit_plane`).  ``accept_merge``: a check
+    every split-mask merge candidate (:func:`merge_candidates`) must also pass (``None``: the
+    geometric rule alone).
+
+    Clustering removes (a) the far pixel of every 4-neighbour pair whose depths differ by more
+    than ``jump_m + jump_rel * depth`` (neighbouring pixels are ~1 mm apart laterally at 1 m, so
+    their 3-D distance is their depth difference) and (b) concave creases (``crease_m``,
+    ``crease_px``).  The removed pixels then rejoin the neighbour on their own surface, so an
+    occluded segment touches its occluder and :func:`thor.frames.occlusion_boundary` flags it as
+    for given masks.  Faces of touching objects that lie in one plane (two boxes side by side,
+    fronts aligned) stay one segment: depth alone cannot tell them apart.  Segments are then
+    dropped by size (``min_pixels``, ``max_pixels``), when their lowest point is over
+    ``max_base_height_m`` above the plane and nothing nearer occludes them, or when their foot
+    is not over the convex hull of the visible plane (``on_support``).
+
     Raises :class:`~thor.errors.FrameError` for a malformed depth image and
     :class:`~thor.errors.SegmentationError` when no support plane is found.
     """

@@ -27,7 +27,7 @@ class SegmentParams:
         plane_min_inliers: fraction of the sampled points the chosen plane must hold (0-1).
         max_camera_height_m: only planes at most this far from the camera are support planes
             (metres; ``None``: any): a tabletop camera is well under 1.2 m above the table, and
-            a larger floor further away is not the table (two of the five real frames).
+            a larger floor further away is not the table.
         up: a camera-frame direction the plane normal must be near (e.g. ``(0, -1, 0)``: the
             camera's "up" for an upright camera); ``None`` takes the largest plane.
         max_tilt_deg: the largest angle between the normal and ``up`` (degrees).
@@ -51,10 +51,8 @@ class SegmentParams:
             segments are dropped, larger ones too (``max_pixels`` ``None``: no upper limit).
 
     Split masks ("object unity", paper Sec. I and IV-D3):
-        merge: merge two segments that are parts of one object cut by a nearer segment.  Off by
-            default: on 16 dense synthetic frames 6 of 7 geometric merges joined two objects
-            (recall 0.97 -> 0.87); with the recognizer's confidence check
-            (:meth:`thor.recognize.Recognizer.recognize_depth`) merging was neutral on every set.
+        merge: merge two segments that are parts of one object cut by a nearer segment (off by
+            default; why: docs/decisions/docstrings.md, "Depth segmentation: creases, merges, speed").
         merge_height_m: their highest points above the plane differ by at most this (metres).
         merge_gap_m: their facing ends are at most this far apart in 3-D (metres); the
             occluder lies between them.

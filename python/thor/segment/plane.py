@@ -5,9 +5,8 @@ its positive side: ``height(p) = n . p + d`` is a point's height above the table
 the camera's.  Hypotheses are local 3-point samples (:func:`_hypotheses`) scored by inlier
 count over the thinned cloud; only planes at most ``max_camera_height_m`` from the camera
 (and, with ``up`` given, within ``max_tilt_deg`` of it) qualify, and the largest wins; three
-least-squares refits follow.  Measured on the 5 real YCB-Video frames: global triples and no
-camera-height limit found the floor in 2 frames (instance recall 0.65); the limit and local
-triples find every table for every seed tried (0-3: recall 0.91).
+least-squares refits follow.
+Measurements: docs/decisions/docstrings.md ("Support plane: local triples, camera-height limit").
 """
 
 from __future__ import annotations
