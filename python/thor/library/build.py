@@ -1,22 +1,17 @@
-"""Library generation (paper Sec. IV): meshes -> training samples
-(:mod:`thor.library.trainset`) -> one classifier per group (front/side/top) and slice
-count n = 1 .. Ns -> a verified, versioned library directory (:mod:`thor.library.format`).
-
+"""Library generation (paper Sec. IV): meshes -> training samples (:mod:`thor.library.trainset`)
+-> one classifier per group (front/side/top) and slice count n = 1 .. Ns -> a verified,
+versioned library directory (:mod:`thor.library.format`).
 ``build_library(None, "lib/")`` builds from the embedded procedural objects;
 ``Library.load("lib/")`` (:mod:`thor.library.load`) verifies and loads one for recognition.
 
 A build runs five stages -- load meshes, views -> descriptors, training matrices,
 classifiers, write library -- each timed (wall seconds) with the building process's peak
-resident memory at its end, reported in :class:`BuildReport`.
-
-The work is tasks (:mod:`thor.cluster`): one per (object, chunk of views), then one per
-(group, n) classifier, run by ``config.n_jobs`` local processes or on a Dask cluster
-(``scheduler=``), each with one BLAS thread, so the library does not depend on where its
-tasks ran.  Memory stays flat: the building process holds one object's samples at a time
-(it caches each object as soon as its chunks are in, then streams the cache into one
-memory-mapped ``.npy`` training matrix per group); a model task reads only its own rows
-and slices of it.  Before, the build concatenated every sample and then stacked each
-model's matrix from that (the 17-object 10° build peaked at 6.2 GB).
+resident memory at its end (:class:`BuildReport`).  The work is tasks (:mod:`thor.cluster`):
+one per (object, chunk of views), then one per (group, n) classifier, run by
+``config.n_jobs`` local processes or on a Dask cluster (``scheduler=``), each with one BLAS
+thread, so the library does not depend on where its tasks ran.  The building process holds
+one object's samples at a time; a model task reads only its rows of a memory-mapped matrix.
+Measurements: docs/decisions/docstrings.md ("Library build: flat memory").
 """
 
 from __future__ import annotations
@@ -449,14 +444,10 @@ def _model_task(
 
     Model n learns the first n slices of every whole view and the occluded copies with
     exactly n slices: the recognizer sends an occluded instance of k slices to model k
-    (and every unoccluded instance to model Ns), so that is what each model meets.
-    Measured on 21 YCB-Video classes at 20° with one occluded copy per view
-    (``benches/bench_accuracy.py``, 3 seeds x 6 scenes, heuristics), giving every copy to
-    every model instead scored 90.7 +- 2.0 / 75.1 +- 4.1 % on the robot / handheld clutter
-    configurations (this rule: 90.8 +- 0.8 / 81.5 +- 2.4; no copies: 89.0 +- 1.3 /
-    84.4 +- 3.6) and 19/21 real YCB-Video instances (this rule 14/21, no copies 16/21):
-    unoccluded handheld objects lost 10 points to the copies of larger objects that look like
-    them.  Neither is better than no copies everywhere, hence ``occluded_copies = 0`` by default."""
+    (and every unoccluded instance to model Ns), so that is what each model meets.  Why
+    ``occluded_copies = 0`` by default: docs/decisions/docstrings.md ("Occluded training
+    copies: which model learns them").
+    """
     g = GROUPS[gi]
     root = Path(workdir)
     images = np.load(root / f"{g}.images.npy", mmap_mode="r")

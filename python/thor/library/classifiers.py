@@ -1,26 +1,16 @@
 """The classifiers of a library: an MLP and a calibrated RBF SVM (paper Sec. VI-A3), as
-scikit-learn pipelines built from one typed config.
+scikit-learn pipelines built from one typed config (:class:`ClassifierConfig`).
 
-What the MLP cannot match in scikit-learn's ``MLPClassifier`` (the paper's five-layer MLP,
-Sec. VI-A3, as the authors' reference code builds it: Dense 512-256-128-64 with BatchNorm,
-ReLU and Dropout 0.2 each, softmax; Adam, lr 1e-2 for 50 epochs then 1e-3, 100 epochs,
-batch 32):
-
-- no batch normalization and no dropout: an L2 penalty (``alpha``) regularizes instead;
-- one constant learning rate (default 1e-3; 1e-2 without BatchNorm diverges easily) —
-  ``MLPClassifier`` has no step schedule for Adam;
-- early stopping on a held-out ``validation_fraction`` of the training samples
-  (``patience`` epochs without improvement), at most ``max_epochs`` = 40 epochs rather
-  than 100: an epoch of the full-slice model on the 17 YCB objects at 10° views (21k
-  samples x 4.7k features) takes 8.3 s on two cores, and 21 models x 100 epochs would
-  take over two hours;
-- batch 256 instead of 32 (NumPy pays per batch; 32 is ~5x slower per epoch here).
-Same: the layer sizes, ReLU, softmax output with cross-entropy, Adam.
-
+The MLP is scikit-learn's ``MLPClassifier`` with the paper's layer sizes (512-256-128-64),
+ReLU, softmax output with cross-entropy and Adam.  Unlike the paper's it has no batch
+normalization and no dropout (an L2 penalty ``alpha`` regularizes instead), one constant
+learning rate (default 1e-3), early stopping on a held-out ``validation_fraction`` of the
+training samples (``patience`` epochs, at most ``max_epochs`` = 40) and batch 256.
 The SVM is the reference's: standardize, RBF ``SVC(gamma='auto')`` inside
-``CalibratedClassifierCV(cv=3)`` (Platt scaling, ``method='sigmoid'``).
-Both optionally drop constant features first (``remove_constant``: variance at most
-``constant_variance`` = 1e-12, i.e. pixels that only ever see a Gaussian tail).
+``CalibratedClassifierCV(cv=3)`` (Platt scaling, ``method='sigmoid'``).  Both optionally
+drop constant features first (``remove_constant``: variance at most ``constant_variance`` =
+1e-12, i.e. pixels that only ever see a Gaussian tail).
+Why each difference: docs/decisions/docstrings.md ("The MLP in scikit-learn").
 """
 
 from __future__ import annotations

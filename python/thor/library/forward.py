@@ -1,21 +1,15 @@
 """The MLP forward pass over a loaded model's stored weights (recognition's classify stage).
 
-``Pipeline.predict_proba`` on one descriptor spends most of its time in scikit-learn's
-input validation, not in arithmetic: 0.65 ms (the 3-slice side model) and 1.02 ms (the
-7-slice front model) per call on one core against 0.14 and 0.20 ms for the same float32
-products done directly (21-class YCB library, 1,024-pixel images, medians of 200 calls).
-A recognized instance queries two or three models, so the saving is ~1.5-2 ms of the
-~5 ms per-object budget.
-
-:class:`MlpForward` is compiled once per model when a library loads: the
-constant-feature removal of the pipeline's ``VarianceThreshold`` becomes an index gather
-of the input columns, then one matmul, bias and ReLU per layer in the weights' own dtype
-(float32 for the MLP; scikit-learn keeps the training dtype), then the output activation
-(softmax, or the logistic of a two-class model).  The operations are the ones
-``MLPClassifier._forward_pass_fast`` performs in the same order, so the probabilities
-agree with ``predict_proba`` to float32 rounding (tested to 1e-6 on every stored model of
-a built library).  Pipelines of any other shape (the SVM, a custom step) keep
-``predict_proba``: :func:`compile_forward` returns ``None`` for them.
+:class:`MlpForward` is compiled once per model when a library loads: the constant-feature
+removal of the pipeline's ``VarianceThreshold`` becomes an index gather of the input
+columns, then one matmul, bias and ReLU per layer in the weights' own dtype (float32 for
+the MLP; scikit-learn keeps the training dtype), then the output activation (softmax, or
+the logistic of a two-class model).  The operations are the ones
+``MLPClassifier._forward_pass_fast`` performs in the same order, so the probabilities agree
+with ``predict_proba`` to float32 rounding (tested to 1e-6 on every stored model of a built
+library).  Pipelines of any other shape (the SVM, a custom step) keep ``predict_proba``:
+:func:`compile_forward` returns ``None`` for them.
+Measurements: docs/decisions/docstrings.md ("MLP forward pass without scikit-learn's validation").
 """
 
 from __future__ import annotations

@@ -1,50 +1,16 @@
 """Class-conditional Mahalanobis novelty in the last hidden layer of a library's MLPs, and
 its storage in the library.
 
-Open set is not in the paper (its decision, Sec. IV-D3, always answers a library class).  A
-softmax is confident far from its training data, so beside the support novelty of
-:mod:`thor.recognize` (one minus the selected groups' mean probability of the answer) each
-MLP model gets the statistics of Lee et al., "A Simple Unified Framework for Detecting
-Out-of-Distribution Samples and Adversarial Attacks" (NeurIPS 2018): the mean of the last
-hidden layer's activations (after the ReLU) over each class's training views, and one
-covariance shared by the classes (tied), fitted on that model's own training matrix at
-build time (:func:`fit_model_stats`, called once per fitted model by
-:func:`thor.library.build.build_library`).  The distance of an instance for one model is
-the squared Mahalanobis distance to the *closest* class mean, relative to the median of
-the same distance over the model's training views, on a log scale
-(:meth:`MahalanobisStats.distance`; 0 = as typical as a median training view); an
-instance's distance is the mean over the model groups the recognizer selected.
-
-The covariance is the Ledoit-Wolf shrinkage estimate (the shrinkage chosen from the data,
-no parameter): the ReLU layer has dead and near-collinear units, so the plain estimate is
-singular.  It is stored as a whitening matrix ``W`` (``W W^T`` = the inverse covariance)
-with the class means already whitened, so recognition costs one ``(1, d) x (d, d)`` product
-and ``k`` squared norms per model: ~45 us per instance for three groups with the combination
-(d = 128, k = 9; ``benches/bench_openset.py``), within the noise of the classify stage on
-real frames (median 1.05-1.10 ms without, 1.09-1.31 ms with, 17-class YCB library, one core
-of the shared 2-core machine).  Fitting costs ~0.1 s per model at build time (a forward pass
-of the training matrix; the MLP fits take 10-50 s) and the statistics of a 17-class YCB
-library take 436 kB beside 147 MB of models.
-
-Measured, alone and combined: see :mod:`thor.library.calibration` (AUROC of the distance
-alone 0.72 on the procedural open-set benchmark, 0.97 on synthetic YCB clutter, 0.88 on the
-real YCB-Video frames; the combination 0.89, 0.93, 0.76).
-
-How the distance and the support novelty become one score is the calibration's job
-(:mod:`thor.library.calibration`): each is replaced by its rank among the known instances of
-the calibration scenes (the empirical CDF of those instances), and the novelty is the mean
-of the two ranks -- no weight fitted, no generator-specific constant, and the threshold that
-keeps 95 % of the known calibration instances is a quantile of the same reference.
-
-Storage (versioned, checksummed like the models): the manifest key ``"novelty"`` =
-``{"version": 1, "method": "mahalanobis-tied-last-hidden", "models": {"front/3": {"file":
-"novelty/front_03.npz", "classes": [...], "dim": d, "scale": s, "n_train": m}, ...}}`` and one
-uncompressed ``.npz`` per model (arrays ``means`` (k, d) and ``whitening`` (d, d), float32,
-loaded with ``allow_pickle=False``), listed with its sha256 and size in the manifest's
-``files`` like every other file (:func:`thor.library.format.write_library` ``arrays=``).
-:func:`unpack_stats` parses strictly (every key, shape, class list and width against the
-model).  A library without the key -- built before it, or of SVMs, which have no hidden
-layer -- loads as before and the recognizer falls back to the support novelty.
+Open set is not in the paper (its decision, Sec. IV-D3, always answers a library class).  Each
+MLP model gets the statistics of Lee et al. (NeurIPS 2018): the means of the last hidden
+layer's activations (after the ReLU) over each class's training views and one covariance
+shared by the classes (tied, Ledoit-Wolf), fitted at build time (:func:`fit_model_stats`).
+An instance's distance for one model is the squared Mahalanobis distance to the *closest*
+class mean relative to its median over the training views, on a log scale
+(:meth:`MahalanobisStats.distance`; 0 = as typical as a median training view); its distance
+is the mean over the model groups the recognizer selected.  :mod:`thor.library.calibration`
+combines it with the support novelty of :mod:`thor.recognize`.  Storage: :func:`pack_stats`.
+Measurements: docs/decisions/docstrings.md ("Mahalanobis novelty: cost, AUROC, combination").
 """
 
 from __future__ import annotations
@@ -133,7 +99,14 @@ class MahalanobisStats:
 def fit_model_stats(model: Pipeline, x_train: ArrayLike, y_train: ArrayLike) -> MahalanobisStats | None:
     """The Mahalanobis statistics of one fitted model from its training matrix ``x_train``
     (m, features) and labels ``y_train`` (m,; the library class indices it was fitted on);
-    ``None`` for a model without a compiled MLP forward pass (the SVM)."""
+    ``None`` for a model without a compiled MLP forward pass (the SVM).
+
+    Called once per fitted model by :func:`thor.library.build.build_library`.  The covariance is
+    the Ledoit-Wolf shrinkage estimate (shrinkage chosen from the data, no parameter): the ReLU
+    layer has dead and near-collinear units, so the plain estimate is singular.  It is stored as
+    a whitening matrix ``W`` (``W W^T`` = the inverse covariance) with the class means already
+    whitened, so recognition costs one ``(1, d) x (d, d)`` product and ``k`` squared norms.
+    """
     from sklearn.covariance import ledoit_wolf
 
     forward = compile_forward(model)
@@ -188,7 +161,16 @@ def pack_stats(
 ) -> tuple[dict[str, Any] | None, dict[str, dict[str, NDArray[Any]]]]:
     """The manifest's ``"novelty"`` object and the arrays to write
     (:func:`thor.library.format.write_library` ``arrays=``) for the models that have
-    statistics; ``(None, {})`` when none has."""
+    statistics; ``(None, {})`` when none has.
+
+    The object is ``{"version": 1, "method": "mahalanobis-tied-last-hidden", "models":
+    {"front/3": {"file": "novelty/front_03.npz", "classes": [...], "dim": d, "scale": s,
+    "n_train": m}, ...}}``; each file is an uncompressed ``.npz`` with the arrays ``means``
+    (k, d) and ``whitening`` (d, d), float32, listed with its sha256 and size in the manifest's
+    ``files`` like every other file (versioned and checksummed like the models).  A library
+    without the key (built before it, or of SVMs, which have no hidden layer) loads as before,
+    and the recognizer falls back to the support novelty.
+    """
     entries: dict[str, Any] = {}
     arrays: dict[str, dict[str, NDArray[Any]]] = {}
     for key in sorted(k for k, s in stats.items() if s is not None):
@@ -215,8 +197,10 @@ def unpack_stats(
     where: str,
 ) -> dict[tuple[str, int], MahalanobisStats]:
     """Strictly parse the manifest's ``"novelty"`` object against the loaded ``arrays``
-    (relative path -> named arrays, :func:`thor.library.format.load_arrays`) and the
-    ``models``; raises :class:`~thor.errors.LibraryFormatError` naming the field."""
+    (relative path -> named arrays, :func:`thor.library.format.load_arrays`, read with
+    ``allow_pickle=False``) and the ``models``: every key, shape, class list and width against
+    the model.  Raises :class:`~thor.errors.LibraryFormatError` naming the field.
+    """
     if not (isinstance(doc, dict) and set(doc) == {"version", "method", "models"}):
         raise LibraryFormatError(
             f"{where}: 'novelty' = {brief(doc)} must be an object with exactly the keys "

@@ -62,7 +62,7 @@ class ObjectSamples:
     - ``images`` (m, S, P) float32: the slice images of each sample, slices beyond the
       sample's own count are 0 (the library pads them with its pad value).
     - ``n_slices`` (m,) int16: each sample's own slice count (1 .. S).
-    - ``groups`` (m, 3) bool: membership in front/side/top (:data:`thor.synthetic.render.GROUPS`).
+    - ``groups`` (m, 3) bool: membership in front/side/top (:data:`thor.synthetic.views.GROUPS`).
     - ``view`` (m,) int32 view index on the sphere, ``mirror`` (m,) int8 (see :data:`MIRRORS`).
     - ``relation`` (m,) int16: the face-area relation code of the sample (-1 if unknown).
     - ``extents`` (m, 3) float32: the view's normalized box extents in metres, largest
