@@ -1,17 +1,14 @@
 """Optional dependencies: which extra provides which module, and one error when one is missing.
 
 The base install is what recognition needs (a robot loads a library, recognizes frames
-and evaluates datasets without Open3D).  Measured with ``scripts/wheel-smoke.sh`` (x86-64,
-CPython 3.11): the base install is 15 distributions and 336 MiB of site-packages; with
-everything in one closure it was 81 distributions and 873 MiB, Open3D alone 312 MB with the
-55 packages it brings (dash, flask, plotly, ipython ...).  ``[train]`` adds Open3D, trimesh,
-networkx and joblib; ``[report]`` adds matplotlib.  Open3D is also the ARM blocker: no
-``open3d-cpu`` wheel for aarch64, ``open3d`` 0.20 only for glibc >= 2.35.
+and evaluates datasets without Open3D).  ``[train]`` adds Open3D, trimesh, networkx and
+joblib; ``[report]`` adds matplotlib.
 
 A module that needs an extra imports it inside ``with requires("train", "what it is for"):``;
 a missing module then raises :class:`~thor.errors.MissingExtraError` naming the extra
 (chained to the original ``ModuleNotFoundError``), which the command line prints as one line.
 Only the extra's own modules are translated: any other import error propagates unchanged.
+Measurements: docs/decisions/docstrings.md ("Optional extras: a small base install").
 """
 
 from __future__ import annotations

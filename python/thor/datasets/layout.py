@@ -56,10 +56,19 @@ def open_dataset(
 ) -> Dataset:
     """Open the dataset folder ``path`` of layout ``kind`` (``"auto"`` detects it).
 
-    ``classes``: the library's class names (ground truth outside them is an error, except
-    UW-IS objects without a mesh, which are skipped).  ``class_map``: OCID's class map
-    (default ``<root>/classes.csv``).  ``intrinsics``: overrides the fixed UW-IS camera
-    or OCID's fitted one (YCB-Video frames carry theirs; thor scenes store their own).
+    ``kind="auto"`` (the default) recognizes the four layouts of :data:`DATASET_KINDS`; pass
+    ``kind`` to force one.  ``open_dataset("scenes/")`` reads ``thor scenes`` output.  Images are
+    read one frame at a time, when the frame is asked for.
+
+    ``classes``: the library's class names; ground truth outside them is an error naming the
+    file, the name and the expected names, except UW-IS objects without a mesh, which are
+    skipped.  ``class_map``: OCID's class map (default ``<root>/classes.csv``).
+    ``intrinsics``: overrides the fixed UW-IS camera or OCID's fitted one (YCB-Video frames
+    carry theirs; thor scenes store their own).  Ground truth lists only instances whose id
+    appears in the label image; a label id with no ground truth, or of a class without a mesh,
+    is in ``DatasetFrame.skipped`` with the reason.  Every problem with the files is a
+    :class:`~thor.errors.DatasetError` whose one-line message names the file or folder and what
+    was expected.
     """
     root = Path(path).expanduser()
     if not root.exists():

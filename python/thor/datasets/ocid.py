@@ -1,30 +1,14 @@
 """OCID (``kind="ocid"``).
 
-Layout: sequence folders ``seq*`` anywhere under ``<root>`` (e.g.
-``ARID20/table/top/seq08``, ``YCB10/floor/bottom/cuboid/seq04``), each with ``rgb/``,
-``depth/`` (uint16 mm, 640×480), ``label/`` (indexed PNG; 0 = no data, 1 = floor or table,
-2 = table in ``table`` sequences; objects from 3 up, growing as objects are added) and
-``pcd/`` (organized clouds, NaN = invalid), files sharing a name (``<name>.png``,
-``<name>.pcd``).  OCID ships no camera file: the intrinsics of each sequence are fitted by
-least squares to its first organized cloud (:func:`thor.datasets.pcd.fit_intrinsics`),
-unless ``intrinsics=`` is passed.  Attributes come from the path: ``dataset``
-(ARID20/ARID10/YCB10), ``location`` (floor/table), ``camera`` (``top`` -> ``upper``,
-``bottom`` -> ``lower``), ``subset`` (e.g. ``box``, ``curved``, when the path has one) and
-``sequence`` (``seqNN``).  Background ids are (0, 1), or (0, 1, 2) in ``table`` sequences.
-
-OCID has no class names; they come from a **class map**, a CSV file (default
-``<root>/classes.csv``, else ``class_map=``) with the header ``sequence,label,class`` and
-one row per object instance::
-
-    sequence,label,class
-    ARID20/table/top/seq08,3,mug
-    ARID20/table/top/seq08,4,bowl
-
-``sequence`` is the sequence folder's path relative to ``<root>`` with ``/`` separators,
-``label`` the instance id in that sequence's label PNGs, ``class`` the library's class
-name.  Blank lines and lines starting with ``#`` are ignored.  Every sequence needs at
-least one row; a label seen in a frame but missing from the map is skipped with that
-reason.
+Layout: sequence folders ``seq*`` anywhere under ``<root>`` (e.g. ``ARID20/table/top/seq08``,
+``YCB10/floor/bottom/cuboid/seq04``), each with ``rgb/``, ``depth/`` (uint16 mm, 640×480),
+``label/`` (indexed PNG; 0 = no data, 1 = floor or table, 2 = table in ``table`` sequences;
+objects from 3 up, growing as objects are added) and ``pcd/`` (organized clouds, NaN =
+invalid), files sharing a name (``<name>.png``, ``<name>.pcd``).  OCID ships no camera file:
+the intrinsics of each sequence are fitted by least squares to its first organized cloud
+(:func:`thor.datasets.pcd.fit_intrinsics`), unless ``intrinsics=`` is passed.  Background
+ids are (0, 1), or (0, 1, 2) in ``table`` sequences.  OCID has no class names: they come from
+a class map; attributes come from the path (both: :class:`OcidDataset`).
 """
 
 from __future__ import annotations
@@ -117,7 +101,25 @@ def _read_class_map(path: Path) -> dict[str, dict[int, str]]:
 
 
 class OcidDataset(Dataset):
-    """OCID (see the module docstring)."""
+    """OCID frames, classes from a class map, attributes from the path (layout: module docstring).
+
+    Attributes: ``dataset`` (ARID20/ARID10/YCB10), ``location`` (floor/table), ``camera``
+    (``top`` -> ``upper``, ``bottom`` -> ``lower``), ``subset`` (e.g. ``box``, ``curved``, when
+    the path has one) and ``sequence`` (``seqNN``).
+
+    The **class map** is a CSV file (default ``<root>/classes.csv``, else ``class_map=``) with
+    the header ``sequence,label,class`` and one row per object instance::
+
+        sequence,label,class
+        ARID20/table/top/seq08,3,mug
+        ARID20/table/top/seq08,4,bowl
+
+    ``sequence`` is the sequence folder's path relative to ``<root>`` with ``/`` separators,
+    ``label`` the instance id in that sequence's label PNGs, ``class`` the library's class
+    name.  Blank lines and lines starting with ``#`` are ignored.  Every sequence needs at
+    least one row; a label seen in a frame but missing from the map is skipped with that
+    reason.
+    """
 
     kind = "ocid"
 

@@ -8,11 +8,7 @@ folder name (zero padding allowed).  The camera is fixed (:data:`UWIS_INTRINSICS
 1280×720); an image of another size is an error naming the file unless ``intrinsics=`` is
 passed.  UW-IS object names map to the library's YCB names through :data:`UWIS_TO_YCB`;
 the objects without a mesh (:data:`UWIS_NO_MESH`) are skipped (``DatasetFrame.skipped``)
-unless ``classes`` holds them.  Attributes: ``environment`` (videos 1-166 ``warehouse``,
-167+ ``lounge``), ``sequence`` (the video number), and for the videos of
-:data:`UWIS_VIDEOS` (the reference's evaluation table) ``occlusion``
-(``none``/``low``/``high``), ``lighting`` (``1``/``2``) and ``category``
-(``kitchen``/``food``/``tools``); each instance carries the video's ``occlusion`` too.
+unless ``classes`` holds them.  Attributes: :class:`UwisDataset`.
 """
 
 from __future__ import annotations
@@ -116,7 +112,13 @@ class _UwisRecord:
 
 
 class UwisDataset(Dataset):
-    """UW-IS Occluded (see the module docstring)."""
+    """UW-IS Occluded (layout: the module docstring).
+
+    Attributes: ``environment`` (videos 1-166 ``warehouse``, 167+ ``lounge``), ``sequence`` (the
+    video number), and for the videos of :data:`UWIS_VIDEOS` (the reference's evaluation table)
+    ``occlusion`` (``none``/``low``/``high``), ``lighting`` (``1``/``2``) and ``category``
+    (``kitchen``/``food``/``tools``); each instance carries the video's ``occlusion`` too.
+    """
 
     kind = "uwis"
 

@@ -10,15 +10,8 @@ video folder's name).  Class names are the YCB mesh names without their number
 (``002_master_chef_can`` -> ``master_chef_can``).
 
 **Frames with an instance label map and a class table** (e.g. a few frames labelled by
-hand): ``<root>/<name>-color.png`` (optional), ``<name>-depth.png``, ``<name>-labels.png``
-(instance ids, 0 = background), ``<root>/camera.json`` (``fx, fy, cx, cy, width, height``
-and ``depth_scale``, raw depth units per metre) and ``<root>/classes.json``
-(``{"<name>": {"<instance id>": "<class>" or null}}``; ``null`` marks an object that is
-not a YCB object, which is skipped with that reason, as is an id the table does not list).
-Attributes: ``sequence`` (the folder's name).
-
-The depth unit comes from each frame's ``factor_depth`` (or ``depth_scale``): YCB-Video
-stores 10,000 units per metre, not the millimetres of most sensors.
+hand): see :class:`YcbvDataset`.  The depth unit comes from each frame's ``factor_depth``
+(or ``depth_scale``): YCB-Video stores 10,000 units per metre, not millimetres.
 """
 
 from __future__ import annotations
@@ -109,7 +102,15 @@ def _intrinsics_of(k: np.ndarray[Any, np.dtype[np.float64]], shape: tuple[int, .
 
 
 class YcbvDataset(Dataset):
-    """YCB-Video frames, in either layout of the module docstring."""
+    """YCB-Video frames, in either layout of the module docstring.
+
+    Frames with an instance label map and a class table: ``<root>/<name>-color.png``
+    (optional), ``<name>-depth.png``, ``<name>-labels.png`` (instance ids, 0 = background),
+    ``<root>/camera.json`` (``fx, fy, cx, cy, width, height`` and ``depth_scale``, raw depth
+    units per metre) and ``<root>/classes.json`` (``{"<name>": {"<instance id>": "<class>" or
+    null}}``; ``null`` marks an object that is not a YCB object, which is skipped with that
+    reason, as is an id the table does not list).  Attributes: ``sequence`` (the folder's name).
+    """
 
     kind = "ycbv"
 

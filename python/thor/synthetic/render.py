@@ -1,26 +1,17 @@
 """Synthetic training views of one mesh: camera on a sphere (paper Sec. VI-A1), CPU ray-cast depth.
 
-Frames and conventions
-----------------------
-- **Object frame**: the mesh's own coordinates (metres).  The view sphere is centred on the
-  centre of the mesh's axis-aligned bounding box.
-- **Sphere angles**: a camera at polar angle θ (from the object's +z axis) and azimuth φ
-  (from +x towards +y) sits at ``centre + d (sinθ cosφ, sinθ sinφ, cosθ)`` and looks at
-  the centre.  Its image "down" (camera +y) is the sphere's e_θ (towards increasing θ, i.e.
-  the object's −z side for θ away from the poles), its image "right" (camera +x) is e_φ.
+- **Object frame**: the mesh's own coordinates (metres); the view sphere is centred on the
+  centre of the mesh's axis-aligned bounding box.  Sphere angles, camera poses and the
+  front/side/top groups are in :mod:`thor.synthetic.views`.
 - **Camera frame**: OpenCV (x right, y down, z forward), as in :mod:`thor.camera`.  Every
   :class:`RenderedView` holds its cloud **in the camera frame**, so the camera is at the
   origin looking along +z (:data:`thor.camera.CAMERA_POSITION`/``CAMERA_DIRECTION``);
   ``camera_to_object`` (4×4) maps it to the object frame.
-- **Depth**: z-depth in metres (not ray length).  Rays have direction ``((u−cx)/fx,
-  (v−cy)/fy, 1)`` in the camera frame, so Open3D's hit distance is the z-depth directly.
-  Depth is quantized to ``depth_unit`` (1 mm) before back-projection, like a sensor PNG.
+- **Depth**: z-depth in metres (not ray length), quantized to ``depth_unit`` (1 mm) before
+  back-projection, like a sensor PNG (:func:`render_view`).
 
-The view sphere, camera poses and front/side/top groups are in :mod:`thor.synthetic.views`.
-
-Speed: one :class:`MeshRaycaster` (an Open3D ``RaycastingScene``) per mesh is reused for
-all views, and only the pixels inside the projection of the mesh's bounding box are cast
-(exact: no other ray can hit the mesh).
+One :class:`MeshRaycaster` (an Open3D ``RaycastingScene``) per mesh serves all views; only the
+pixels inside the projection of the mesh's bounding box are cast (exact: no other ray hits it).
 """
 
 from __future__ import annotations
@@ -239,6 +230,12 @@ def render_view(
 ) -> RenderedView:
     """Render view ``index`` (see :func:`sphere_angles`) of the raycaster's mesh.
 
+    A camera at polar angle θ (from the object's +z axis) and azimuth φ (from +x towards +y)
+    sits at ``centre + d (sinθ cosφ, sinθ sinφ, cosθ)`` and looks at the centre; its image
+    "down" (camera +y) is the sphere's e_θ (towards increasing θ, i.e. the object's −z side for
+    θ away from the poles), its image "right" (camera +x) is e_φ.  Rays have direction
+    ``((u−cx)/fx, (v−cy)/fy, 1)`` in the camera frame, so Open3D's hit distance is the z-depth.
+
     ``depth_unit=None`` keeps the float32 depth instead of quantizing it.  ``distance_m``
     (metres from the mesh's centre) replaces the sphere's distance for this view;
     ``noise`` (with ``rng``) passes the ideal depth through the sensor model
@@ -330,13 +327,9 @@ def render_views(
     ``n_jobs > 1`` splits the views into contiguous chunks: ``"threads"`` share one
     raycaster (Open3D releases the GIL in ``cast_rays``; each call then uses one thread);
     ``"processes"`` (joblib/loky) build one raycaster per chunk.  Output is identical for
-    every ``n_jobs`` and backend.
-
-    Measured on 2 cores (``benches/bench_render.py``): ``n_jobs=1`` is the fastest or
-    close to it (140-270 views/s for YCB meshes), because ``cast_rays`` already spreads
-    each view over all cores and only the bounding-box pixels are cast; threads lose to
-    GIL contention in the NumPy steps, processes pay worker start-up.  Parallelize over
-    meshes (processes, ``nthreads=1`` in :func:`iter_views`) when rendering a library.
+    every ``n_jobs`` and backend.  ``n_jobs=1`` is the fastest or close to it; to render a
+    library, parallelize over meshes (processes, ``nthreads=1`` in :func:`iter_views`).
+    Measurements: docs/decisions/docstrings.md ("Rendering views: one job per mesh").
     """
     n_views = sphere_angles(sphere)[0].shape[0]
     idx = list(range(n_views)) if indices is None else [int(i) for i in indices]

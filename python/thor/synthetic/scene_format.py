@@ -1,33 +1,17 @@
 """The ``thor-scene`` on-disk format: one frame of a synthetic scene with exact ground truth.
 
-Written by :func:`thor.synthetic.generate_scenes` (through :func:`write_frame`), read by
-:func:`read_frame` and by :class:`thor.datasets.ThorSceneDataset`.  This module needs
-only the camera model and Pillow, so reading scenes never imports the renderer.
-
-On-disk format (one frame, ``<id>`` = ``<scene index:04d>_<camera name>``)
----------------------------------------------------------------------------
-- ``<id>_depth.png``: uint16 depth in units of ``depth_unit_m`` (1 mm), 0 = invalid;
-  with sensor noise when the scene was generated with it.
-- ``<id>_labels.png``: instance ids, uint8 (uint16 when an id exceeds 255); 0 =
-  background and table; ids are 1…K.  Labels come from the noiseless render, so a pixel
-  can carry an id where the noisy depth is 0.
-- ``<id>.json``: ``{"format": "thor-scene", "version": 1, "scene_id", "scene_index",
-  "camera", "depth_file", "labels_file", "depth_unit_m", "intrinsics" {fx, fy, cx, cy,
-  width, height}, "camera_to_world" (4×4 row-major), "background_label": 0,
-  "table" {"size_m": [x, y], "thickness_m"}, "noise" (parameters or null), "seed",
-  "occlusion_thresholds" {"none_min_visible", "low_min_visible"}, "instances": [{"id",
-  "class", "source", "object_to_world" (4×4), "visible_pixels", "unoccluded_pixels",
-  "visible_fraction", "occlusion" ("none" | "low" | "high"), "truncated" (touches the
-  image border when rendered alone), "touching" (ids whose convex footprints are within
-  ``contact_tol_m``)}]}``.
+Written by :func:`thor.synthetic.generate_scenes` (through :func:`write_frame`, which
+documents the files), read by :func:`read_frame` and by
+:class:`thor.datasets.ThorSceneDataset`.  This module needs only the camera model and
+Pillow, so reading scenes never imports the renderer.
 
 Each file is written to a temporary name and moved into place (``os.replace``); the JSON
 is written last, so a frame whose JSON exists is complete.
 
 Visible fraction = pixels of the instance in the frame / pixels it covers when rendered
-alone with the same camera (0 … 1; 0 when it is not in view).  Occlusion level: *none* if
-the fraction is ≥ ``none_min_visible`` (0.95), *low* if ≥ ``low_min_visible`` (0.5), else
-*high*.
+alone with the same camera (0 … 1; 0 when it is not in view).  Occlusion level
+(:func:`occlusion_level`): *none* if the fraction is ≥ ``none_min_visible`` (0.95), *low*
+if ≥ ``low_min_visible`` (0.5), else *high*.
 """
 
 from __future__ import annotations
@@ -132,7 +116,22 @@ def _save_png(arr: NDArray[Any], path: Path) -> None:
 def write_frame(frame: SceneFrame, out_dir: str | Path) -> Path:
     """Write ``frame`` as ``<id>_depth.png``, ``<id>_labels.png`` and ``<id>.json`` (last).
 
-    Returns the JSON path.
+    ``<id>`` is ``<scene index:04d>_<camera name>``.  Returns the JSON path.
+
+    - ``<id>_depth.png``: uint16 depth in units of ``depth_unit_m`` (1 mm), 0 = invalid;
+      with sensor noise when the scene was generated with it.
+    - ``<id>_labels.png``: instance ids, uint8 (uint16 when an id exceeds 255); 0 =
+      background and table; ids are 1…K.  Labels come from the noiseless render, so a pixel
+      can carry an id where the noisy depth is 0.
+    - ``<id>.json``: ``{"format": "thor-scene", "version": 1, "scene_id", "scene_index",
+      "camera", "depth_file", "labels_file", "depth_unit_m", "intrinsics" {fx, fy, cx, cy,
+      width, height}, "camera_to_world" (4×4 row-major), "background_label": 0,
+      "table" {"size_m": [x, y], "thickness_m"}, "noise" (parameters or null), "seed",
+      "occlusion_thresholds" {"none_min_visible", "low_min_visible"}, "instances": [{"id",
+      "class", "source", "object_to_world" (4×4), "visible_pixels", "unoccluded_pixels",
+      "visible_fraction", "occlusion" ("none" | "low" | "high"), "truncated" (touches the
+      image border when rendered alone), "touching" (ids whose convex footprints are within
+      ``contact_tol_m``)}]}``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,20 +1,11 @@
 """A seeded depth-sensor noise model for synthetic scenes (structured-light class sensor).
 
-Applied to an ideal z-depth image in metres, in this order:
-
-1. **Axial Gaussian noise** with depth-dependent standard deviation
-   σ(z) = ``sigma_base_m`` + ``sigma_quad_per_m`` · (z − ``sigma_ref_m``)² — the Kinect v1
-   fit of Nguyen, Izadi & Lovell (3DIMPVT 2012): 1.2 mm + 1.9 mm/m² · (z − 0.4 m)².
-2. **Edge dropout**: pixels at a depth discontinuity (a 4-neighbour differs by more than
-   ``edge_threshold_m``, or is invalid) are dropped with probability ``edge_dropout``,
-   after dilating the edge band to ``edge_width_px`` pixels.
-3. **Holes**: smooth random blobs covering ``hole_fraction`` of the valid pixels
-   (thresholded Gaussian-filtered white noise with blob scale ``hole_size_px``).
-4. **Range**: depths outside [``min_depth_m``, ``max_depth_m``] become invalid.
-
-Invalid is 0.  Quantization to the depth unit happens when the image is stored
-(:func:`thor.synthetic.render.quantize_depth`).  Every random draw comes from the generator passed
-in, so a seed fixes the result.
+:func:`apply_sensor_noise` applies, to an ideal z-depth image in metres, axial Gaussian
+noise (the Kinect v1 fit of Nguyen, Izadi & Lovell, 3DIMPVT 2012), edge dropout, holes and
+the depth range, with the parameters of :class:`SensorNoise`.  Invalid is 0.  Quantization
+to the depth unit happens when the image is stored
+(:func:`thor.synthetic.render.quantize_depth`).  Every random draw comes from the generator
+passed in, so a seed fixes the result.
 """
 
 from __future__ import annotations
@@ -98,7 +89,20 @@ def _edges(depth: NDArray[np.float64], threshold: float) -> NDArray[np.bool_]:
 def apply_sensor_noise(
     depth_m: NDArray[np.floating], rng: np.random.Generator, noise: SensorNoise = SensorNoise()
 ) -> NDArray[np.float64]:
-    """Noisy copy (H, W) float64 metres of an ideal depth image (0 = invalid)."""
+    """Noisy copy (H, W) float64 metres of an ideal depth image (0 = invalid).
+
+    Applied in this order:
+
+    1. **Axial Gaussian noise** with depth-dependent standard deviation
+       σ(z) = ``sigma_base_m`` + ``sigma_quad_per_m`` · (z − ``sigma_ref_m``)² — the Kinect v1
+       fit of Nguyen, Izadi & Lovell (3DIMPVT 2012): 1.2 mm + 1.9 mm/m² · (z − 0.4 m)².
+    2. **Edge dropout**: pixels at a depth discontinuity (a 4-neighbour differs by more than
+       ``edge_threshold_m``, or is invalid) are dropped with probability ``edge_dropout``,
+       after dilating the edge band to ``edge_width_px`` pixels.
+    3. **Holes**: smooth random blobs covering ``hole_fraction`` of the valid pixels
+       (thresholded Gaussian-filtered white noise with blob scale ``hole_size_px``).
+    4. **Range**: depths outside [``min_depth_m``, ``max_depth_m``] become invalid (0).
+    """
     d = np.asarray(depth_m, dtype=np.float64)
     if d.ndim != 2:
         raise InvalidParameterError(f"depth image must be 2-D (H, W), got shape {d.shape}")
