@@ -157,8 +157,8 @@ def normalize_view(
     ``camera_direction`` are the camera frame's (origin, +z).  ``boundary`` (n,) bool
     flags are carried along (all False if ``None``).  ``pca``: principal axes of the
     convex-hull vertices (``"hull"``, as Open3D's ``OrientedBoundingBox.create_from_points``,
-    insensitive to sampling density) or of all points (``"points"``: no 3-D hull, about twice
-    as fast; the rectangles are the same either way, as the hull of a projection is the
+    insensitive to sampling density) or of all points (``"points"``: no 3-D hull, faster; the
+    rectangles are the same either way, as the hull of a projection is the
     projection of the hull).  After step 3 the camera is on the -z side of the box centre (for
     views, whose thinnest axis is the depth direction, below the whole cloud).
     ``flatness_tol``: a cloud whose second (third) principal standard deviation (of its

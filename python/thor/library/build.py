@@ -225,7 +225,8 @@ def _samples_task(payload: MeshPayload, views: range, config: TrainsetConfig, to
 def view_extents_mm(extents: NDArray[np.floating]) -> list[list[int]]:
     """The distinct sorted view extents of one class in whole millimetres (>= 1), as the
     manifest stores them for the recognizer's size check: mirror copies and neighbouring
-    views collapse, so the list stays short (~2.8k rows for 21 YCB objects at 20°)."""
+    views collapse, so the list stays short.
+    """
     mm = np.maximum(np.rint(np.asarray(extents, dtype=np.float64) * 1000.0), 1).astype(np.int64)
     return [[int(v) for v in row] for row in np.unique(mm, axis=0)]
 

@@ -185,7 +185,7 @@ def _stable_poses(
 
     Computed on the convex hull (all that matters for resting on a plane) with the mesh's
     centre of mass; a hull of more than ``_MAX_HULL_FACES`` faces is first decimated, since
-    trimesh's cost grows with the number of hull faces (a 5k-face ball takes seconds).
+    trimesh's cost grows with the number of hull faces.
     """
     key = id(mesh)
     if key not in cache:
