@@ -52,6 +52,10 @@ def test_recognition_names_do_not_import_the_renderer() -> None:
     assert "open3d" not in heavy and "trimesh" not in heavy and "matplotlib" not in heavy
 
 
+def test_the_view_groups_import_only_numpy() -> None:
+    assert _imported_after("import thor.groups") == []
+
+
 def test_lazy_names_are_the_defining_objects() -> None:
     import thor
     from thor.library.load import Library

@@ -275,7 +275,7 @@ def test_model_sets_middle_uses_curvature_flow() -> None:
 
 
 def test_model_set_names_are_the_library_groups() -> None:
-    from thor.synthetic.views import GROUPS
+    from thor.groups import GROUPS
 
     for areas in [(10, 5, 2), (1, 5, 10), (1, 1, 1)]:
         assert set(model_sets(face_relation(areas, 0))) <= set(GROUPS)

@@ -19,6 +19,7 @@ from thor.cli.entry import main
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.evaluation.openset import summarize_open_set
 from thor.evaluation.records import InstanceRecord
+from thor.groups import GROUPS
 from thor.library import Library
 from thor.library.calibration import (
     TEMPERATURE_RANGE,
@@ -34,7 +35,6 @@ from thor.library.forward import compile_forward
 from thor.recognize import Recognizer, RecognizerParams, _novelty
 from thor.synthetic.procedural import make_object
 from thor.synthetic.scenes import SceneParams, generate_scenes
-from thor.synthetic.views import GROUPS
 
 
 @pytest.fixture(scope="module")

@@ -13,13 +13,13 @@ from hypothesis.extra.numpy import arrays
 
 from _library import CLASSES, box_view
 from thor.errors import FrameError, InvalidParameterError, WorkerError
+from thor.groups import GROUPS
 from thor.library import Library
 from thor.normalize import NormalizedView
 from thor.recognize import Recognizer, RecognizerParams, occluded_end_is_low
 from thor.synthetic.procedural import make_object
 from thor.synthetic.scene_format import read_frame
 from thor.synthetic.scenes import SceneParams, generate_scenes
-from thor.synthetic.views import GROUPS
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from thor.camera import CameraIntrinsics
 from thor.errors import InvalidParameterError
+from thor.groups import GROUPS, main_view_axes, view_groups
 from thor.synthetic.meshes import load_mesh
 from thor.synthetic.procedural import CLASS_NAMES, make_object
 from thor.synthetic.render import MeshRaycaster, _RayGrid, cast_depth, iter_views, quantize_depth, render_views
@@ -22,9 +23,7 @@ from thor.synthetic.views import (
     DEFAULT_INTRINSICS,
     ViewSphere,
     camera_pose_on_sphere,
-    main_view_axes,
     sphere_angles,
-    view_groups,
 )
 
 COARSE = ViewSphere(polar_step=math.pi / 6, azimuth_step=math.pi / 6, polar_min=0.0, polar_max=math.pi)
@@ -137,6 +136,16 @@ def test_main_views_from_the_mesh() -> None:
         frozenset({"top", "side"}),
         frozenset({"top"}),
     ]
+
+
+def test_views_reexports_the_runtime_group_geometry() -> None:
+    from thor.synthetic import views
+
+    assert views.GROUPS is GROUPS == ("front", "side", "top")
+    assert views.main_view_axes is main_view_axes and views.view_groups is view_groups
+    # the rule needs only extents: a bare object with them gives the same axes as the mesh
+    box = trimesh.creation.box(extents=[0.3, 0.2, 0.1])
+    assert main_view_axes(type("Box", (), {"extents": box.extents})()) == main_view_axes(box)
 
 
 @given(st.lists(st.floats(-1, 1), min_size=3, max_size=3), st.floats(0, 0.5))

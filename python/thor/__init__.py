@@ -9,6 +9,7 @@ The pipeline, one module per stage (or a subpackage where a stage outgrew one fi
 - :mod:`thor.params`     -- the typed, validated TOPS parameter object (paper defaults, Sec. VI-A2)
 - :mod:`thor.descriptor` -- TOPS diagrams (Rust core), persistence images, descriptors
 - :mod:`thor.synthetic`  -- meshes, procedural objects, training views, sensor noise, cluttered scenes
+- :mod:`thor.groups`     -- the three view groups front/side/top and how views map to them
 - :mod:`thor.faces`      -- box faces, primary face, face-area relation codes, model-set rules
 - :mod:`thor.curvature`  -- per-point curvature and the curvature flow of face surfaces
 - :mod:`thor.library`    -- training sets, classifiers, building, the on-disk format, loading

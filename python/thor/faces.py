@@ -13,7 +13,7 @@ Steps of :func:`analyze_faces` on a :class:`~thor.normalize.NormalizedView`:
    0 = +x, 1 = -x, 2 = +y, 3 = -y, 4 = +z, 5 = -z (:data:`FACE_NAMES`).
 3. **Primary face** (the face in direct view): the line of sight ``s`` from the camera to
    the centre of the cloud's axis-aligned box picks the axis of the largest ``|s_a|`` (the
-   main axis nearest to the viewing direction, as :func:`thor.synthetic.render.view_groups` assigns
+   main axis nearest to the viewing direction, as :func:`thor.groups.view_groups` assigns
    views), on the side facing the camera (``-a`` if ``s_a > 0``).  With the camera below
    the cloud this is -z.  If the camera lies inside the box (no meaningful line of sight,
    e.g. an object-frame cloud with the default camera at the origin) the tracked

@@ -48,10 +48,10 @@ from thor.descriptor import diagrams, stack_diagrams
 from thor.errors import FrameError, InvalidParameterError, NotCalibratedError, WorkerError
 from thor.faces import FaceParams, FaceRelation, analyze_faces, model_sets
 from thor.frames import FrameParams, InstanceResult, extract_instances
+from thor.groups import GROUPS
 from thor.library import Library
 from thor.normalize import NormalizedView, mirror, normalize_view, occluded_end_is_low
 from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud
-from thor.synthetic.views import GROUPS
 
 if TYPE_CHECKING:
     from thor.segment import Segmentation, SegmentParams

@@ -44,6 +44,7 @@ from thor._extras import requires
 from thor._workers import peak_rss_mib
 from thor.cluster import DaskRunner, LocalRunner, Runner, Task, TaskStats, connect, parse_scheduler, worker_peaks
 from thor.errors import CacheMismatchError, ClusterError, LibraryCostWarning, LibraryInputError, MeshError
+from thor.groups import GROUPS
 from thor.library.classifiers import make_classifier
 from thor.library.config import LibraryConfig, TrainsetConfig
 from thor.library.format import write_library
@@ -58,7 +59,6 @@ from thor.library.trainset import (
     view_chunks,
 )
 from thor.synthetic.meshes import load_mesh_set
-from thor.synthetic.views import GROUPS
 
 with requires("train", "building a library (thor.library.build)"):
     import trimesh

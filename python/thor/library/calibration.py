@@ -100,7 +100,7 @@ from numpy.typing import ArrayLike, NDArray
 from thor._files import brief
 from thor._validate import check_bool, check_int, check_number
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
-from thor.synthetic.views import GROUPS
+from thor.groups import GROUPS
 
 if TYPE_CHECKING:
     import trimesh

@@ -28,13 +28,13 @@ from sklearn.pipeline import Pipeline
 
 from thor._files import brief
 from thor.errors import InvalidParameterError, LibraryFormatError, ThorValueError
+from thor.groups import GROUPS
 from thor.library.calibration import Calibration
 from thor.library.config import LibraryConfig
 from thor.library.format import MANIFEST_NAME, load_arrays, load_library
 from thor.library.forward import MlpForward, compile_forward
 from thor.library.novelty import MahalanobisStats, unpack_stats
 from thor.params import TopsParams
-from thor.synthetic.views import GROUPS
 
 __all__ = ["Library", "ViewExtents"]
 

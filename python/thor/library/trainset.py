@@ -29,11 +29,11 @@ from thor._files import brief, check_zip, read_json
 from thor._io import atomic_write, atomic_write_text
 from thor.descriptor import diagrams_batch, persistence_images
 from thor.errors import CacheMismatchError, MeshError, ThorValueError
+from thor.groups import GROUPS
 from thor.library.config import TrainsetConfig
 from thor.normalize import NormalizedView, mirror, normalize_view, occluded_end_is_low
 from thor.preprocess import PreprocessParams, preprocess_cloud
 from thor.synthetic.render import MeshRaycaster, render_view
-from thor.synthetic.views import GROUPS
 
 with requires("train", "building a library (thor.library.trainset)"):
     import trimesh
@@ -62,7 +62,7 @@ class ObjectSamples:
     - ``images`` (m, S, P) float32: the slice images of each sample, slices beyond the
       sample's own count are 0 (the library pads them with its pad value).
     - ``n_slices`` (m,) int16: each sample's own slice count (1 .. S).
-    - ``groups`` (m, 3) bool: membership in front/side/top (:data:`thor.synthetic.render.GROUPS`).
+    - ``groups`` (m, 3) bool: membership in front/side/top (:data:`thor.groups.GROUPS`).
     - ``view`` (m,) int32 view index on the sphere, ``mirror`` (m,) int8 (see :data:`MIRRORS`).
     - ``relation`` (m,) int16: the face-area relation code of the sample (-1 if unknown).
     - ``extents`` (m, 3) float32: the view's normalized box extents in metres, largest

@@ -2,7 +2,8 @@
 
 - :mod:`thor.synthetic.meshes`       -- mesh loading (OBJ/PLY/STL/GLB; YCB folder layouts), metric-scale checks
 - :mod:`thor.synthetic.procedural`   -- the embedded default objects: 12 procedural household classes
-- :mod:`thor.synthetic.render`       -- training views on a view sphere (CPU ray casting), front/side/top groups
+- :mod:`thor.synthetic.render`       -- training views on a view sphere (CPU ray casting)
+- :mod:`thor.synthetic.views`        -- the view sphere and camera poses (groups: :mod:`thor.groups`)
 - :mod:`thor.synthetic.sensor`       -- the depth-sensor noise model
 - :mod:`thor.synthetic.scenes`       -- cluttered table-top scenes seen by robot-like cameras
 - :mod:`thor.synthetic.scene_format` -- the ``thor-scene`` on-disk format (reading needs no renderer)

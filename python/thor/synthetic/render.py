@@ -16,7 +16,8 @@ Frames and conventions
   (v−cy)/fy, 1)`` in the camera frame, so Open3D's hit distance is the z-depth directly.
   Depth is quantized to ``depth_unit`` (1 mm) before back-projection, like a sensor PNG.
 
-The view sphere, camera poses and front/side/top groups are in :mod:`thor.synthetic.views`.
+The view sphere and camera poses are in :mod:`thor.synthetic.views`, the front/side/top
+groups in :mod:`thor.groups`.
 
 Speed: one :class:`MeshRaycaster` (an Open3D ``RaycastingScene``) per mesh is reused for
 all views, and only the pixels inside the projection of the mesh's bounding box are cast
@@ -37,14 +38,13 @@ from thor._extras import requires
 from thor._validate import check_number
 from thor.camera import CameraIntrinsics, pixels_to_points
 from thor.errors import InvalidParameterError, MeshError
+from thor.groups import main_view_axes, view_groups
 from thor.synthetic.sensor import SensorNoise, apply_sensor_noise
 from thor.synthetic.views import (
     DEFAULT_INTRINSICS,
     ViewSphere,
     camera_pose_on_sphere,
-    main_view_axes,
     sphere_angles,
-    view_groups,
 )
 
 with requires("train", "rendering views (thor.synthetic.render)"):

@@ -1,12 +1,6 @@
-"""The geometry of training views, shared by rendering, the library and recognition: the
-view sphere, camera poses on it, and the three view groups (front/side/top).
-
-Front / side / top (paper Sec. IV-C1): the three main orthographic views look along the
-object frame's x, y and z axes.  The one whose projection has the largest bounding-box
-area (product of the other two axis-aligned extents) is *front*, the smallest *top*, the
-other *side*.  A view belongs to the group of the main axis nearest to its viewing
-direction (angle to the axis, either sign) and also to every group whose axis is at most
-``overlap`` (10°) farther than the nearest — the reference's 10° overlap bands.
+"""The geometry of training views: the view sphere, camera poses on it, and (re-exported
+from :mod:`thor.groups`, where recognition reads them) the three view groups front/side/top
+with the rule that assigns views to them (paper Sec. IV-C1).
 
 Nothing here ray-casts, so this module imports neither Open3D nor trimesh at run time.
 """
@@ -15,13 +9,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from thor.camera import CameraIntrinsics
 from thor.errors import InvalidParameterError
+from thor.groups import GROUPS, main_view_axes, view_groups
 
 if TYPE_CHECKING:
     import trimesh
@@ -36,9 +31,6 @@ __all__ = [
     "sphere_angles",
     "view_groups",
 ]
-
-#: Group names, in the order front, side, top.
-GROUPS: tuple[str, str, str] = ("front", "side", "top")
 
 #: A 640×480 structured-light camera (PrimeSense / Kinect v1 class), the default.
 DEFAULT_INTRINSICS = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -147,36 +139,3 @@ def look_at_pose(
     pose = np.eye(4)
     pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = x, y, z, pos
     return pose
-
-
-def main_view_axes(mesh: trimesh.Trimesh) -> dict[str, int]:
-    """Group name -> object-frame axis (0 = x, 1 = y, 2 = z) of that main orthographic view.
-
-    The projection along axis k has bounding-box area ``prod(extents) / extents[k]``;
-    largest -> front, smallest -> top (ties broken by axis order x, y, z).
-    """
-    ext = np.asarray(mesh.extents, dtype=np.float64)
-    areas = np.array([ext[1] * ext[2], ext[0] * ext[2], ext[0] * ext[1]])
-    order = np.argsort(-areas, kind="stable")
-    return {GROUPS[i]: int(order[i]) for i in range(3)}
-
-
-def view_groups(
-    directions: NDArray[np.float64], axes: dict[str, int], overlap: float = math.radians(10.0)
-) -> list[frozenset[str]]:
-    """Groups of each view from its viewing direction (n, 3) in the object frame.
-
-    A view joins the group of the nearest main axis (angle to ±axis) and every group whose
-    axis is within ``overlap`` radians of that nearest angle.
-    """
-    d = np.asarray(directions, dtype=np.float64)
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
-    ang = np.arccos(np.clip(np.abs(d), 0.0, 1.0))  # (n, 3): angle to x, y, z axes
-    nearest = ang.min(axis=1, keepdims=True)
-    member = ang <= nearest + overlap + 1e-9
-    names: list[str | None] = [None, None, None]
-    for g, k in axes.items():
-        names[k] = g
-    groups = [frozenset(names[k] for k in range(3) if row[k]) for row in member]
-    # axes (from main_view_axes) maps the three groups onto 0, 1, 2: no None is left in names.
-    return cast("list[frozenset[str]]", groups)
