@@ -14,7 +14,7 @@ import numpy as np
 from _common import elapsed, median_p95
 from thor.descriptor import diagrams, persistence_images, tops_descriptor, tops_descriptors
 from thor.params import TopsParams
-from thor.reference import numpy_diagrams
+from thor.testing.oracles import numpy_diagrams
 
 
 def object_views(n_objects: int, n_points: int, seed: int) -> list[np.ndarray]:

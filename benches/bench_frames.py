@@ -11,7 +11,7 @@ Targets (issue 3): frame <= 30 ms excluding radius outlier removal (reported sep
 <= 3 ms normalization per 3k-point object.
 
 The two "extract:" rows time the NumPy implementation that the Rust frame kernel replaced
-(:func:`thor.reference.numpy_extract_instances`) and :func:`thor.frames.extract_instances`
+(:func:`thor.testing.oracles.numpy_extract_instances`) and :func:`thor.frames.extract_instances`
 back to back on the same frame in every repeat (their order alternating), after checking
 once that both give the same clouds bit for bit.
 """
@@ -31,7 +31,7 @@ from thor.datasets import UWIS_INTRINSICS
 from thor.frames import FrameParams, InstanceResult, extract_instances, process_frame
 from thor.normalize import normalize_view
 from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud, remove_radius_outliers
-from thor.reference import numpy_extract_instances
+from thor.testing.oracles import numpy_extract_instances
 
 OBJECTS = ("mustard_bottle", "cracker_box", "mug", "power_drill", "bleach_cleanser", "banana")
 
@@ -104,7 +104,7 @@ def main() -> None:
         k: []
         for k in (
             "extract (back-projection + boundary)",
-            "extract: NumPy oracle (thor.reference)",
+            "extract: NumPy oracle (thor.testing.oracles)",
             "extract: Rust kernel (thor.frames)",
             "voxel 3 mm + scale",
             "normalize (6 objects)",
@@ -164,7 +164,11 @@ def main() -> None:
         pair = [("oracle", numpy_extract_instances), ("rust", extract_instances)]
         for name, fn in pair if rep % 2 else pair[::-1]:  # back to back, alternating order
             t_one, _ = timed(fn, depth, labels, UWIS_INTRINSICS, params=params)
-            key = "extract: NumPy oracle (thor.reference)" if name == "oracle" else "extract: Rust kernel (thor.frames)"
+            key = (
+                "extract: NumPy oracle (thor.testing.oracles)"
+                if name == "oracle"
+                else "extract: Rust kernel (thor.frames)"
+            )
             rows[key].append(t_one)
         rows["voxel 3 mm + scale"].append(t_vox)
         rows["normalize (6 objects)"].append(t_norm)

@@ -51,7 +51,7 @@ def interleaved(pairs: list[tuple[Callable[[], object], ...]], repeats: int) -> 
 
 def kernels(clouds: list[np.ndarray], repeats: int) -> None:
     from thor import _tops
-    from thor.reference import (
+    from thor.testing.oracles import (
         numpy_voxel_downsample,
         scipy_nearest_within,
         scipy_offset_moments,

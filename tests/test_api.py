@@ -56,6 +56,16 @@ def test_the_view_groups_import_only_numpy() -> None:
     assert _imported_after("import thor.groups") == []
 
 
+def test_the_old_oracle_path_warns_and_still_works(monkeypatch: pytest.MonkeyPatch) -> None:
+    from thor.testing import oracles
+
+    monkeypatch.delitem(sys.modules, "thor.reference", raising=False)
+    with pytest.warns(DeprecationWarning, match="thor.testing.oracles"):
+        old = importlib.import_module("thor.reference")
+    assert old.__all__ == oracles.__all__
+    assert all(getattr(old, name) is getattr(oracles, name) for name in oracles.__all__)
+
+
 def test_lazy_names_are_the_defining_objects() -> None:
     import thor
     from thor.library.load import Library

@@ -32,7 +32,7 @@ from thor.errors import (
     ThorValueError,
 )
 from thor.params import TopsParams
-from thor.reference import numpy_diagrams
+from thor.testing.oracles import numpy_diagrams
 
 P = TopsParams()
 

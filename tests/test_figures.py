@@ -26,7 +26,7 @@ from thor.figures import (
 from thor.normalize import normalize_view
 from thor.params import TopsParams
 from thor.recognize import FrameRecognition, InstanceRecognition
-from thor.reference import numpy_diagrams
+from thor.testing.oracles import numpy_diagrams
 
 #: No tilt: the aligned cloud is the input moved to the first octant, so a box of height
 #: h spans exactly floor(h / sigma1) + 1 slices.

@@ -1,5 +1,5 @@
 """The Rust frame kernel behind thor.frames.extract_instances / occlusion_boundary against the
-NumPy implementation it replaced (thor.reference): bit-identical points, identical boundary
+NumPy implementation it replaced (thor.testing.oracles): bit-identical points, identical boundary
 flags, pixels, colours and instance sets, the same errors; and the kernel's own refusals."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from thor import _tops
 from thor.camera import CameraIntrinsics
 from thor.errors import FrameError, InvalidParameterError
 from thor.frames import FrameParams, InstanceResult, extract_instances, occlusion_boundary
-from thor.reference import numpy_extract_instances, numpy_occlusion_boundary
+from thor.testing.oracles import numpy_extract_instances, numpy_occlusion_boundary
 
 DEPTH_TYPES = [np.uint16, np.float32, np.float64, np.uint8, np.int32, np.int64, np.uint64, np.float16, np.longdouble]
 LABEL_TYPES = [np.uint8, np.uint16, np.uint32, np.uint64, np.int8, np.int16, np.int32, np.int64]

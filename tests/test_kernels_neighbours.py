@@ -1,5 +1,5 @@
 """The grid kernels of thor-kernels (thor._tops) against the NumPy/SciPy oracles they replace
-(thor.reference), and every class of bad input they refuse."""
+(thor.testing.oracles), and every class of bad input they refuse."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from thor import _tops
 from thor._neighbourhood import local_geometry, neighbour_sums, sym3_eigenvalues, sym3_smallest_eigenvector
 from thor.errors import InvalidCloudError, InvalidParameterError
 from thor.preprocess import remove_radius_outliers, voxel_downsample
-from thor.reference import (
+from thor.testing.oracles import (
     numpy_voxel_downsample,
     scipy_nearest_within,
     scipy_offset_moments,

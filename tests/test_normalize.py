@@ -22,7 +22,7 @@ from thor.normalize import (
     normalize_view,
 )
 from thor.preprocess import voxel_downsample
-from thor.reference import hull_candidates_2d, numpy_min_area_rectangle
+from thor.testing.oracles import hull_candidates_2d, numpy_min_area_rectangle
 
 SIGMA_S = 2.5
 #: Views (polar, azimuth) in radians of asymmetric YCB objects used below.

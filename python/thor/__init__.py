@@ -18,7 +18,7 @@ The pipeline, one module per stage (or a subpackage where a stage outgrew one fi
 - :mod:`thor.evaluation` -- a recognizer over a dataset -> per-instance records -> accuracy numbers -> report folder
 - :mod:`thor.figures`    -- the TOPS figure of a cloud, label overlays on frames
 - :mod:`thor.cli`        -- the ``thor`` command line (``thor demo``, ``thor --help``)
-- :mod:`thor.reference`  -- a NumPy TOPS closed form (test oracle, benchmark baseline)
+- :mod:`thor.testing`    -- NumPy/SciPy oracles of the Rust kernels (tests, benchmark baselines)
 - :mod:`thor.errors`     -- the typed errors every stage raises
 
 The names below are the short public API (``from thor import Library, Recognizer``); they

@@ -16,7 +16,7 @@ its gradient), so the neighbourhood statistics are computed once per cloud.
   1.34 ms against 2.0 ms for the full-stencil graph with its moments
   (``thor._tops.radius_graph``), and 14-column sums 1.47 ms against 2.7 ms for the graph
   plus ``thor._tops.csr_sums``; the graph in turn replaced SciPy's ``cKDTree.query_pairs``
-  and two sparse COO x dense products (6.5-10 ms per view; :func:`thor.reference.scipy_offset_moments`
+  and two sparse COO x dense products (6.5-10 ms per view; :func:`thor.testing.oracles.scipy_offset_moments`
   is the tests' oracle, ``benches/bench_neighbours.py``).
 - **Covariance**: the (biased, 1/count) covariance of the neighbourhood, from the sums of
   the offsets ``p_j - p_i`` and their products: no cancellation from the cloud's extent

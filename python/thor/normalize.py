@@ -111,7 +111,7 @@ def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array
     lengths (longer, shorter).  Every convex-hull edge direction is tried, in Rust
     (:func:`thor._tops.min_area_rectangle`: a monotone-chain hull and the projections of
     its vertices on each edge frame, ~10 us for the ~125 hull vertices of a view against
-    0.14 ms for the NumPy + Qhull version it replaced, :func:`thor.reference.numpy_min_area_rectangle`,
+    0.14 ms for the NumPy + Qhull version it replaced, :func:`thor.testing.oracles.numpy_min_area_rectangle`,
     which the tests compare it with).  Raises :class:`DegenerateCloudError` for collinear input.
     """
     pts = np.require(points_2d, dtype=np.float64, requirements=("C", "A"))

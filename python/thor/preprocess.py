@@ -11,7 +11,7 @@ Boundary flags (:data:`~numpy.bool_` per point) survive every step:
   corner minus half a voxel, so the output equals ``voxel_down_sample`` point for point.
   The Rust kernel ``thor._tops.voxel_downsample`` (crates/thor-kernels) sums each voxel in
   input order as ``numpy.bincount`` did, so its output is bit-identical to the NumPy
-  version kept as :func:`thor.reference.numpy_voxel_downsample` (tested): 0.55 ms against
+  version kept as :func:`thor.testing.oracles.numpy_voxel_downsample` (tested): 0.55 ms against
   0.85 ms on 21k-point rendered views.
 - **Radius outlier removal** (:func:`remove_radius_outliers`): a point is kept if at least
   ``min_neighbours`` other points lie within ``radius`` (Open3D's ``nb_points``; the
@@ -22,7 +22,7 @@ Boundary flags (:data:`~numpy.bool_` per point) survive every step:
   Counts are ``thor._tops.radius_counts``: a uniform grid of cell edge ~radius, points
   sorted by cell key once, each pair tested once (half of the 27-cell block), closed ball
   ``d2 <= radius**2`` -- 1.1 ms against 6.6-14 ms for the ``cKDTree.query_pairs`` +
-  ``bincount`` it replaced (:func:`thor.reference.scipy_radius_counts`, equal counts;
+  ``bincount`` it replaced (:func:`thor.testing.oracles.scipy_radius_counts`, equal counts;
   5.7k-point views, ``benches/bench_neighbours.py``).  The hand-over is
   ``thor._tops.nearest_within``: the nearest kept point strictly within ``radius`` (open
   ball, as ``cKDTree.query(distance_upper_bound=radius)``; equally near points go to the
