@@ -186,10 +186,10 @@ def cmd_scale(args: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from thor.cluster import connect
     from thor.datasets import open_dataset
     from thor.evaluation.run import evaluate_dataset
     from thor.library import Library
+    from thor.parallel.cluster import connect
     from thor.recognize import Recognizer, RecognizerParams
     from thor.synthetic.scenes import SceneParams, generate_scenes
 

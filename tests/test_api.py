@@ -9,12 +9,21 @@ from __future__ import annotations
 
 import importlib
 import json
+import re
 import subprocess
 import sys
 
 import pytest
 
-PACKAGES = ["thor", "thor.synthetic", "thor.library", "thor.evaluation", "thor.datasets", "thor.errors"]
+PACKAGES = [
+    "thor",
+    "thor.synthetic",
+    "thor.library",
+    "thor.evaluation",
+    "thor.datasets",
+    "thor.errors",
+    "thor.parallel",
+]
 HEAVY = ["sklearn", "open3d", "trimesh", "matplotlib"]
 
 
@@ -43,7 +52,7 @@ def test_unknown_attribute_is_an_attribute_error(package: str) -> None:
 
 
 def test_import_thor_and_its_subpackages_is_cheap() -> None:
-    code = "import thor, thor.synthetic, thor.library, thor.evaluation, thor.datasets"
+    code = "import thor, thor.synthetic, thor.library, thor.evaluation, thor.datasets, thor.parallel"
     assert _imported_after(code) == []
 
 
@@ -56,14 +65,16 @@ def test_the_view_groups_import_only_numpy() -> None:
     assert _imported_after("import thor.groups") == []
 
 
-def test_the_old_oracle_path_warns_and_still_works(monkeypatch: pytest.MonkeyPatch) -> None:
-    from thor.testing import oracles
-
-    monkeypatch.delitem(sys.modules, "thor.reference", raising=False)
-    with pytest.warns(DeprecationWarning, match="thor.testing.oracles"):
-        old = importlib.import_module("thor.reference")
-    assert old.__all__ == oracles.__all__
-    assert all(getattr(old, name) is getattr(oracles, name) for name in oracles.__all__)
+@pytest.mark.parametrize(
+    ("old_name", "new_name"), [("thor.reference", "thor.testing.oracles"), ("thor.cluster", "thor.parallel.cluster")]
+)
+def test_an_old_path_warns_and_works(monkeypatch: pytest.MonkeyPatch, old_name: str, new_name: str) -> None:
+    new = importlib.import_module(new_name)
+    monkeypatch.delitem(sys.modules, old_name, raising=False)
+    with pytest.warns(DeprecationWarning, match=re.escape(new_name)):
+        old = importlib.import_module(old_name)
+    assert old.__all__ == new.__all__
+    assert all(getattr(old, name) is getattr(new, name) for name in new.__all__)
 
 
 def test_lazy_names_are_the_defining_objects() -> None:

@@ -1,4 +1,4 @@
-"""Library builds and evaluations on a Dask cluster (thor.cluster): the same library file for
+"""Library builds and evaluations on a Dask cluster (thor.parallel.cluster): the same library file for
 file as a local build, a killed worker retried, a broken mesh failing once with its name, the
 same evaluation records, and every bad scheduler / cache input a typed error."""
 
@@ -21,9 +21,9 @@ import trimesh
 distributed = pytest.importorskip("distributed", reason="the 'cluster' extra (dask, distributed) is not installed")
 
 from _library import CLASSES, CONFIG  # noqa: E402
-from thor.cluster import connect, parse_scheduler  # noqa: E402
 from thor.errors import ClusterError, MeshError  # noqa: E402
 from thor.library import Library, build_library  # noqa: E402
+from thor.parallel.cluster import connect, parse_scheduler  # noqa: E402
 from thor.synthetic.procedural import make_object  # noqa: E402
 
 #: The shared small config, with held-out views (so the metrics are compared too).
@@ -272,7 +272,7 @@ def test_cli_evaluate_on_a_cluster_prints_the_local_summary(
 
 
 def test_local_workers_run_without_dasks_malloc_trim_setting() -> None:
-    # Dask's nanny sets MALLOC_TRIM_THRESHOLD_, which made MLP fits ~45 % slower (thor.cluster).
+    # Dask's nanny sets MALLOC_TRIM_THRESHOLD_, which made MLP fits ~45 % slower (thor.parallel.cluster).
     import dask
 
     with connect("local:1", progress=False) as client:

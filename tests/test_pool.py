@@ -1,4 +1,4 @@
-"""thor._pool: a zygote worker pool that never imports the caller's script."""
+"""thor.parallel.pool: a zygote worker pool that never imports the caller's script."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from _processes import alive, assert_workers_exit
-from thor._pool import WorkerPool
 from thor.errors import WorkerError
+from thor.parallel.pool import WorkerPool
 
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
@@ -21,7 +21,8 @@ import _pool_tasks  # noqa: E402
 
 @pytest.fixture(autouse=True)
 def _tasks_importable(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("PYTHONPATH", str(TESTS))
+    # the tests folder first, then whatever thor is under test (an owner script imports it too)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(TESTS), *filter(None, [os.environ.get("PYTHONPATH")])]))
 
 
 def test_map_returns_results_in_task_order_from_every_worker() -> None:
@@ -57,7 +58,7 @@ _OWNER = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1])
 import _pool_tasks
-from thor._pool import WorkerPool
+from thor.parallel.pool import WorkerPool
 pool = WorkerPool(2, _pool_tasks.setup, ("ok",))
 print(json.dumps(pool.map([("pid", 0.3), ("pid", 0.3)])), flush=True)
 time.sleep(600)

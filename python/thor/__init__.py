@@ -17,6 +17,7 @@ The pipeline, one module per stage (or a subpackage where a stage outgrew one fi
 - :mod:`thor.datasets`   -- readers for UW-IS Occluded, OCID and thor's own scene folders
 - :mod:`thor.evaluation` -- a recognizer over a dataset -> per-instance records -> accuracy numbers -> report folder
 - :mod:`thor.figures`    -- the TOPS figure of a cloud, label overlays on frames
+- :mod:`thor.parallel`   -- batch tasks on local processes or a Dask cluster, the recognizer's worker pool
 - :mod:`thor.cli`        -- the ``thor`` command line (``thor demo``, ``thor --help``)
 - :mod:`thor.testing`    -- NumPy/SciPy oracles of the Rust kernels (tests, benchmark baselines)
 - :mod:`thor.errors`     -- the typed errors every stage raises

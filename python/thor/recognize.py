@@ -40,7 +40,6 @@ import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController, threadpool_limits
 
-from thor._pool import WorkerPool
 from thor._validate import check_bool, check_choice, check_int, check_number
 from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
@@ -51,6 +50,7 @@ from thor.frames import FrameParams, InstanceResult, extract_instances
 from thor.groups import GROUPS
 from thor.library import Library
 from thor.normalize import NormalizedView, mirror, normalize_view, occluded_end_is_low
+from thor.parallel.pool import WorkerPool
 from thor.preprocess import REAL_SENSOR, PreprocessParams, preprocess_cloud
 
 if TYPE_CHECKING:

@@ -435,7 +435,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         client = None
         if args.scheduler is not None:
-            from thor.cluster import connect
+            from thor.parallel.cluster import connect
 
             client = stack.enter_context(connect(args.scheduler, progress=_progress()))
         runs = _evaluate_runs(

@@ -76,8 +76,8 @@ def _layer_sizes(text: str) -> tuple[int, ...]:
 
 def _scheduler(text: str) -> str:
     """``--scheduler``: ``local:N`` or a Dask scheduler address (see :func:`thor.cluster.parse_scheduler`)."""
-    from thor.cluster import parse_scheduler
     from thor.errors import ClusterError
+    from thor.parallel.cluster import parse_scheduler
 
     try:
         parse_scheduler(text)

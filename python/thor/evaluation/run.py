@@ -121,7 +121,7 @@ def evaluate_dataset(
     """Records of every ground-truth instance of the first ``limit`` frames (all by
     default) of ``dataset``; see :func:`evaluate_frame`.  Shows a progress bar.
 
-    ``scheduler`` (:mod:`thor.cluster`: ``"local:N"``, a scheduler address or a
+    ``scheduler`` (:mod:`thor.parallel.cluster`: ``"local:N"``, a scheduler address or a
     ``distributed.Client``) recognizes the frames on a Dask cluster instead: this process
     reads each frame and sends it to a worker (at most 2 per worker in flight), every worker
     holds one single-process copy of the recognizer, and the records come back in frame order
@@ -138,7 +138,7 @@ def evaluate_dataset(
 
     records: list[InstanceRecord] = []
     if scheduler is not None:
-        from thor.cluster import DaskRunner, Task, connect
+        from thor.parallel.cluster import DaskRunner, Task, connect
 
         with connect(scheduler, progress=progress) as client:
             runner = DaskRunner(client)

@@ -9,7 +9,7 @@ A build runs five stages -- load meshes, views -> descriptors, training matrices
 classifiers, write library -- each timed (wall seconds) with the building process's peak
 resident memory at its end, reported in :class:`BuildReport`.
 
-The work is tasks (:mod:`thor.cluster`): one per (object, chunk of views), then one per
+The work is tasks (:mod:`thor.parallel.cluster`): one per (object, chunk of views), then one per
 (group, n) classifier, run by ``config.n_jobs`` local processes or on a Dask cluster
 (``scheduler=``), each with one BLAS thread, so the library does not depend on where its
 tasks ran.  Memory stays flat: the building process holds one object's samples at a time
@@ -41,8 +41,6 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.pipeline import Pipeline
 
 from thor._extras import requires
-from thor._workers import peak_rss_mib
-from thor.cluster import DaskRunner, LocalRunner, Runner, Task, TaskStats, connect, parse_scheduler, worker_peaks
 from thor.errors import CacheMismatchError, ClusterError, LibraryCostWarning, LibraryInputError, MeshError
 from thor.groups import GROUPS
 from thor.library.classifiers import make_classifier
@@ -58,6 +56,8 @@ from thor.library.trainset import (
     store_samples,
     view_chunks,
 )
+from thor.parallel import DaskRunner, LocalRunner, Runner, Task, TaskStats, connect, parse_scheduler, worker_peaks
+from thor.parallel.workers import peak_rss_mib
 from thor.synthetic.meshes import load_mesh_set
 
 with requires("train", "building a library (thor.library.build)"):
@@ -86,7 +86,7 @@ class BuildReport:
     stage, of the building process up to the end of that stage (local worker processes are in
     the total once they have exited); sample counts, per-model held-out accuracy, skipped
     views; the scheduler used (``None``: local processes), every task's duration, worker and
-    peak memory (:class:`thor.cluster.TaskStats`), the peak RSS of each worker process, and
+    peak memory (:class:`thor.parallel.cluster.TaskStats`), the peak RSS of each worker process, and
     the seconds the building process spent joining and caching samples (inside the views ->
     descriptors stage: serial work, for the scaling model of ``benches/bench_cluster.py``)."""
 
@@ -594,7 +594,7 @@ def build_library(
     ``cache_dir`` keeps each object's samples so an interrupted build resumes where it
     stopped (it must have been made with the same training-set parameters); without it the
     samples go to a temporary folder.  ``scheduler`` runs the tasks on a Dask cluster
-    (:mod:`thor.cluster`: ``"local:N"``, ``"tcp://HOST:8786"`` or a ``distributed.Client``)
+    (:mod:`thor.parallel.cluster`: ``"local:N"``, ``"tcp://HOST:8786"`` or a ``distributed.Client``)
     instead of ``config.n_jobs`` local processes; the library is the same file for file.  A
     remote cluster needs ``cache_dir`` on a path all its workers can read.  The library
     directory appears atomically.  Raises :class:`~thor.errors.LibraryInputError` for fewer

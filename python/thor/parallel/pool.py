@@ -1,35 +1,17 @@
 """Recognizer worker processes that import only thor's runtime, never the caller's script.
 
-``multiprocessing``'s ``spawn`` and ``forkserver`` start methods re-run the caller's main
-script in every worker (as ``__mp_main__``).  A plain script without an
-``if __name__ == "__main__":`` guard -- the README's ``Recognizer(...,
-RecognizerParams(max_workers=2))`` example pasted as users paste it -- then builds a
-recognizer inside each worker, multiprocessing refuses to start processes while
-bootstrapping (``RuntimeError``), and the caller got a :class:`~thor.errors.WorkerError`
-after a screen of tracebacks.  ``fork`` of the caller re-runs nothing but copies whatever
-threads and state the caller has (Open3D, BLAS, a ROS node ...).
-
-So the pool starts one fresh ``python -m thor._pool`` process (the *zygote*): it imports
-only what the set-up function needs, runs it (for the recognizer: loads the library and
-pins BLAS), and then forks the other workers from itself -- a process that has no threads
-and no state but thor's, with BLAS held to one thread through the environment so that no
-BLAS thread exists at the fork.  The zygote is worker 0.  Each worker talks to the owner
-over its own pair of pipes; messages are length-prefixed pickles (the pipes connect the
-owner to its own children only).  The caller's ``__main__`` is never imported.
-
-Measured here (2 cores, one busy with another job; the 12-class procedural library,
-``benches`` figures in the README): spawning 2 fresh workers that each import and load
-took 3.7 s to be ready, the zygote 1.9 s -- the import (1.3 s) and the library load
-(0.5 s) are paid once, a fork costs milliseconds; the old ``multiprocessing`` spawn pool
-took 7.9 s with Open3D imported through the renderer.
+:class:`WorkerPool` starts one fresh ``python -m thor.parallel.pool`` process (the
+*zygote*, worker 0): it imports only what the set-up function needs, runs it (for the
+recognizer: loads the library, BLAS held to one thread through the environment), then
+forks the other workers from itself.  The caller's ``__main__`` is never imported, so a
+script without an ``if __name__ == "__main__":`` guard works.  Each worker talks to the
+owner over its own pair of pipes (length-prefixed pickles, owner to its own children only).
 
 A worker ends when its input pipe closes (the owner closed the pool or died), on a
-``None`` message, or -- while busy -- through :func:`thor._workers.exit_with_parent`
-(started after the fork, in each worker).  Ctrl-C is the owner's to handle: workers ignore
-SIGINT, so an interrupted command prints one line, not one traceback per worker.
-
-POSIX only (``os.fork``, inherited pipe descriptors), like the rest of thor's packaging:
-the wheels are built and tested for Linux.
+``None`` message, or -- while busy -- through :func:`thor.parallel.workers.exit_with_parent`.
+Workers ignore SIGINT (Ctrl-C is the owner's to handle).  A worker that fails to start or
+dies is a :class:`~thor.errors.WorkerError`.  POSIX only (``os.fork``, inherited pipes).
+Design and start-up measurements: docs/decisions/layout.md.
 """
 
 from __future__ import annotations
@@ -128,7 +110,7 @@ class WorkerPool:
             return self
         env = {**os.environ, **self._env}
         # The worker imports this very thor, also when it was found through sys.path alone.
-        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [os.environ.get("PYTHONPATH")])])
         child_fds: list[int] = []
         try:
@@ -138,7 +120,7 @@ class WorkerPool:
                 child_fds += [down_r, up_w]
                 self._workers.append(_Worker(down_w, up_r))
             self._zygote = subprocess.Popen(
-                [sys.executable, "-m", "thor._pool", *map(str, child_fds)],
+                [sys.executable, "-m", "thor.parallel.pool", *map(str, child_fds)],
                 stdin=subprocess.DEVNULL,
                 stdout=sys.stderr.fileno() if _has_fileno(sys.stderr) else None,
                 pass_fds=child_fds,
@@ -245,7 +227,7 @@ def _zygote(fds: Sequence[int]) -> int:
     """Worker 0: set up, fork the other workers, then serve (see the module docstring)."""
     import importlib
 
-    from thor._workers import exit_with_parent
+    from thor.parallel.workers import exit_with_parent
 
     pairs = [(os.fdopen(fds[2 * k], "rb"), os.fdopen(fds[2 * k + 1], "wb")) for k in range(len(fds) // 2)]
     ok, first = _receive(pairs[0][0])

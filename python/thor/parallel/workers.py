@@ -1,17 +1,10 @@
-"""Worker processes that end when the process that started them dies.
+"""Worker processes that end when the process that started them dies; their peak memory.
 
-A ``kill -9`` of ``thor build-library`` used to orphan its joblib/loky workers (about
-235 MB each; one set lived for 24 minutes): loky has no parent-death check -- a worker
-finishes its task, then waits for the next one until its idle timeout.  Every worker
-therefore calls :func:`exit_with_parent` (from its first task or its pool initializer)
-with the pid of the process that owns the pool.
-
-A watchdog thread (one per worker process, waking every ``poll_s``) is used rather than
-Linux's ``prctl(PR_SET_PDEATHSIG)``: the death signal fires when the *thread* that forked
-the worker ends, and loky starts workers from its executor-management thread, which can
-end while the pool (and its owner) live on, so it would kill healthy workers; it is also
-Linux-only, and still needs the same "is the parent already gone?" check for a parent that
-died before the call.  The thread costs one wake-up per half second.
+:func:`exit_with_parent` starts (once per process) a daemon watchdog thread that ends the
+worker with exit code 70 as soon as the pool's owner is gone; every worker of thor's pools
+(joblib/loky, :mod:`thor.parallel.pool`) calls it from its first task or its initializer.
+:func:`peak_rss_mib` reads the peak resident memory of this process (and its children).
+POSIX only.  Why a watchdog thread and not ``PR_SET_PDEATHSIG``: docs/decisions/layout.md.
 """
 
 from __future__ import annotations
