@@ -48,11 +48,13 @@ from numpy.typing import NDArray
 
 from thor import _tops
 from thor._arrays import Float64Array
+from thor.errors import DegenerateCloudError
 
 __all__ = [
     "COLLINEAR_TOL",
     "COV_ENTRIES",
     "LocalGeometry",
+    "checked_local_geometry",
     "local_geometry",
     "moment_weights",
     "neighbour_sums",
@@ -244,3 +246,25 @@ def local_geometry(
         normals=normals,
         valid=valid,
     )
+
+
+def checked_local_geometry(
+    points: Float64Array, camera_position: Float64Array, radius: float, min_neighbours: int, name: str
+) -> LocalGeometry:
+    """:func:`local_geometry` of a cloud that must give normals: the same result, or a
+    :class:`~thor.errors.DegenerateCloudError` (naming the cloud ``name``) if it has fewer
+    than ``min_neighbours`` points or no point with a valid neighbourhood."""
+    n = points.shape[0]
+    if n < min_neighbours:
+        raise DegenerateCloudError(
+            f"{name}: {n} points, but a normal needs a neighbourhood of at least "
+            f"min_neighbours={min_neighbours} points; the object is too small or too occluded"
+        )
+    geo = local_geometry(points, camera_position, radius, min_neighbours)
+    if not geo.valid.any():
+        raise DegenerateCloudError(
+            f"{name}: no point has {min_neighbours} points (itself included) within "
+            f"radius={radius!r} on a non-collinear neighbourhood; the cloud is too sparse for "
+            "this radius -- raise the radius to a few point spacings"
+        )
+    return geo

@@ -38,6 +38,7 @@ from numpy.typing import ArrayLike
 from thor._arrays import Float64Array
 from thor._neighbourhood import (
     LocalGeometry,
+    checked_local_geometry,
     moment_weights,
     neighbour_sums,
     second_moments,
@@ -45,7 +46,7 @@ from thor._neighbourhood import (
 )
 from thor._validate import as_cloud, check_int, check_number
 from thor.errors import InvalidParameterError
-from thor.faces import FaceAnalysis, FaceParams, _geometry
+from thor.faces import FaceAnalysis, FaceParams
 from thor.normalize import NormalizedView
 
 __all__ = [
@@ -106,7 +107,7 @@ def point_curvatures(
     """
     FaceParams(radius=radius, min_neighbours=min_neighbours)
     pts = as_cloud(points, name)
-    geo = _geometry(pts, np.zeros(3), radius, min_neighbours, name)
+    geo = checked_local_geometry(pts, np.zeros(3), radius, min_neighbours, name)
     return _curvature(geo)
 
 

@@ -71,9 +71,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from thor._arrays import Float64Array, col_max, col_min
-from thor._neighbourhood import LocalGeometry, local_geometry
+from thor._neighbourhood import LocalGeometry, checked_local_geometry
 from thor._validate import as_cloud, as_vector3, check_int, check_number
-from thor.errors import DegenerateCloudError, InvalidCloudError, InvalidParameterError
+from thor.errors import InvalidCloudError, InvalidParameterError
 from thor.normalize import NormalizedView
 
 __all__ = [
@@ -266,25 +266,6 @@ def model_sets(relation: FaceRelation, curvature_flows: ArrayLike | None = None)
     return ("side", "top") if least else ("front", "side")
 
 
-def _geometry(
-    points: Float64Array, camera_position: Float64Array, radius: float, min_neighbours: int, name: str
-) -> LocalGeometry:
-    n = points.shape[0]
-    if n < min_neighbours:
-        raise DegenerateCloudError(
-            f"{name}: {n} points, but a normal needs a neighbourhood of at least "
-            f"min_neighbours={min_neighbours} points; the object is too small or too occluded"
-        )
-    geo = local_geometry(points, camera_position, radius, min_neighbours)
-    if not geo.valid.any():
-        raise DegenerateCloudError(
-            f"{name}: no point has {min_neighbours} points (itself included) within "
-            f"radius={radius!r} on a non-collinear neighbourhood; the cloud is too sparse for "
-            "this radius -- raise the radius to a few point spacings"
-        )
-    return geo
-
-
 def point_normals(
     points: ArrayLike,
     camera_position: ArrayLike,
@@ -300,7 +281,7 @@ def point_normals(
     FaceParams(radius=radius, min_neighbours=min_neighbours)
     pts = as_cloud(points, name)
     cam = as_vector3(camera_position, "camera_position", name)
-    normals: Float64Array = _geometry(pts, cam, radius, min_neighbours, name).normals.copy()
+    normals: Float64Array = checked_local_geometry(pts, cam, radius, min_neighbours, name).normals.copy()
     return normals
 
 
@@ -417,7 +398,7 @@ def analyze_faces(view: NormalizedView, params: FaceParams = FaceParams(), *, na
     pts = as_cloud(view.points, name)
     cam = as_vector3(view.camera_position, "camera_position", name)
     direction = as_vector3(view.camera_direction, "camera_direction", name)
-    geo = _geometry(pts, cam, params.radius, params.min_neighbours, name)
+    geo = checked_local_geometry(pts, cam, params.radius, params.min_neighbours, name)
     faces = assign_faces(geo.normals)
     prim, sight = _primary(pts, cam, direction, name)
     p_axis = prim // 2
