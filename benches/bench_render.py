@@ -30,13 +30,13 @@ from _common import YCB, elapsed
 from thor.camera import pixels_to_points
 from thor.synthetic.meshes import load_mesh
 from thor.synthetic.procedural import make_object
-from thor.synthetic.render import MeshRaycaster, _RayGrid, cast_depth, iter_views, quantize_depth, render_views
+from thor.synthetic.render import MeshRaycaster, RayGrid, cast_depth, iter_views, quantize_depth, render_views
 from thor.synthetic.views import DEFAULT_INTRINSICS, ViewSphere, camera_pose_on_sphere, sphere_angles
 
 
 def _full_image(mesh: trimesh.Trimesh, idx: list[int], sphere: ViewSphere) -> int:
     rc = MeshRaycaster(mesh)
-    grid = _RayGrid(DEFAULT_INTRINSICS)
+    grid = RayGrid(DEFAULT_INTRINSICS)
     polar, az = sphere_angles(sphere)
     dist = sphere.distance_for(mesh, DEFAULT_INTRINSICS)
     n = 0

@@ -18,7 +18,7 @@ from thor.errors import InvalidParameterError
 from thor.groups import GROUPS, main_view_axes, view_groups
 from thor.synthetic.meshes import load_mesh
 from thor.synthetic.procedural import CLASS_NAMES, make_object
-from thor.synthetic.render import MeshRaycaster, _RayGrid, cast_depth, iter_views, quantize_depth, render_views
+from thor.synthetic.render import MeshRaycaster, RayGrid, cast_depth, iter_views, quantize_depth, render_views
 from thor.synthetic.views import (
     DEFAULT_INTRINSICS,
     ViewSphere,
@@ -71,7 +71,7 @@ def test_depth_of_a_box_face_is_exact() -> None:
 def test_roi_render_equals_full_image_render() -> None:
     mesh = make_object("mug")
     rc = MeshRaycaster(mesh)
-    grid = _RayGrid(DEFAULT_INTRINSICS)
+    grid = RayGrid(DEFAULT_INTRINSICS)
     for polar, az in [(0.3, 0.0), (1.2, 2.0), (2.8, 4.0)]:
         pose = camera_pose_on_sphere(polar, az, 0.6, rc.centre)
         full, _ = cast_depth(rc.scene, pose, grid)

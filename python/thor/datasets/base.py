@@ -29,8 +29,12 @@ __all__ = [
     "Dataset",
     "DatasetFrame",
     "GroundTruth",
+    "check_intrinsics",
+    "one_line",
+    "present_ids",
     "read_color_image",
     "read_depth_image",
+    "read_frame_images",
     "read_label_image",
 ]
 
@@ -78,7 +82,8 @@ class DatasetFrame:
 
 
 # --------------------------------------------------------------------------- image helpers
-def _one_line(exc: BaseException) -> str:
+def one_line(exc: BaseException) -> str:
+    """``exc``'s message on one line (whitespace runs, newlines included, become one space)."""
     return " ".join(str(exc).split())
 
 
@@ -139,7 +144,7 @@ def _check_shapes(images: Sequence[tuple[Path, tuple[int, ...]]]) -> None:
             )
 
 
-def _read_frame_images(
+def read_frame_images(
     depth_path: Path, labels_path: Path, rgb_path: Path | None
 ) -> tuple[NDArray[np.uint16], NDArray[np.integer[Any]], NDArray[np.uint8] | None]:
     """A frame's depth, labels and optional colour images, checked to share one size."""
@@ -154,7 +159,9 @@ def _read_frame_images(
     return depth, labels, color
 
 
-def _check_intrinsics(path: Path, shape: tuple[int, ...], intr: CameraIntrinsics, what: str) -> None:
+def check_intrinsics(path: Path, shape: tuple[int, ...], intr: CameraIntrinsics, what: str) -> None:
+    """Raise :class:`~thor.errors.DatasetError` unless the image at ``path`` (``shape``, H x W
+    first) has the size of the ``what`` intrinsics ``intr``."""
     if tuple(shape[:2]) != intr.shape:
         raise DatasetError(
             f"{path}: image is {shape[1]}x{shape[0]} but the {what} intrinsics are "
@@ -163,7 +170,8 @@ def _check_intrinsics(path: Path, shape: tuple[int, ...], intr: CameraIntrinsics
         )
 
 
-def _present_ids(labels: NDArray[np.integer[Any]], background: tuple[int, ...]) -> list[int]:
+def present_ids(labels: NDArray[np.integer[Any]], background: tuple[int, ...]) -> list[int]:
+    """The instance ids in the label map ``labels``, ascending, without the ``background`` ids."""
     ids = np.unique(labels).tolist()
     return [int(i) for i in ids if int(i) not in background]
 

@@ -8,9 +8,9 @@ from pathlib import Path
 
 from thor.camera import CameraIntrinsics
 from thor.datasets.base import Dataset
-from thor.datasets.ocid import OcidDataset, _ocid_sequences
-from thor.datasets.thor_scenes import ThorSceneDataset, _thor_doc, _thor_jsons
-from thor.datasets.uwis import UwisDataset, _uwis_video_dirs
+from thor.datasets.ocid import OcidDataset, ocid_sequences
+from thor.datasets.thor_scenes import ThorSceneDataset, thor_doc, thor_jsons
+from thor.datasets.uwis import UwisDataset, uwis_video_dirs
 from thor.datasets.ycbv import YcbvDataset, is_ycbv_folder
 from thor.errors import DatasetError, InvalidParameterError
 
@@ -32,14 +32,14 @@ def detect_layout(root: str | PathLike[str]) -> str:
     r = Path(root)
     if not r.is_dir():
         raise DatasetError(f"dataset folder {r} does not exist or is not a folder")
-    jsons = _thor_jsons(r)
+    jsons = thor_jsons(r)
     if jsons:
-        doc = _thor_doc(jsons[0])
+        doc = thor_doc(jsons[0])
         if doc.get("format") == "thor-scene":
             return "thor"
-    if _uwis_video_dirs(r):
+    if uwis_video_dirs(r):
         return "uwis"
-    if _ocid_sequences(r):
+    if ocid_sequences(r):
         return "ocid"
     if is_ycbv_folder(r):
         return "ycbv"

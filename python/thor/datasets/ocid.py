@@ -42,14 +42,14 @@ from thor.datasets.base import (
     Dataset,
     DatasetFrame,
     GroundTruth,
-    _check_intrinsics,
-    _present_ids,
-    _read_frame_images,
+    check_intrinsics,
+    present_ids,
+    read_frame_images,
 )
 from thor.datasets.pcd import fit_intrinsics, read_pcd
 from thor.errors import DatasetError
 
-__all__ = ["OcidDataset"]
+__all__ = ["OcidDataset", "ocid_sequences"]
 
 _OCID_DATASETS = ("ARID20", "ARID10", "YCB10")
 _OCID_LOCATIONS = ("floor", "table")
@@ -133,7 +133,7 @@ class OcidDataset(Dataset):
         self._intrinsics: dict[str, CameraIntrinsics] = {}
         self._pcds: dict[str, list[Path]] = {}
         self._seq_dirs: dict[str, Path] = {}
-        for seq_dir in _ocid_sequences(root):
+        for seq_dir in ocid_sequences(root):
             seq = seq_dir.relative_to(root).as_posix()
             self._seq_dirs[seq] = seq_dir
             stems: dict[str, dict[str, Path]] = {}
@@ -197,16 +197,16 @@ class OcidDataset(Dataset):
     def _read(self, frame_id: str, record: Any) -> DatasetFrame:
         rec: _OcidRecord = record
         f = rec.files
-        depth, labels, color = _read_frame_images(f["depth"], f["label"], f.get("rgb"))
+        depth, labels, color = read_frame_images(f["depth"], f["label"], f.get("rgb"))
         intr = self.sequence_intrinsics(rec.sequence)
         source = "given" if self._override is not None else f"fitted ({self._pcds[rec.sequence][0]})"
-        _check_intrinsics(f["depth"], depth.shape, intr, source)
+        check_intrinsics(f["depth"], depth.shape, intr, source)
         attrs = _ocid_attributes(self._seq_dirs[rec.sequence])
         background = (0, 1, 2) if attrs.get("location") == "table" else (0, 1)
         mapping = self._map[rec.sequence]
         instances: dict[int, GroundTruth] = {}
         skipped: dict[int, str] = {}
-        for label in _present_ids(labels, background):
+        for label in present_ids(labels, background):
             if label not in mapping:
                 skipped[label] = f"label {label} of {rec.sequence} has no row in {self.class_map_path.name}"
                 continue
@@ -233,7 +233,7 @@ class OcidDataset(Dataset):
         }
 
 
-def _ocid_sequences(root: Path) -> list[Path]:
+def ocid_sequences(root: Path) -> list[Path]:
     """``seq*`` folders under ``root`` holding at least one of rgb/, depth/, label/."""
     return sorted(
         d for d in root.rglob("seq*") if d.is_dir() and any((d / sub).is_dir() for sub in ("rgb", "depth", "label"))

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from thor._files import MAX_ELEMENTS
 from thor.camera import CameraIntrinsics
-from thor.datasets.base import _one_line
+from thor.datasets.base import one_line
 from thor.errors import DatasetError
 
 __all__ = ["MAX_FIT_RMS_PX", "fit_intrinsics", "read_pcd"]
@@ -78,7 +78,7 @@ def read_pcd(path: str | PathLike[str]) -> NDArray[np.float64]:
     try:
         raw = p.read_bytes()
     except OSError as exc:
-        raise DatasetError(f"{p}: cannot read the PCD file ({_one_line(exc)})") from exc
+        raise DatasetError(f"{p}: cannot read the PCD file ({one_line(exc)})") from exc
     header: dict[str, list[str]] = {}
     pos = 0
     while True:
@@ -102,8 +102,7 @@ def read_pcd(path: str | PathLike[str]) -> NDArray[np.float64]:
         data_kind = header["DATA"][0].lower()
     except (KeyError, IndexError, ValueError) as exc:
         raise DatasetError(
-            f"{p}: PCD header lacks or mangles {_one_line(exc)}; expected FIELDS, SIZE, TYPE, "
-            "COUNT, WIDTH, HEIGHT, DATA"
+            f"{p}: PCD header lacks or mangles {one_line(exc)}; expected FIELDS, SIZE, TYPE, COUNT, WIDTH, HEIGHT, DATA"
         ) from exc
     if not (len(fields) == len(sizes) == len(types) == len(counts)):
         raise DatasetError(f"{p}: PCD header FIELDS/SIZE/TYPE/COUNT have different lengths")
@@ -128,7 +127,7 @@ def read_pcd(path: str | PathLike[str]) -> NDArray[np.float64]:
         try:
             table = np.loadtxt(io.StringIO(body.decode("ascii")), dtype=np.float64, ndmin=2)
         except ValueError as exc:
-            raise DatasetError(f"{p}: PCD ascii data does not parse ({_one_line(exc)})") from exc
+            raise DatasetError(f"{p}: PCD ascii data does not parse ({one_line(exc)})") from exc
         if table.shape != (n, sum(counts)):
             raise DatasetError(
                 f"{p}: PCD ascii data is {table.shape[0]}x{table.shape[1]} values, expected "

@@ -11,10 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from thor._files import read_json
-from thor.datasets.base import Dataset, DatasetFrame, GroundTruth, _one_line, _present_ids
+from thor.datasets.base import Dataset, DatasetFrame, GroundTruth, one_line, present_ids
 from thor.errors import DatasetError
 
-__all__ = ["ThorSceneDataset"]
+__all__ = ["ThorSceneDataset", "thor_doc", "thor_jsons"]
 
 
 class ThorSceneDataset(Dataset):
@@ -24,7 +24,7 @@ class ThorSceneDataset(Dataset):
 
     def __init__(self, root: Path, classes: Sequence[str] | None = None) -> None:
         super().__init__(root, classes)
-        for p in _thor_jsons(root):
+        for p in thor_jsons(root):
             self._records[f"thor/{p.stem}"] = p
         if not self._records:
             raise DatasetError(
@@ -44,8 +44,8 @@ class ThorSceneDataset(Dataset):
             sf = read_frame(path)
         except SceneError as exc:
             raise DatasetError(str(exc)) from exc
-        background = (background_label(_thor_doc(path), path),)
-        present = set(_present_ids(sf.labels, background))
+        background = (background_label(thor_doc(path), path),)
+        present = set(present_ids(sf.labels, background))
         instances: dict[int, GroundTruth] = {}
         for k in sorted(present & set(sf.instances)):
             info = sf.instances[k]
@@ -72,21 +72,23 @@ class ThorSceneDataset(Dataset):
     def _collect_classes(self) -> set[str]:
         out: set[str] = set()
         for path in self._records.values():
-            doc = _thor_doc(path)
+            doc = thor_doc(path)
             try:
                 names = [str(d["class"]) for d in doc["instances"]]
             except (KeyError, TypeError) as exc:
-                raise DatasetError(f"{path}: malformed 'instances' ({_one_line(exc)})") from exc
+                raise DatasetError(f"{path}: malformed 'instances' ({one_line(exc)})") from exc
             out.update(self._check_class(n, path) for n in names)
         return out
 
 
-def _thor_doc(path: Path) -> dict[str, Any]:
+def thor_doc(path: Path) -> dict[str, Any]:
+    """The JSON object in the scene metadata file ``path`` (:class:`~thor.errors.DatasetError` otherwise)."""
     doc = read_json(path, "scene metadata", error=DatasetError)
     if not isinstance(doc, dict):
         raise DatasetError(f"{path}: scene metadata is a {type(doc).__name__}, expected a JSON object")
     return doc
 
 
-def _thor_jsons(root: Path) -> list[Path]:
+def thor_jsons(root: Path) -> list[Path]:
+    """The ``*.json`` files directly in ``root`` (hidden ones left out), sorted: a thor scene folder's frames."""
     return sorted(q for q in root.glob("*.json") if not q.name.startswith(".") and q.is_file())

@@ -29,9 +29,9 @@ from thor.datasets.base import (
     Dataset,
     DatasetFrame,
     GroundTruth,
-    _check_intrinsics,
-    _present_ids,
-    _read_frame_images,
+    check_intrinsics,
+    present_ids,
+    read_frame_images,
 )
 from thor.errors import DatasetError
 
@@ -45,6 +45,7 @@ __all__ = [
     "UWIS_VIDEOS",
     "UwisDataset",
     "uwis_video_attributes",
+    "uwis_video_dirs",
 ]
 
 #: UW-IS Occluded's fixed camera (the RealSense D435 of paper Sec. V-B; values as in the authors'
@@ -128,7 +129,7 @@ class UwisDataset(Dataset):
     ) -> None:
         super().__init__(root, classes)
         self.intrinsics = UWIS_INTRINSICS if intrinsics is None else intrinsics
-        for video_dir in _uwis_video_dirs(root):
+        for video_dir in uwis_video_dirs(root):
             m = re.search(r"(\d+)$", video_dir.name)
             if m is None:
                 raise DatasetError(
@@ -196,13 +197,13 @@ class UwisDataset(Dataset):
     def _read(self, frame_id: str, record: Any) -> DatasetFrame:
         rec: _UwisRecord = record
         f = rec.files
-        depth, labels, color = _read_frame_images(f["depth"], f["labels"], f.get("rgb"))
-        _check_intrinsics(f["depth"], depth.shape, self.intrinsics, "UW-IS")
+        depth, labels, color = read_frame_images(f["depth"], f["labels"], f.get("rgb"))
+        check_intrinsics(f["depth"], depth.shape, self.intrinsics, "UW-IS")
         poses = self._poses(f["poses"])
         attrs = uwis_video_attributes(rec.video)
         inst_attrs = {"occlusion": attrs["occlusion"]} if "occlusion" in attrs else {}
         background = (0,)
-        present = set(_present_ids(labels, background))
+        present = set(present_ids(labels, background))
         instances: dict[int, GroundTruth] = {}
         skipped: dict[int, str] = {}
         for name, label in poses.items():
@@ -238,7 +239,7 @@ class UwisDataset(Dataset):
         return out
 
 
-def _uwis_video_dirs(root: Path) -> list[Path]:
+def uwis_video_dirs(root: Path) -> list[Path]:
     """Video folders (holding ``images/``) of a UW-IS root, or the root if it is one."""
     if (root / "images").is_dir():
         return [root]

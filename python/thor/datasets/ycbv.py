@@ -37,10 +37,10 @@ from thor.datasets.base import (
     Dataset,
     DatasetFrame,
     GroundTruth,
-    _check_intrinsics,
-    _one_line,
-    _present_ids,
-    _read_frame_images,
+    check_intrinsics,
+    one_line,
+    present_ids,
+    read_frame_images,
 )
 from thor.errors import DatasetError, IntrinsicsError
 
@@ -210,14 +210,14 @@ class YcbvDataset(Dataset):
                 raise DatasetError(f"{path}: meta variables {big} exceed {_MAX_META_ELEMENTS} elements")
             meta = loadmat(str(path), variable_names=list(_META_VARS))
         except (OSError, ValueError, TypeError, NotImplementedError, EOFError) as exc:
-            raise DatasetError(f"{path}: cannot read the YCB-Video meta file ({_one_line(exc)})") from None
+            raise DatasetError(f"{path}: cannot read the YCB-Video meta file ({one_line(exc)})") from None
         try:
             cls = [int(c) for c in np.asarray(meta["cls_indexes"]).reshape(-1)]
             factor = float(np.asarray(meta["factor_depth"]).reshape(-1)[0])
             k = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
         except (KeyError, IndexError, TypeError, ValueError) as exc:
             raise DatasetError(
-                f"{path}: needs cls_indexes, factor_depth and a 3x3 intrinsic_matrix ({_one_line(exc)})"
+                f"{path}: needs cls_indexes, factor_depth and a 3x3 intrinsic_matrix ({one_line(exc)})"
             ) from None
         if k.shape != (3, 3) or not np.isfinite(k).all():
             raise DatasetError(f"{path}: intrinsic_matrix has shape {k.shape}; expected a finite 3x3 matrix")
@@ -231,9 +231,9 @@ class YcbvDataset(Dataset):
 
     def _read(self, frame_id: str, record: Any) -> DatasetFrame:
         rec: _Record = record
-        depth, labels, color = _read_frame_images(rec.depth, rec.labels, rec.color)
+        depth, labels, color = read_frame_images(rec.depth, rec.labels, rec.color)
         background = (0,)
-        present = _present_ids(labels, background)
+        present = present_ids(labels, background)
         instances: dict[int, GroundTruth] = {}
         skipped: dict[int, str] = {}
         if rec.meta is None:
@@ -256,7 +256,7 @@ class YcbvDataset(Dataset):
                     skipped[label] = f"label {label} is not in cls_indexes of {rec.meta.name}"
                 elif 1 <= label <= len(YCBV_CLASSES):
                     instances[label] = GroundTruth(label, self._check_class(YCBV_CLASSES[label - 1], rec.meta))
-        _check_intrinsics(rec.depth, depth.shape, intr, "YCB-Video")
+        check_intrinsics(rec.depth, depth.shape, intr, "YCB-Video")
         return DatasetFrame(
             frame_id=frame_id,
             depth=depth,

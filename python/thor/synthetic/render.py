@@ -53,7 +53,9 @@ with requires("train", "rendering views (thor.synthetic.render)"):
 
 __all__ = [
     "MeshRaycaster",
+    "RayGrid",
     "RenderedView",
+    "box_roi",
     "cast_depth",
     "iter_views",
     "quantize_depth",
@@ -76,7 +78,7 @@ def quantize_depth(depth_m: NDArray[np.floating], depth_unit: float = 0.001) -> 
     return q.astype(np.uint16)
 
 
-class _RayGrid:
+class RayGrid:
     """Per-pixel camera-frame ray directions (H, W, 3) float32 with z = 1, for one camera."""
 
     def __init__(self, intrinsics: CameraIntrinsics) -> None:
@@ -91,7 +93,7 @@ class _RayGrid:
         self.dirs = grid
 
 
-def _roi(
+def box_roi(
     corners_world: NDArray[np.float64], pose: NDArray[np.float64], k: CameraIntrinsics
 ) -> tuple[int, int, int, int] | None:
     """Pixel rectangle (r0, r1, c0, c1) holding the projection of the box corners (8, 3).
@@ -119,7 +121,7 @@ def _roi(
 def cast_depth(
     scene: o3d.t.geometry.RaycastingScene,
     pose: NDArray[np.float64],
-    grid: _RayGrid,
+    grid: RayGrid,
     roi: tuple[int, int, int, int] | None = None,
     *,
     nthreads: int = 0,
@@ -168,19 +170,19 @@ class MeshRaycaster:
         self.corners: NDArray[np.float64] = np.array(
             [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
         )
-        self._grids: dict[CameraIntrinsics, _RayGrid] = {}
+        self._grids: dict[CameraIntrinsics, RayGrid] = {}
 
-    def grid(self, intrinsics: CameraIntrinsics) -> _RayGrid:
+    def grid(self, intrinsics: CameraIntrinsics) -> RayGrid:
         g = self._grids.get(intrinsics)
         if g is None:
-            g = self._grids[intrinsics] = _RayGrid(intrinsics)
+            g = self._grids[intrinsics] = RayGrid(intrinsics)
         return g
 
     def depth(
         self, camera_to_object: NDArray[np.float64], intrinsics: CameraIntrinsics, *, nthreads: int = 0
     ) -> NDArray[np.float32]:
         """Z-depth image (H, W) float32 metres, 0 where the mesh is not hit."""
-        roi = _roi(self.corners, camera_to_object, intrinsics)
+        roi = box_roi(self.corners, camera_to_object, intrinsics)
         if roi is None:
             return np.zeros(intrinsics.shape, dtype=np.float32)
         return cast_depth(self.scene, camera_to_object, self.grid(intrinsics), roi, nthreads=nthreads)[0]

@@ -31,7 +31,7 @@ from thor._validate import check_int, check_number, check_pair
 from thor.camera import CameraIntrinsics
 from thor.errors import InvalidParameterError, SceneError
 from thor.synthetic.meshes import load_mesh_set
-from thor.synthetic.render import _RayGrid, _roi, cast_depth, quantize_depth
+from thor.synthetic.render import RayGrid, box_roi, cast_depth, quantize_depth
 from thor.synthetic.scene_format import InstanceInfo, SceneFrame, occlusion_level, write_frame
 from thor.synthetic.sensor import SensorNoise, apply_sensor_noise
 from thor.synthetic.views import DEFAULT_INTRINSICS, look_at_pose
@@ -355,7 +355,7 @@ def render_frame(
     """
     if noise is not None and rng is None:
         raise InvalidParameterError("render_frame: pass rng when noise is given")
-    grid = _RayGrid(intrinsics)
+    grid = RayGrid(intrinsics)
     geoms: list[tuple[NDArray[np.float64], NDArray[np.int64]]] = [
         (p.world_vertices(), np.asarray(p.mesh.faces)) for p in placements
     ]
@@ -384,7 +384,7 @@ def render_frame(
         alone_scene, _ = _scene_of([(v, f)])
         lo, hi = v.min(0), v.max(0)
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        roi = _roi(corners, camera_to_world, intrinsics)
+        roi = box_roi(corners, camera_to_world, intrinsics)
         if roi is None:
             alone = np.zeros(intrinsics.shape, dtype=np.float32)
         else:
