@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import re
 import subprocess
 import sys
 
@@ -22,6 +23,7 @@ PACKAGES = [
     "thor.datasets",
     "thor.errors",
     "thor.recognize",
+    "thor.parallel",
 ]
 HEAVY = ["sklearn", "open3d", "trimesh", "matplotlib"]
 
@@ -51,13 +53,29 @@ def test_unknown_attribute_is_an_attribute_error(package: str) -> None:
 
 
 def test_import_thor_and_its_subpackages_is_cheap() -> None:
-    code = "import thor, thor.synthetic, thor.library, thor.evaluation, thor.datasets"
+    code = "import thor, thor.synthetic, thor.library, thor.evaluation, thor.datasets, thor.parallel"
     assert _imported_after(code) == []
 
 
 def test_recognition_names_do_not_import_the_renderer() -> None:
     heavy = _imported_after("from thor import Library, Recognizer, RecognizerParams, open_dataset, evaluate_dataset")
     assert "open3d" not in heavy and "trimesh" not in heavy and "matplotlib" not in heavy
+
+
+def test_the_view_groups_import_only_numpy() -> None:
+    assert _imported_after("import thor.groups") == []
+
+
+@pytest.mark.parametrize(
+    ("old_name", "new_name"), [("thor.reference", "thor.testing.oracles"), ("thor.cluster", "thor.parallel.cluster")]
+)
+def test_an_old_path_warns_and_works(monkeypatch: pytest.MonkeyPatch, old_name: str, new_name: str) -> None:
+    new = importlib.import_module(new_name)
+    monkeypatch.delitem(sys.modules, old_name, raising=False)
+    with pytest.warns(DeprecationWarning, match=re.escape(new_name)):
+        old = importlib.import_module(old_name)
+    assert old.__all__ == new.__all__
+    assert all(getattr(old, name) is getattr(new, name) for name in new.__all__)
 
 
 def test_lazy_names_are_the_defining_objects() -> None:

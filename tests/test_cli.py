@@ -36,12 +36,12 @@ from PIL import Image
 
 import thor
 from thor.figures import depth_to_rgb
+from thor.groups import GROUPS
 from thor.library import Library, LibraryConfig, build_library
 from thor.library.classifiers import ClassifierConfig
 from thor.library.config import TrainsetConfig
 from thor.synthetic.procedural import CLASS_NAMES, make_object
 from thor.synthetic.scene_format import read_frame
-from thor.synthetic.views import GROUPS
 
 CLI = (sys.executable, "-m", "thor.cli")
 CLASSES = ("cracker_box", "soup_can", "bottle")

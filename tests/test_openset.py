@@ -20,6 +20,7 @@ from thor.cli.entry import main
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.evaluation.openset import summarize_open_set
 from thor.evaluation.records import InstanceRecord
+from thor.groups import GROUPS
 from thor.library import Library
 from thor.library.calibration import (
     TEMPERATURE_RANGE,
@@ -34,7 +35,6 @@ from thor.recognize import Recognizer, RecognizerParams
 from thor.recognize.decision import support_novelty
 from thor.synthetic.procedural import make_object
 from thor.synthetic.scenes import SceneParams, generate_scenes
-from thor.synthetic.views import GROUPS
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ The pipeline, one module per stage (or a subpackage where a stage outgrew one fi
 - :mod:`thor.params`     -- the typed, validated TOPS parameter object (paper defaults, Sec. VI-A2)
 - :mod:`thor.descriptor` -- TOPS diagrams (Rust core), persistence images, descriptors
 - :mod:`thor.synthetic`  -- meshes, procedural objects, training views, sensor noise, cluttered scenes
+- :mod:`thor.groups`     -- the three view groups front/side/top and how views map to them
 - :mod:`thor.faces`      -- box faces, primary face, face-area relation codes, model-set rules
 - :mod:`thor.curvature`  -- per-point curvature and the curvature flow of face surfaces
 - :mod:`thor.library`    -- training sets, classifiers, building, the on-disk format, loading
@@ -16,8 +17,9 @@ The pipeline, one module per stage (or a subpackage where a stage outgrew one fi
 - :mod:`thor.datasets`   -- readers for UW-IS Occluded, OCID and thor's own scene folders
 - :mod:`thor.evaluation` -- a recognizer over a dataset -> per-instance records -> accuracy numbers -> report folder
 - :mod:`thor.figures`    -- the TOPS figure of a cloud, label overlays on frames
+- :mod:`thor.parallel`   -- batch tasks on local processes or a Dask cluster, the recognizer's worker pool
 - :mod:`thor.cli`        -- the ``thor`` command line (``thor demo``, ``thor --help``)
-- :mod:`thor.reference`  -- a NumPy TOPS closed form (test oracle, benchmark baseline)
+- :mod:`thor.testing`    -- NumPy/SciPy oracles of the Rust kernels (tests, benchmark baselines)
 - :mod:`thor.errors`     -- the typed errors every stage raises
 
 The names below are the short public API (``from thor import Library, Recognizer``); they

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from thor._validate import check_bool, check_int, check_number
 from thor.errors import CalibrationError, InvalidParameterError
 from thor.frames import FrameParams, process_frame
+from thor.groups import GROUPS
 from thor.library.calibration import (
     MAX_REFERENCE,
     Calibration,
@@ -39,7 +40,6 @@ from thor.library.format import _FORMAT_KEYS as FORMAT_KEYS  # noqa: I001
 from thor.library.format import write_library
 from thor.library.load import Library
 from thor.recognize import Evidence, Recognizer, RecognizerParams
-from thor.synthetic.views import GROUPS
 
 if TYPE_CHECKING:
     import trimesh

@@ -96,7 +96,7 @@ def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array
     longer side (with ``axis[0] >= 0``; ``(0, 1)`` if vertical), ``sides`` (2,) the side
     lengths (longer, shorter).  A minimum-area enclosing rectangle has a side on an edge of the
     convex hull (Freeman & Shapira 1975), so every hull edge direction is tried, in Rust
-    (:func:`thor._tops.min_area_rectangle`; :func:`thor.reference.numpy_min_area_rectangle` is
+    (:func:`thor._tops.min_area_rectangle`; :func:`thor.testing.oracles.numpy_min_area_rectangle` is
     the tests' oracle): no rasterization, no angle convention.  Raises
     :class:`DegenerateCloudError` for collinear input.
     Measurements: docs/decisions/docstrings.md ("Exact minimum-area rectangles in Rust").

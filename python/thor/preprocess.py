@@ -169,7 +169,7 @@ def voxel_downsample(
     point, the centroid of its points (colours averaged), flagged as boundary if *any* of its
     points was.  The grid is Open3D's, anchored at the cloud's minimum corner minus half a
     voxel, so the output equals ``voxel_down_sample`` point for point; the Rust kernel sums each
-    voxel in input order, bit-identical to :func:`thor.reference.numpy_voxel_downsample`.
+    voxel in input order, bit-identical to :func:`thor.testing.oracles.numpy_voxel_downsample`.
     Returns ``(points (m, 3) centroids, boundary (m,), colors (m, 3) | None)``, voxels in
     lexicographic order.
     """

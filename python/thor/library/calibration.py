@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from thor._files import brief
 from thor._validate import check_int
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
-from thor.synthetic.views import GROUPS
+from thor.groups import GROUPS
 
 __all__ = [
     "CALIBRATION_VERSION",

@@ -22,19 +22,19 @@ import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController, threadpool_limits
 
-from thor._pool import WorkerPool
 from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
 from thor.descriptor import diagrams, stack_diagrams
 from thor.errors import FrameError, InvalidParameterError, WorkerError
 from thor.faces import analyze_faces, model_sets
 from thor.frames import FrameParams, InstanceResult, extract_instances, process_instance
+from thor.groups import GROUPS
 from thor.library import Library
 from thor.normalize import NormalizedView, mirror, occluded_end_is_low
+from thor.parallel.pool import WorkerPool
 from thor.recognize.decision import choose, open_set, restrict, support_novelty
 from thor.recognize.params import RecognizerParams
 from thor.recognize.results import Evidence, FrameRecognition, InstanceRecognition
-from thor.synthetic.views import GROUPS
 
 if TYPE_CHECKING:
     from thor.segment import Segmentation, SegmentParams
@@ -66,7 +66,7 @@ def _blas() -> ThreadpoolController:
 
 
 def _start_worker(library_path: str, params: RecognizerParams) -> Callable[[InstanceResult, bool], InstanceRecognition]:
-    """Worker set-up (:class:`thor._pool.WorkerPool`, which also ends each worker with its
+    """Worker set-up (:class:`thor.parallel.pool.WorkerPool`, which also ends each worker with its
     owner): load the library once per worker, pin BLAS threads; returns the task function."""
     global _WORKER
     if params.blas_threads is not None:
