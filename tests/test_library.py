@@ -14,7 +14,7 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import thor.library.build as library_mod
+import thor.library.tasks as build_tasks
 from thor.errors import CacheMismatchError, InvalidParameterError, LibraryInputError, LibraryIntegrityError, MeshError
 from thor.library import Library, LibraryConfig, build_library
 from thor.library.build import stack_slices
@@ -141,19 +141,19 @@ def test_rebuild_resumes_from_the_cache(built: tuple[Path, Path, object], meshes
 def test_interrupted_build_leaves_no_library_and_resumes(
     tmp_path: Path, meshes: dict[str, trimesh.Trimesh], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real = library_mod._samples_task
+    real = build_tasks._samples_task
 
-    def crash_on_second_object(payload: library_mod.MeshPayload, *args: object) -> object:
+    def crash_on_second_object(payload: build_tasks.MeshPayload, *args: object) -> object:
         if payload.name == "plate":
             raise KeyboardInterrupt("simulated crash")
         return real(payload, *args)
 
-    monkeypatch.setattr(library_mod, "_samples_task", crash_on_second_object)
+    monkeypatch.setattr(build_tasks, "_samples_task", crash_on_second_object)
     with pytest.raises(KeyboardInterrupt):
         build_library(meshes, tmp_path / "lib", SMALL, cache_dir=tmp_path / "cache", progress=False)
     assert not (tmp_path / "lib").exists()
     assert [p.name for p in sorted((tmp_path / "cache").glob("*.npz"))] == ["cracker_box.npz"]
-    monkeypatch.setattr(library_mod, "_samples_task", real)
+    monkeypatch.setattr(build_tasks, "_samples_task", real)
     report = build_library(meshes, tmp_path / "lib", SMALL, cache_dir=tmp_path / "cache", progress=False)
     assert report.cached_objects == ["cracker_box"]
     assert Library.load(tmp_path / "lib").classes_ == sorted(CLASSES)
