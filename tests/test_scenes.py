@@ -15,13 +15,13 @@ import trimesh
 from thor.errors import InvalidParameterError, SceneError
 from thor.synthetic.procedural import default_objects, make_object
 from thor.synthetic.scene_format import list_frames, occlusion_level, read_frame, write_frame
+from thor.synthetic.scene_layout import _separation
 from thor.synthetic.scenes import (
     LOWER_CAMERA,
     UPPER_CAMERA,
     CameraRig,
     Placement,
     SceneParams,
-    _separation,
     arrange_objects,
     generate_scenes,
     render_frame,
