@@ -8,6 +8,8 @@ camera file (OCID).
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
+from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 from typing import Any
@@ -70,15 +72,9 @@ def _lzf_decompress(data: bytes, out_len: int) -> bytes:
     return bytes(out)
 
 
-def read_pcd(path: str | PathLike[str]) -> NDArray[np.float64]:
-    """Read the x, y, z fields of an organized PCD file (ASCII, binary or
-    binary_compressed) as an (HEIGHT, WIDTH, 3) float64 array in the file's units,
-    NaN where invalid."""
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise DatasetError(f"{p}: cannot read the PCD file ({_one_line(exc)})") from exc
+def _read_header(p: Path, raw: bytes) -> tuple[dict[str, list[str]], int]:
+    """The PCD header of ``raw`` (upper-case key -> values, up to and including DATA) and
+    the offset of the data after it."""
     header: dict[str, list[str]] = {}
     pos = 0
     while True:
@@ -92,7 +88,28 @@ def read_pcd(path: str | PathLike[str]) -> NDArray[np.float64]:
         key, *values = line.split()
         header[key.upper()] = values
         if key.upper() == "DATA":
-            break
+            return header, pos
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """What a PCD header says of the points: per field its name, count and dtype; the grid
+    size; the DATA kind (lower case, not yet checked)."""
+
+    fields: list[str]
+    counts: list[int]
+    dtypes: list[np.dtype[Any]]
+    width: int
+    height: int
+    kind: str
+
+    @property
+    def n(self) -> int:
+        return self.width * self.height
+
+
+def _layout(p: Path, header: dict[str, list[str]]) -> _Layout:
+    """The layout of an organized x, y, z cloud, checked against the header's own counts."""
     try:
         fields = header["FIELDS"]
         sizes = [int(s) for s in header["SIZE"]]
@@ -122,54 +139,81 @@ def read_pcd(path: str | PathLike[str]) -> NDArray[np.float64]:
         if (t, s) not in _PCD_TYPES:
             raise DatasetError(f"{p}: PCD field TYPE {t} SIZE {s} is not a PCD type")
         dtypes.append(np.dtype(_PCD_TYPES[(t, s)]))
-    body = raw[pos:]
+    return _Layout(fields, counts, dtypes, width, height, data_kind)
+
+
+def _ascii_xyz(p: Path, body: bytes, lay: _Layout) -> dict[str, NDArray[np.float64]]:
+    try:
+        table = np.loadtxt(io.StringIO(body.decode("ascii")), dtype=np.float64, ndmin=2)
+    except ValueError as exc:
+        raise DatasetError(f"{p}: PCD ascii data does not parse ({_one_line(exc)})") from exc
+    if table.shape != (lay.n, sum(lay.counts)):
+        raise DatasetError(
+            f"{p}: PCD ascii data is {table.shape[0]}x{table.shape[1]} values, expected "
+            f"{lay.n} points x {sum(lay.counts)} values"
+        )
+    offsets = np.cumsum([0, *lay.counts])
+    return {f: table[:, offsets[i]] for i, f in enumerate(lay.fields) if f in ("x", "y", "z")}
+
+
+def _binary_xyz(p: Path, body: bytes, lay: _Layout) -> dict[str, NDArray[np.float64]]:
+    point = np.dtype([(f"f{i}", dt, (c,)) for i, (dt, c) in enumerate(zip(lay.dtypes, lay.counts, strict=True))])
+    if len(body) < lay.n * point.itemsize:
+        raise DatasetError(
+            f"{p}: PCD binary data holds {len(body)} bytes, expected {lay.n} points x {point.itemsize} bytes"
+        )
+    rec = np.frombuffer(body, dtype=point, count=lay.n)
+    return {f: rec[f"f{i}"][:, 0].astype(np.float64) for i, f in enumerate(lay.fields) if f in ("x", "y", "z")}
+
+
+def _compressed_xyz(p: Path, body: bytes, lay: _Layout) -> dict[str, NDArray[np.float64]]:
+    n = lay.n
+    if len(body) < 8:
+        raise DatasetError(f"{p}: PCD binary_compressed data lacks its size header")
+    csize, usize = (int(v) for v in np.frombuffer(body[:8], dtype="<u4"))
+    expected = n * sum(dt.itemsize * c for dt, c in zip(lay.dtypes, lay.counts, strict=True))
+    if usize != expected or len(body) < 8 + csize or usize > _LZF_MAX_RATIO * csize + 64:
+        raise DatasetError(
+            f"{p}: PCD binary_compressed sizes (compressed {csize}, uncompressed {usize}) do "
+            f"not match the header ({expected} bytes) or the file ({len(body) - 8} bytes)"
+        )
+    try:
+        data = _lzf_decompress(body[8 : 8 + csize], usize)
+    except ValueError as exc:
+        raise DatasetError(f"{p}: PCD binary_compressed data is corrupt ({exc})") from exc
     cols: dict[str, NDArray[np.float64]] = {}
-    if data_kind == "ascii":
-        try:
-            table = np.loadtxt(io.StringIO(body.decode("ascii")), dtype=np.float64, ndmin=2)
-        except ValueError as exc:
-            raise DatasetError(f"{p}: PCD ascii data does not parse ({_one_line(exc)})") from exc
-        if table.shape != (n, sum(counts)):
-            raise DatasetError(
-                f"{p}: PCD ascii data is {table.shape[0]}x{table.shape[1]} values, expected "
-                f"{n} points x {sum(counts)} values"
-            )
-        offsets = np.cumsum([0, *counts])
-        for i, f in enumerate(fields):
-            if f in ("x", "y", "z"):
-                cols[f] = table[:, offsets[i]]
-    elif data_kind == "binary":
-        point = np.dtype([(f"f{i}", dt, (c,)) for i, (dt, c) in enumerate(zip(dtypes, counts, strict=True))])
-        if len(body) < n * point.itemsize:
-            raise DatasetError(
-                f"{p}: PCD binary data holds {len(body)} bytes, expected {n} points x {point.itemsize} bytes"
-            )
-        rec = np.frombuffer(body, dtype=point, count=n)
-        for i, f in enumerate(fields):
-            if f in ("x", "y", "z"):
-                cols[f] = rec[f"f{i}"][:, 0].astype(np.float64)
-    elif data_kind == "binary_compressed":
-        if len(body) < 8:
-            raise DatasetError(f"{p}: PCD binary_compressed data lacks its size header")
-        csize, usize = (int(v) for v in np.frombuffer(body[:8], dtype="<u4"))
-        expected = n * sum(dt.itemsize * c for dt, c in zip(dtypes, counts, strict=True))
-        if usize != expected or len(body) < 8 + csize or usize > _LZF_MAX_RATIO * csize + 64:
-            raise DatasetError(
-                f"{p}: PCD binary_compressed sizes (compressed {csize}, uncompressed {usize}) do "
-                f"not match the header ({expected} bytes) or the file ({len(body) - 8} bytes)"
-            )
-        try:
-            data = _lzf_decompress(body[8 : 8 + csize], usize)
-        except ValueError as exc:
-            raise DatasetError(f"{p}: PCD binary_compressed data is corrupt ({exc})") from exc
-        off = 0
-        for f, dt, c in zip(fields, dtypes, counts, strict=True):
-            if f in ("x", "y", "z"):  # field-major: all points of one field, then the next
-                cols[f] = np.frombuffer(data, dtype=dt, count=n * c, offset=off)[::c].astype(np.float64)
-            off += n * c * dt.itemsize
-    else:
-        raise DatasetError(f"{p}: PCD DATA {data_kind!r}; expected ascii, binary or binary_compressed")
-    return np.stack([cols["x"], cols["y"], cols["z"]], axis=1).reshape(height, width, 3)
+    off = 0
+    for f, dt, c in zip(lay.fields, lay.dtypes, lay.counts, strict=True):
+        if f in ("x", "y", "z"):  # field-major: all points of one field, then the next
+            cols[f] = np.frombuffer(data, dtype=dt, count=n * c, offset=off)[::c].astype(np.float64)
+        off += n * c * dt.itemsize
+    return cols
+
+
+#: The x, y, z columns of a PCD body, per DATA kind.
+_READERS: dict[str, Callable[[Path, bytes, _Layout], dict[str, NDArray[np.float64]]]] = {
+    "ascii": _ascii_xyz,
+    "binary": _binary_xyz,
+    "binary_compressed": _compressed_xyz,
+}
+
+
+def read_pcd(path: str | PathLike[str]) -> NDArray[np.float64]:
+    """Read the x, y, z fields of an organized PCD file (ASCII, binary or
+    binary_compressed) as an (HEIGHT, WIDTH, 3) float64 array in the file's units,
+    NaN where invalid."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise DatasetError(f"{p}: cannot read the PCD file ({_one_line(exc)})") from exc
+    header, pos = _read_header(p, raw)
+    lay = _layout(p, header)
+    reader = _READERS.get(lay.kind)
+    if reader is None:
+        raise DatasetError(f"{p}: PCD DATA {lay.kind!r}; expected ascii, binary or binary_compressed")
+    cols = reader(p, raw[pos:], lay)
+    return np.stack([cols["x"], cols["y"], cols["z"]], axis=1).reshape(lay.height, lay.width, 3)
 
 
 #: Largest RMS reprojection residual (pixels) accepted by :func:`fit_intrinsics`.

@@ -354,6 +354,74 @@ def _apply_merges(
     return [(tuple(sorted(g)), occluder_of[r]) for r, g in sorted(groups.items()) if len(g) > 1]
 
 
+def _drop_by_size(
+    labels: NDArray[np.int32],
+    n: int,
+    zc: NDArray[np.float32],
+    hc: NDArray[np.float32],
+    params: SegmentParams,
+    dropped: dict[str, int],
+) -> NDArray[np.int32]:
+    """Segments 1..``n`` of ``labels`` less those under ``min_pixels``, over ``max_pixels``
+    and floating (no pixel at most ``max_base_height_m`` above the plane, not occluded by a
+    kept segment), relabelled 1..K; counts what each rule removed into ``dropped``."""
+    sizes = np.bincount(labels.reshape(-1), minlength=n + 1)
+    keep = sizes >= params.min_pixels
+    dropped["small"] = int(np.count_nonzero(~keep[1:]))
+    if params.max_pixels is not None:
+        big = sizes > params.max_pixels
+        dropped["large"] = int(np.count_nonzero(big[1:] & keep[1:]))
+        keep &= ~big
+    keep[0] = False
+    if params.max_base_height_m is not None and keep.any():
+        with np.errstate(invalid="ignore"):
+            low = labels[hc <= np.float32(params.max_base_height_m)]
+        rests = np.zeros(n + 1, dtype=bool)
+        rests[low] = True
+        if (keep & ~rests).any():  # an occluded segment may hide its base behind its occluder: not floating
+            pairs = _neighbour_pairs(np.where(keep[labels], labels, 0), zc)
+            rests[pairs[:, 0]] = True
+        floating = keep & ~rests
+        dropped["floating"] = int(np.count_nonzero(floating))
+        keep &= rests
+    lut = np.zeros(n + 1, dtype=np.int32)
+    lut[keep] = np.arange(1, int(np.count_nonzero(keep)) + 1, dtype=np.int32)
+    return np.take(lut, labels)
+
+
+def _merge_split_masks(
+    labels: NDArray[np.int32],
+    zc: NDArray[np.float32],
+    hc: NDArray[np.float32],
+    crop: CameraIntrinsics,
+    params: SegmentParams,
+    accept_merge: MergeCheck | None,
+    full: NDArray[np.int32],
+    window: tuple[slice, slice],
+) -> tuple[NDArray[np.int32], list[Merge]]:
+    """Join the split masks of ``labels`` (the crop at ``window`` of the frame ``full``) that
+    :func:`merge_candidates` finds and ``accept_merge`` accepts, relabelled 1..K: (labels,
+    merges).  ``accept_merge`` sees the whole frame, written into ``full``."""
+    if not (params.merge and labels.max() > 2):
+        return labels, []
+    cands = merge_candidates(labels, zc, hc, crop, params)
+    check = accept_merge
+    if accept_merge is not None:
+
+        def check(lab: NDArray[np.int32], a: int, b: int, accept: MergeCheck = accept_merge) -> bool:
+            full[window] = lab  # the check sees the whole frame, as the caller gave it
+            return accept(full, a, b)
+
+    groups = _apply_merges(labels, cands, check) if cands else []
+    if not groups:
+        return labels, []
+    ids = np.unique(labels)
+    ids = ids[ids > 0]
+    lut = np.zeros(int(labels.max()) + 1, dtype=np.int32)
+    lut[ids] = np.arange(1, ids.size + 1, dtype=np.int32)
+    return np.take(lut, labels), [Merge(int(lut[min(parts)]), parts, occ) for parts, occ in groups]
+
+
 def segment_depth(
     depth: NDArray[Any],
     intrinsics: CameraIntrinsics,
@@ -411,28 +479,7 @@ def segment_depth(
     n = int(ndimage.label(fgc & ~far, structure=_FOUR, output=labels))
     _reattach(labels, zc, far, params)
     lap("cluster")
-    sizes = np.bincount(labels.reshape(-1), minlength=n + 1)
-    keep = sizes >= params.min_pixels
-    dropped["small"] = int(np.count_nonzero(~keep[1:]))
-    if params.max_pixels is not None:
-        big = sizes > params.max_pixels
-        dropped["large"] = int(np.count_nonzero(big[1:] & keep[1:]))
-        keep &= ~big
-    keep[0] = False
-    if params.max_base_height_m is not None and keep.any():
-        with np.errstate(invalid="ignore"):
-            low = labels[hc <= np.float32(params.max_base_height_m)]
-        rests = np.zeros(n + 1, dtype=bool)
-        rests[low] = True
-        if (keep & ~rests).any():  # an occluded segment may hide its base behind its occluder: not floating
-            pairs = _neighbour_pairs(np.where(keep[labels], labels, 0), zc)
-            rests[pairs[:, 0]] = True
-        floating = keep & ~rests
-        dropped["floating"] = int(np.count_nonzero(floating))
-        keep &= rests
-    lut = np.zeros(n + 1, dtype=np.int32)
-    lut[keep] = np.arange(1, int(np.count_nonzero(keep)) + 1, dtype=np.int32)
-    labels = np.take(lut, labels)
+    labels = _drop_by_size(labels, n, zc, hc, params, dropped)
     if params.on_support is not None and labels.max() > 0:
         hull = _support_hull(z, heights, intrinsics, plane, params.plane_stride, params.plane_threshold_m)
         if hull is not None:
@@ -443,26 +490,9 @@ def segment_depth(
                 lut[1:][~off] = np.arange(1, int(np.count_nonzero(~off)) + 1, dtype=np.int32)
                 labels = np.take(lut, labels)
     lap("filter")
-    merges: list[Merge] = []
-    if params.merge and labels.max() > 2:
-        cands = merge_candidates(labels, zc, hc, crop, params)
-        check = accept_merge
-        if accept_merge is not None:
-
-            def check(lab: NDArray[np.int32], a: int, b: int, accept: MergeCheck = accept_merge) -> bool:
-                full[r0:r1, c0:c1] = lab  # the check sees the whole frame, as the caller gave it
-                return accept(full, a, b)
-
-        if cands:
-            groups = _apply_merges(labels, cands, check)
-            if groups:
-                ids = np.unique(labels)
-                ids = ids[ids > 0]
-                lut = np.zeros(int(labels.max()) + 1, dtype=np.int32)
-                lut[ids] = np.arange(1, ids.size + 1, dtype=np.int32)
-                labels = np.take(lut, labels)
-                merges = [Merge(int(lut[min(parts)]), parts, occ) for parts, occ in groups]
-    full[r0:r1, c0:c1] = labels
+    window = (slice(r0, r1), slice(c0, c1))
+    labels, merges = _merge_split_masks(labels, zc, hc, crop, params, accept_merge, full, window)
+    full[window] = labels
     labels = full
     lap("merge")
     return Segmentation(labels=labels, plane=plane, merges=merges, dropped=dropped, timings_ms=timings)
