@@ -128,7 +128,7 @@ def _open_set_doc(lib: Any) -> dict[str, Any]:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from thor.synthetic.views import GROUPS
+    from thor.groups import GROUPS
 
     lib = _load_library(args.library)
     doc = _inspect_doc(lib)
