@@ -516,6 +516,17 @@ def test_installed_script(tmp_path: Path) -> None:
     assert_usage_error(thor_cmd(cwd=tmp_path, exe=(script,)), "thor", "COMMAND")
 
 
+def test_the_old_commands_module_warns_and_forwards() -> None:
+    """``thor.cli.commands`` (split by command) keeps working for one release."""
+    import thor.cli.commands as old
+    from thor.cli.scenes import cmd_scenes
+
+    with pytest.warns(DeprecationWarning, match=r"thor\.cli\.commands\.cmd_scenes is deprecated.*thor\.cli\.scenes"):
+        assert old.cmd_scenes is cmd_scenes
+    with pytest.raises(AttributeError, match="no_such_command"):
+        old.no_such_command  # noqa: B018
+
+
 @pytest.mark.parametrize(
     ("args", "prog", "phrases"),
     [

@@ -612,10 +612,7 @@ def test_broken_pipe_exits_quietly(inputs: Inputs) -> None:
 def test_unexpected_error_is_one_line_and_vv_shows_the_traceback(tmp_path: Path) -> None:
     """The catch-all: an error no check anticipated (here a bug injected with sitecustomize)."""
     (tmp_path / "sitecustomize.py").write_text(
-        "import thor.cli.commands as c\n"
-        "def boom(args):\n    raise KeyError('injected')\n"
-        "c.cmd_scenes = boom\n"
-        "import thor.cli.parser as p\np.cmd_scenes = boom\n"
+        "import thor.cli.scenes as s\ndef boom(args):\n    raise KeyError('injected')\ns.cmd_scenes = boom\n"
     )
     env = {**ENV, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ENV.get('PYTHONPATH', '')}"}
     base = [*CLI, "scenes", "--procedural", "-o", str(tmp_path / "o")]

@@ -6,9 +6,10 @@ library or dataset that cannot be read: one line on stderr, no traceback), 2 usa
 or missing arguments).  ``-v`` / ``-vv`` turn on logging; ``--json`` prints
 machine-readable output where a command has some.
 
-Layout: :mod:`thor.cli.parser` (arguments), :mod:`thor.cli.commands` (one function per
-command), :mod:`thor.cli._common` (checked input readers), :mod:`thor.cli.entry`
-(:func:`main`: exit codes and one-line errors).
+Layout: one module per command (``library``: build-library, inspect, calibrate), each with
+its ``cmd_<name>`` and the ``register`` adding its subparser; :mod:`thor.cli.options` (types,
+shared option groups), :mod:`thor.cli.parser` (top level), :mod:`thor.cli.common` (checked
+readers), :mod:`thor.cli.entry` (:func:`main`: exit codes and one-line errors).
 """
 
 from thor.cli.entry import main

@@ -10,7 +10,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
-from thor.cli._common import log
+from thor.cli.common import log
 from thor.cli.parser import build_parser
 from thor.errors import CommandError, UsageError
 
@@ -34,9 +34,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     warnings.formatwarning = one_line_warning
     prog = f"thor {args.command}"
-    func: Callable[[argparse.Namespace], int] = args.func
+    handler: Callable[[argparse.Namespace], int] = args.handler
     try:
-        code = func(args)
+        code = handler(args)
         sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
         return code
     except BrokenPipeError:

@@ -36,10 +36,24 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from thor.cli._common import _load_library, _read_image, _recognizer_params, log
+from thor.camera import CameraIntrinsics, check_depth_unit, read_depth_unit
+from thor.cli.common import load_library, log, read_image, recognizer_params
+from thor.cli.options import add_command, add_recognition_options
+from thor.datasets import open_dataset
 from thor.errors import CommandError, ThorError, UsageError
 
-__all__ = ["FrameJob", "MAX_REQUEST_BYTES", "cmd_serve", "file_job", "folder_jobs", "result_doc"]
+__all__ = [
+    "FrameJob",
+    "MAX_REQUEST_BYTES",
+    "cmd_serve",
+    "depth_job",
+    "file_job",
+    "folder_jobs",
+    "read_intrinsics",
+    "recognize_job",
+    "register",
+    "result_doc",
+]
 
 #: Longest request line read (bytes): a request names files, it does not carry images.
 MAX_REQUEST_BYTES = 1 << 20
@@ -88,9 +102,9 @@ def file_job(
     instance_ids: list[int] | None = None,
 ) -> FrameJob:
     """Read and check one frame's files (one-line errors naming the file)."""
-    depth = _read_image(depth_path, "depth")
-    labels = _read_image(labels_path, "label")
-    rgb = _read_image(rgb_path, "colour") if rgb_path is not None else None
+    depth = read_image(depth_path, "depth")
+    labels = read_image(labels_path, "label")
+    rgb = read_image(rgb_path, "colour") if rgb_path is not None else None
     if depth.ndim != 2:
         raise CommandError(f"depth image {depth_path}: expected one channel (H, W), got shape {depth.shape}")
     if labels.ndim != 2:
@@ -119,11 +133,32 @@ def file_job(
     return FrameJob(str(depth_path), depth, labels, rgb, intrinsics, depth_unit, tuple(background), instance_ids)
 
 
+def depth_job(depth_path: Path, rgb_path: Path | None, intr: Any, intr_name: str, depth_unit: float) -> FrameJob:
+    """A frame without labels: its depth (and colour), checked as :func:`file_job` checks them;
+    ``labels`` is ``None`` until segmentation."""
+    depth = read_image(depth_path, "depth")
+    if depth.ndim != 2:
+        raise CommandError(f"depth image {depth_path}: expected one channel (H, W), got shape {depth.shape}")
+    if (intr.height, intr.width) != depth.shape:
+        raise CommandError(
+            f"intrinsics {intr_name} are for {intr.width}x{intr.height} images but depth image "
+            f"{depth_path} is {depth.shape[1]}x{depth.shape[0]}"
+        )
+    rgb = None
+    if rgb_path is not None:
+        rgb = read_image(rgb_path, "colour")
+        if rgb.ndim != 3 or rgb.shape[2] < 3 or rgb.shape[:2] != depth.shape:
+            raise CommandError(
+                f"colour image {rgb_path}: expected RGB of the depth image's size {depth.shape[1]}x{depth.shape[0]}, "
+                f"got shape {rgb.shape}"
+            )
+        rgb = np.ascontiguousarray(rgb[:, :, :3])
+    return FrameJob(str(depth_path), depth, None, rgb, intr, depth_unit, (0,))
+
+
 def folder_jobs(folder: Path, kind: str, classes: Sequence[str]) -> Iterator[FrameJob]:
     """Every frame of a dataset folder (any :func:`thor.datasets.open_dataset` layout), with
     the dataset's own camera, depth unit and background ids."""
-    from thor.datasets import open_dataset
-
     ds = open_dataset(folder, kind, classes=classes)
     if len(ds) == 0:
         raise CommandError(f"folder {folder}: no frames found")
@@ -133,8 +168,6 @@ def folder_jobs(folder: Path, kind: str, classes: Sequence[str]) -> Iterator[Fra
 
 def read_intrinsics(path: Path) -> tuple[Any, float | None]:
     """A camera file's intrinsics and the depth unit it states (``None``: none stated)."""
-    from thor.camera import CameraIntrinsics, read_depth_unit
-
     if not path.is_file():
         raise CommandError(f"intrinsics {path}: no such file (a JSON with fx, fy, cx, cy, width, height)")
     return CameraIntrinsics.read(path), read_depth_unit(path)
@@ -142,7 +175,7 @@ def read_intrinsics(path: Path) -> tuple[Any, float | None]:
 
 def recognize_job(rec: Any, job: FrameJob, use_heuristics: bool | None = None) -> Any:
     """``rec.recognize_frame`` of a job with labels (a :class:`~thor.recognize.FrameRecognition`)."""
-    from thor.frames import FrameParams
+    from thor.frames import FrameParams  # SciPy
 
     if job.labels is None:
         raise UsageError(f"frame {job.frame} has no labels: segment it first (thor.segment)")
@@ -194,8 +227,6 @@ class _Server:
         )
 
     def jobs(self, req: dict[str, Any]) -> Iterator[FrameJob]:
-        from thor.camera import CameraIntrinsics, check_depth_unit
-
         unknown = sorted(set(req) - REQUEST_KEYS)
         if unknown:
             raise CommandError(f"unknown request keys {unknown}; a request has {sorted(REQUEST_KEYS)}")
@@ -275,11 +306,11 @@ class _Server:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from thor.recognize import Recognizer
+    from thor.recognize import Recognizer  # scikit-learn
 
     t0 = time.perf_counter()
-    lib = _load_library(args.library)
-    params = _recognizer_params(args)
+    lib = load_library(args.library)
+    params = recognizer_params(args)
     stdin = sys.stdin.buffer
     with Recognizer(lib, params).start() as rec:
         server = _Server(args, lib, rec)
@@ -299,3 +330,25 @@ def cmd_serve(args: argparse.Namespace) -> int:
                 continue
             if line.strip():
                 server.answer(line, sys.stdout)
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``serve`` to the subcommands."""
+    p = add_command(
+        sub,
+        "serve",
+        help="keep a library and warm workers; answer JSON-line requests on stdin",
+        description="Load a library and start the workers once, then read one JSON request per line on "
+        'stdin ({"depth": ..., "labels": ..., "intrinsics": ...} or {"folder": ...}; see thor.cli.serve) '
+        "and write one JSON result per frame per line on stdout (thor recognize's JSON with 'id' and "
+        "'frame').  A bad request gets a one-line {\"error\": ...} result; end of input ends the server.",
+    )
+    p.add_argument("library", type=Path, help="library folder")
+    p.add_argument(
+        "--intrinsics",
+        type=Path,
+        default=None,
+        help="camera file (JSON or ROS CameraInfo YAML) for requests naming none",
+    )
+    add_recognition_options(p, workers=2)
+    p.set_defaults(handler=cmd_serve)

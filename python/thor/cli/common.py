@@ -1,4 +1,5 @@
-"""What the commands share: checked readers of the files users pass, output helpers."""
+"""What the command modules share: checked readers of the files users pass, the parameter
+objects of the shared option groups (:mod:`thor.cli.options`), output helpers."""
 
 from __future__ import annotations
 
@@ -6,9 +7,7 @@ import argparse
 import io
 import json
 import logging
-import statistics
 import sys
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,17 +16,27 @@ from numpy.typing import NDArray
 
 from thor._extras import requires
 from thor._files import check_mesh_header, read_npy, read_text
+from thor.datasets import read_color_image, read_depth_image, read_label_image
 from thor.errors import CommandError, InputFileError, UsageError
+
+__all__ = [
+    "load_library",
+    "log",
+    "mesh_source",
+    "print_json",
+    "progress",
+    "read_cloud",
+    "read_image",
+    "recognizer_params",
+    "segment_params",
+]
 
 log = logging.getLogger("thor.cli")
 
 
-# --------------------------------------------------------------------------- helpers
-def _read_image(path: Path, kind: str) -> NDArray[Any]:
+def read_image(path: Path, kind: str) -> NDArray[Any]:
     """A ``kind`` ("depth", "label" or "colour") image from a PNG (thor.datasets' checked
     readers) or a .npy array, named in errors."""
-    from thor.datasets import read_color_image, read_depth_image, read_label_image
-
     what = {"depth": "depth image", "label": "label image", "colour": "colour image"}[kind]
     if not path.is_file():
         raise CommandError(f"{what} {path}: no such file")
@@ -40,7 +49,7 @@ def _read_image(path: Path, kind: str) -> NDArray[Any]:
     return read(path)
 
 
-def _read_cloud(path: Path) -> NDArray[np.float64]:
+def read_cloud(path: Path) -> NDArray[np.float64]:
     """(n, 3) points from .npy, .txt/.xyz/.csv (first three columns) or .ply/.pcd (Open3D)."""
     if not path.is_file():
         raise CommandError(f"cloud {path}: no such file")
@@ -71,18 +80,19 @@ def _read_cloud(path: Path) -> NDArray[np.float64]:
     return np.ascontiguousarray(pts[:, :3], dtype=np.float64)
 
 
-def _load_library(path: Path) -> Any:
-    from thor.library import Library
+def load_library(path: Path) -> Any:
+    """The :class:`~thor.library.Library` at ``path``; a missing folder says how to build one."""
+    from thor.library import Library  # scikit-learn, skops
 
     if not path.exists():
         raise CommandError(f"library {path}: no such folder; build one with `thor build-library MESHES -o {path}`")
     return Library.load(path)
 
 
-def _recognizer_params(args: argparse.Namespace) -> Any:
+def recognizer_params(args: argparse.Namespace) -> Any:
     """The RecognizerParams of the options ``recognize`` and ``serve`` share
-    (``parser._add_recognition_options``)."""
-    from thor.recognize import RecognizerParams
+    (:func:`thor.cli.options.add_recognition_options`)."""
+    from thor.recognize import RecognizerParams  # scikit-learn
 
     return RecognizerParams(
         use_heuristics=not args.no_heuristics,
@@ -94,27 +104,41 @@ def _recognizer_params(args: argparse.Namespace) -> Any:
     )
 
 
-def _ms_stats(values: Sequence[float]) -> str:
-    if not values:
-        return "n/a"
-    return f"median {statistics.median(values):.1f} ms, p95 {float(np.percentile(values, 95)):.1f} ms"
-
-
-def _print_json(doc: Any) -> None:
+def print_json(doc: Any) -> None:
+    """``doc`` as indented JSON on stdout (paths and other objects as their ``str``)."""
     json.dump(doc, sys.stdout, indent=1, default=str)
     sys.stdout.write("\n")
 
 
-def _progress() -> bool:
+def progress() -> bool:
     """Progress bars only on a terminal: piped or logged stderr stays the one error line."""
     return sys.stderr.isatty()
 
 
-def _mesh_source(args: argparse.Namespace) -> Any:
+def mesh_source(args: argparse.Namespace) -> Path | None:
+    """The MESHES of :func:`thor.cli.options.add_mesh_source`, ``None`` for ``--procedural``;
+    raises :class:`~thor.errors.UsageError` for both or neither."""
     if args.procedural == (args.meshes is not None):
         raise UsageError("give a MESHES folder or --procedural (the embedded objects), not both or neither")
-    if args.meshes is None:
+    meshes: Path | None = args.meshes
+    if meshes is None:
         return None
-    if not args.meshes.exists():
-        raise CommandError(f"meshes {args.meshes}: no such file or folder")
-    return args.meshes
+    if not meshes.exists():
+        raise CommandError(f"meshes {meshes}: no such file or folder")
+    return meshes
+
+
+def segment_params(args: argparse.Namespace, depth_unit: float) -> Any:
+    """The SegmentParams of the segmentation options (:func:`thor.cli.options.add_segment_options`)."""
+    from thor.segment import SegmentParams  # SciPy
+
+    return SegmentParams(
+        depth_unit=depth_unit,
+        min_pixels=args.min_pixels,
+        max_pixels=args.max_pixels,
+        plane_threshold_m=args.plane_threshold,
+        min_height_m=args.min_height,
+        max_height_m=args.max_height,
+        merge=args.merge,
+        random_state=args.seed,
+    )

@@ -1,0 +1,189 @@
+"""What the subcommands' parsers share: checked argument types, option groups, :func:`add_command`.
+
+Each command module (:mod:`thor.cli.library`, :mod:`thor.cli.recognize`, ...) adds its
+subparser with :func:`add_command` and its options with these types; :mod:`thor.cli.parser`
+makes the top-level parser and calls every module's ``register``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "FIGURE_SUFFIXES",
+    "add_command",
+    "add_depth_unit",
+    "add_mesh_source",
+    "add_recognition_options",
+    "add_scheduler",
+    "add_segment_options",
+    "coverage",
+    "figure_path",
+    "layer_sizes",
+    "non_negative_int",
+    "novelty_threshold",
+    "positive_float",
+    "positive_int",
+    "probability",
+    "scheduler",
+    "seed",
+]
+
+
+# --------------------------------------------------------------------------- argument types
+def _checked(convert: Callable[[str], Any], ok: Callable[[Any], bool], what: str) -> Callable[[str], Any]:
+    """An argparse ``type``: ``convert`` the text, then require ``ok`` (``what`` says how)."""
+
+    def parse(text: str) -> Any:
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not {'an integer' if convert is int else 'a number'}"
+            ) from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{v} must be {what}")
+        return v
+
+    return parse
+
+
+positive_int = _checked(int, lambda v: v >= 1, ">= 1")
+positive_float = _checked(float, lambda v: bool(np.isfinite(v) and v > 0), "a positive number")
+probability = _checked(float, lambda v: 0 <= v <= 1, "a probability in [0, 1]")
+seed = _checked(int, lambda v: 0 <= v < 2**63, "a seed in [0, 2^63)")
+non_negative_int = _checked(int, lambda v: v >= 0, ">= 0")
+coverage = _checked(float, lambda v: 0 < v <= 1, "a fraction in (0, 1]")
+
+
+def novelty_threshold(text: str) -> float | str:
+    """``--max-novelty``: a novelty in [0, 1], or ``calibrated`` (the library's stored threshold)."""
+    if text == "calibrated":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text[:40]!r} is not a number in [0, 1] or 'calibrated'") from None
+    if not 0 <= v <= 1:
+        raise argparse.ArgumentTypeError(f"{v} must be a novelty in [0, 1] or 'calibrated'")
+    return v
+
+
+def layer_sizes(text: str) -> tuple[int, ...]:
+    """``--hidden``: comma-separated positive layer sizes, e.g. ``512,256``."""
+    parts = text.split(",")
+    if not all(p.strip().isdigit() and 1 <= int(p) <= 100_000 for p in parts):
+        raise argparse.ArgumentTypeError(
+            f"{text[:40]!r} is not a list of layer sizes: give comma-separated integers in 1..100000, e.g. 512,256"
+        )
+    return tuple(int(p) for p in parts)
+
+
+def scheduler(text: str) -> str:
+    """``--scheduler``: ``local:N`` or a Dask scheduler address (see :func:`thor.cluster.parse_scheduler`)."""
+    from thor.cluster import parse_scheduler  # tqdm; only when the option is given
+    from thor.errors import ClusterError
+
+    try:
+        parse_scheduler(text)
+    except ClusterError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+#: What ``describe -o`` and ``calibrate --figure`` can write (Matplotlib's Agg backend).
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
+
+
+def figure_path(text: str) -> Path:
+    """A figure file name with one of :data:`FIGURE_SUFFIXES`."""
+    path = Path(text)
+    if path.suffix.lower() not in FIGURE_SUFFIXES:
+        raise argparse.ArgumentTypeError(
+            f"{text[:80]!r} has suffix {path.suffix!r}; a figure is written as {', '.join(FIGURE_SUFFIXES)}"
+        )
+    return path
+
+
+# --------------------------------------------------------------------------- subparsers and option groups
+def add_command(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], name: str, *, help: str, description: str
+) -> argparse.ArgumentParser:
+    """The subparser of ``thor <name>``, with ``-v`` and the help formatter every command uses."""
+    p = sub.add_parser(name, formatter_class=argparse.ArgumentDefaultsHelpFormatter, help=help, description=description)
+    p.add_argument("-v", "--verbose", action="count", default=0, help="log progress (-v) or details (-vv) to stderr")
+    return p
+
+
+def add_scheduler(p: argparse.ArgumentParser, what: str) -> None:
+    """``--scheduler``: run ``what`` on a Dask cluster."""
+    p.add_argument(
+        "--scheduler",
+        type=scheduler,
+        default=None,
+        metavar="ADDRESS",
+        help=f"run {what} on a Dask cluster: local:N (a LocalCluster of N worker processes) or a scheduler "
+        "address such as tcp://HOST:8786 (needs the 'cluster' extra on every machine)",
+    )
+
+
+def add_mesh_source(p: argparse.ArgumentParser) -> None:
+    """MESHES or --procedural, exactly one (checked by :func:`thor.cli.common.mesh_source`)."""
+    p.add_argument("meshes", type=Path, nargs="?", help="mesh folder or file (omit with --procedural)")
+    p.add_argument("--procedural", action="store_true", help="use the 12 embedded procedural objects")
+
+
+def add_depth_unit(p: argparse.ArgumentParser) -> None:
+    """``--depth-unit``: metres per raw depth unit, ``None`` when not given (the camera file's)."""
+    p.add_argument(
+        "--depth-unit",
+        type=positive_float,
+        default=None,
+        help="metres per raw depth unit (default: 1/depth_scale of the intrinsics JSON, else 0.001: mm)",
+    )
+
+
+def add_recognition_options(p: argparse.ArgumentParser, workers: int) -> None:
+    """The options ``recognize`` and ``serve`` share (read by :func:`thor.cli.common.recognizer_params`)."""
+    add_depth_unit(p)
+    p.add_argument("--background", type=int, nargs="+", default=[0], help="label values that are not objects")
+    p.add_argument("--no-heuristics", action="store_true", help="use all three model groups (no face/curvature rules)")
+    p.add_argument(
+        "--no-size-check", action="store_true", help="keep classes no training view fits in size (see RecognizerParams)"
+    )
+    p.add_argument("--reject-below", type=probability, default=None, help="answer 'unknown' below this probability")
+    p.add_argument(
+        "--max-novelty",
+        type=novelty_threshold,
+        default=None,
+        help="answer 'unknown' above this novelty (0-1, see RecognizerParams.novelty), or 'calibrated': the "
+        "threshold `thor calibrate` stored (keeps 95 %% of known calibration instances)",
+    )
+    p.add_argument("--top-k", type=positive_int, default=3, help="(class, probability) pairs per instance")
+    p.add_argument("--workers", type=positive_int, default=workers, help="worker processes over instances")
+
+
+def add_segment_options(p: argparse.ArgumentParser) -> None:
+    """The segmentation options (``thor segment``, ``recognize`` without ``--labels``,
+    ``evaluate --segment``; read by :func:`thor.cli.common.segment_params`); the rest of
+    :class:`thor.segment.SegmentParams` keeps its defaults."""
+    g = p.add_argument_group("segmentation from depth (thor.segment)")
+    g.add_argument("--min-pixels", type=positive_int, default=150, help="smallest instance (pixels)")
+    g.add_argument("--max-pixels", type=positive_int, default=None, help="largest instance (pixels) [no limit]")
+    g.add_argument(
+        "--plane-threshold", type=positive_float, default=0.01, help="RANSAC inlier distance to the support plane (m)"
+    )
+    g.add_argument("--min-height", type=float, default=0.008, help="lowest object point above the plane (m)")
+    g.add_argument("--max-height", type=positive_float, default=0.5, help="highest object point above the plane (m)")
+    g.add_argument(
+        "--merge",
+        action="store_true",
+        help="merge segments split by an occluder (recognize/evaluate: only when the union is recognized more "
+        "confidently than both parts); off by default: measured neutral with that check, harmful without",
+    )
+    g.add_argument("--seed", type=seed, default=0, help="RANSAC random state")
