@@ -823,8 +823,30 @@ def test_demo_quick_one_seed_one_scene(cli: Inputs) -> None:
     r = cli.batch["demo"]
     _check_demo(r, cli.root / "demo")
     assert "1 x 1 cluttered scenes x 2 cameras" in r.out and "scenes: 2 frames" in r.out
+    lines = r.out.splitlines()  # a line per stage, in order, then the table and the totals
+    assert lines[0].startswith("thor demo --quick: 12 embedded procedural objects -> library -> "), str(r)
+    assert lines[1].startswith("library: 12 classes, ") and lines[2].startswith("scenes: 2 frames (640x480, ")
+    assert "seeds [1000] unseen in training" in lines[2]
     with (cli.root / "demo" / "report" / "instances.csv").open(newline="") as fh:
         assert {row["seed"] for row in csv.DictReader(fh)} == {"1000"}
+
+
+def test_demo_params_resolve_the_defaults(tmp_path: Path) -> None:
+    """``thor.demo.DemoParams``: what ``thor demo`` runs without --seeds/--scenes, checked counts."""
+    from thor.demo import DemoParams, run
+    from thor.errors import InvalidParameterError, OutputPathError
+
+    assert DemoParams().seeds == (1000, 1001, 1002) and DemoParams().scenes_per_seed == 8
+    quick = DemoParams(quick=True)
+    assert quick.seeds == (1000, 1001) and quick.scenes_per_seed == 2
+    assert DemoParams(quick=True, n_seeds=1, n_scenes=5).seeds == (1000,)
+    with pytest.raises(InvalidParameterError, match="n_scenes"):
+        DemoParams(n_scenes=0)
+    (tmp_path / "file").write_text("")
+    seen: list[object] = []
+    with pytest.raises(OutputPathError):
+        run(DemoParams(output=tmp_path / "file"), on_stage=seen.append)
+    assert seen == []  # nothing reported before the output folder is checked
 
 
 @pytest.mark.slow

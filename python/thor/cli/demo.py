@@ -1,21 +1,19 @@
-"""``thor demo``: the embedded objects -> a library -> synthetic clutter -> recognition -> a report."""
+"""``thor demo``: prints what :func:`thor.demo.run` does and measures, a line per stage."""
 
 from __future__ import annotations
 
 import argparse
 import statistics
-import time
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from thor._extras import check_extra
-from thor._io import check_output_path
 from thor.cli.common import progress
 from thor.cli.options import add_command, positive_int
+from thor.demo import DemoLibrary, DemoParams, DemoScenes, Stage, run
+from thor.evaluation.report import format_table
 
 __all__ = ["cmd_demo", "register"]
 
@@ -26,129 +24,50 @@ def _ms_stats(values: Sequence[float]) -> str:
     return f"median {statistics.median(values):.1f} ms, p95 {float(np.percentile(values, 95)):.1f} ms"
 
 
+def _print_stage(stage: Stage) -> None:
+    """The line of each stage of :func:`thor.demo.run`, as soon as it is done."""
+    if isinstance(stage, DemoParams):
+        print(
+            f"thor demo{' --quick' if stage.quick else ''}: 12 embedded procedural objects -> library -> "
+            f"{len(stage.seeds)} x {stage.scenes_per_seed} cluttered scenes x 2 cameras -> recognition -> "
+            f"report in {stage.output}"
+        )
+    elif isinstance(stage, DemoLibrary):
+        print(
+            f"library: {stage.n_classes} classes, {stage.n_models} models, {stage.n_views} "
+            f"training views, built in {stage.seconds:.1f} s; held-out view accuracy per model: mean "
+            f"{stage.heldout_accuracy:.3f}"
+        )
+    elif isinstance(stage, DemoScenes):
+        print(
+            f"scenes: {stage.n_frames} frames (640x480, sensor noise on, seeds {list(stage.seeds)} unseen in "
+            f"training) in {stage.seconds:.1f} s"
+        )
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     check_extra("train", "thor demo")
     check_extra("report", "thor demo")
-    from thor.datasets import open_dataset
-    from thor.evaluation.report import format_table, write_report
-    from thor.evaluation.run import evaluate_frame
-    from thor.evaluation.summary import summarize
-    from thor.figures import depth_to_rgb, save_describe_figure, save_overlay
-    from thor.frames import extract_instances
-    from thor.library import DEMO_CONFIG, DEMO_QUICK_CONFIG, Library, build_library
-    from thor.normalize import normalize_view
-    from thor.preprocess import preprocess_cloud
-    from thor.recognize import Recognizer, RecognizerParams
-    from thor.synthetic.scenes import SceneParams, generate_scenes
-
-    t_all = time.perf_counter()
-    out: Path = args.output
-    check_output_path(out, "demo folder")
-    out.mkdir(parents=True, exist_ok=True)
-    config = DEMO_QUICK_CONFIG if args.quick else DEMO_CONFIG
-    seeds = [1000 + k for k in range(args.seeds if args.seeds is not None else (2 if args.quick else 3))]
-    n_scenes = args.scenes if args.scenes is not None else (2 if args.quick else 8)
-    print(
-        f"thor demo{' --quick' if args.quick else ''}: 12 embedded procedural objects -> library -> "
-        f"{len(seeds)} x {n_scenes} cluttered scenes x 2 cameras -> recognition -> report in {out}"
+    params = DemoParams(
+        output=args.output, quick=args.quick, n_seeds=args.seeds, n_scenes=args.scenes, workers=args.workers
     )
-
-    t = time.perf_counter()
-    report = build_library(
-        None, out / "library", replace(config, n_jobs=args.workers), overwrite=True, progress=progress()
-    )
-    t_build = time.perf_counter() - t
-    lib = Library.load(report.path)
-    heldout = [m["heldout_accuracy"] for m in report.metrics.values() if m.get("heldout_accuracy") is not None]
-    print(
-        f"library: {len(lib.classes_)} classes, {len(report.metrics)} models, {sum(report.n_samples.values())} "
-        f"training views, built in {t_build:.1f} s; held-out view accuracy per model: mean {np.mean(heldout):.3f}"
-    )
-
-    t = time.perf_counter()
-    params = SceneParams(n_objects=(4, 6), region_m=(0.9, 0.6))  # the room 6 objects need on every seed tried
-    datasets = []
-    for seed in seeds:
-        folder = out / "scenes" / f"seed-{seed}"
-        generate_scenes(None, folder, n=n_scenes, seed=seed, params=params, overwrite=True)
-        datasets.append(open_dataset(folder, "thor", classes=lib.classes_))
-    t_scenes = time.perf_counter() - t
-    n_frames = sum(len(d) for d in datasets)
-    print(f"scenes: {n_frames} frames (640x480, sensor noise on, seeds {seeds} unseen in training) in {t_scenes:.1f} s")
-
-    from tqdm.auto import tqdm
-
-    runs: dict[bool, list[Any]] = {True: [], False: []}
-    frame_ms: list[float] = []
-    inst_ms: list[float] = []
-    first: Any = None
-    with Recognizer(lib, RecognizerParams(max_workers=args.workers)).start() as rec:
-        for heur in (True, False):
-            bar = tqdm(
-                total=n_frames,
-                desc=f"recognize ({'heuristics' if heur else 'no heuristics'})",
-                unit="frame",
-                leave=False,
-                disable=not progress(),
-            )
-            for ds in datasets:
-                for frame in ds:
-                    outcome = evaluate_frame(rec, frame, use_heuristics=heur, fold_by="seed")
-                    if heur and outcome.recognition is not None:
-                        frame_ms.append(outcome.recognition.total_ms)
-                        inst_ms += [
-                            sum(r.timings_ms.values()) for r in outcome.recognition.instances if r.status != "failed"
-                        ]
-                        if first is None:
-                            first = outcome
-                    runs[heur] += outcome.records
-                    bar.update()
-            bar.close()
-    order = {"occlusion": ["none", "low", "high"]}
-    summary = summarize(runs[True], lib.classes_, value_order=order)
-    plain = summarize(runs[False], lib.classes_, value_order=order)
-    report_dir = out / "report"
-    report_dir.mkdir(parents=True, exist_ok=True)
-    figures: dict[str, str] = {}
-    if first is not None and first.recognition is not None:
-        f = first.frame
-        save_overlay(depth_to_rgb(f.depth), f.labels, first.recognition, report_dir / "overlay.png")
-        figures[f"Labels on frame {f.frame_id} (depth shown as grey)"] = "overlay.png"
-        clouds = [
-            r
-            for r in extract_instances(f.depth, f.labels, f.intrinsics, params=f.frame_params()).values()
-            if r.cloud is not None
-        ]
-        # The best-seen instance (every r in clouds has a cloud; the None test is for the type checker).
-        inst = max(clouds, key=lambda r: 0 if r.cloud is None else r.cloud.points.shape[0]) if clouds else None
-        if inst is not None and inst.cloud is not None:
-            pre = preprocess_cloud(inst.cloud.points, rec.params.preprocess, inst.cloud.boundary)
-            view = normalize_view(pre.points, boundary=pre.boundary)
-            truth = f.instances[inst.instance_id].class_name
-            save_describe_figure(
-                view,
-                report_dir / "describe.png",
-                lib.params_,
-                normalized=True,
-                title=f"TOPS of instance {inst.instance_id} ({truth}) in frame {f.frame_id}",
-            )
-            figures[f"TOPS descriptor of instance {inst.instance_id} ({truth})"] = "describe.png"
-    md = write_report(
-        summary, runs[True], report_dir, title="thor demo: procedural objects in synthetic clutter", figures=figures
-    )
+    result = run(params, progress=progress(), on_stage=_print_stage)
+    summary, plain, workers = result.summary, result.plain, params.workers
     print(format_table(summary))
     print(
         f"without heuristics: mean per-class accuracy "
         f"{100 * plain.accuracy.mean:.1f} ± {100 * plain.accuracy.std:.1f} % "
-        f"(with: {100 * summary.accuracy.mean:.1f} ± {100 * summary.accuracy.std:.1f} %, over {len(seeds)} seeds)"
+        f"(with: {100 * summary.accuracy.mean:.1f} ± {100 * summary.accuracy.std:.1f} %, "
+        f"over {len(params.seeds)} seeds)"
     )
     print(
-        f"timings: library {t_build:.1f} s; scenes {t_scenes:.1f} s; per frame {_ms_stats(frame_ms)}; "
-        f"per instance {_ms_stats(inst_ms)} ({args.workers} worker{'s' if args.workers > 1 else ''})"
+        f"timings: library {result.library.seconds:.1f} s; scenes {result.scenes.seconds:.1f} s; "
+        f"per frame {_ms_stats(result.frame_ms)}; per instance {_ms_stats(result.instance_ms)} "
+        f"({workers} worker{'s' if workers > 1 else ''})"
     )
     print(
-        f"report: {md} (confusion.png, overlay.png, describe.png, instances.csv); "
-        f"total {time.perf_counter() - t_all:.0f} s"
+        f"report: {result.report} (confusion.png, overlay.png, describe.png, instances.csv); "
+        f"total {result.seconds:.0f} s"
     )
     return 0
 
