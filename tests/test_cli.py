@@ -13,6 +13,7 @@ worker pool's start-up costs more than it saves at this size.
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import os
@@ -498,6 +499,97 @@ def test_help_exits_0_and_names_options_and_units(command: str, tmp_path: Path) 
     text = " ".join(r.out.split())  # help wraps lines
     for phrase in HELP_PHRASES[command]:
         assert phrase in text, f"{phrase!r} missing from `thor {command} --help`"
+
+
+def _subcommand_helps() -> dict[str, str]:
+    """Every subcommand's ``--help`` text, rendered in this process."""
+    from thor.cli.parser import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return {name: p.format_help() for name, p in sub.choices.items()}
+
+
+def _help_entries(text: str) -> dict[str, str]:
+    """Option (and positional) name -> its help entry, whitespace-joined: an entry starts on a
+    line indented by two spaces and goes on over the lines indented further."""
+    entries: dict[str, list[str]] = {}
+    current: list[str] = []
+    for line in text.splitlines():
+        if re.match(r"  \S", line):
+            current = entries.setdefault(line.split()[0].rstrip(","), [])
+        elif not line.startswith("   "):
+            current = []
+            continue
+        current.append(line)
+    return {name: " ".join(" ".join(lines).split()) for name, lines in entries.items()}
+
+
+def test_help_shows_each_default_once_from_the_config(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Options whose parser default is None show the default of the config dataclass the
+    command reads; no help says "(default: None)" or "(default: [])", none says it twice."""
+    from thor.demo import DemoParams
+    from thor.library.calibration import CalibrationParams
+    from thor.recognize import RecognizerParams
+    from thor.segment import SegmentParams
+
+    monkeypatch.setenv("COLUMNS", "200")
+    helps = _subcommand_helps()
+    assert set(helps) >= set(HELP_PHRASES) - {""} | {"segment", "serve"}
+    shown: dict[tuple[str, str], str] = {}
+    for command, text in helps.items():
+        for bad in ("(default: None)", "(default: [])", "(default: False)", "(default: ())"):
+            assert bad not in text, f"`thor {command} --help` says {bad}"
+        for name, entry in _help_entries(text).items():
+            defaults = re.findall(r"\(default: ([^()]*)\)", entry)
+            assert len(defaults) <= 1, f"thor {command} {name}: {entry}"
+            if defaults:
+                shown[command, name] = defaults[0]
+    trainset, classifier, calibration = TrainsetConfig(), ClassifierConfig(), CalibrationParams()
+    expected = {
+        ("build-library", "--view-step"): str(trainset.view_step_deg),
+        ("build-library", "--occluded-copies"): str(trainset.occluded_copies),
+        ("build-library", "--classifier"): classifier.kind,
+        ("build-library", "--hidden"): ",".join(str(n) for n in classifier.hidden_layers),
+        ("build-library", "--epochs"): str(classifier.max_epochs),
+        ("build-library", "--jobs"): str(LibraryConfig().n_jobs),
+        ("recognize", "--top-k"): str(RecognizerParams().top_k),
+        ("recognize", "--workers"): str(RecognizerParams().max_workers),
+        ("segment", "--min-pixels"): str(SegmentParams().min_pixels),
+        ("segment", "--plane-threshold"): str(SegmentParams().plane_threshold_m),
+        ("segment", "--min-height"): str(SegmentParams().min_height_m),
+        ("segment", "--max-height"): str(SegmentParams().max_height_m),
+        ("segment", "--seed"): str(SegmentParams().random_state),
+        ("calibrate", "--scenes"): str(calibration.n_scenes),
+        ("calibrate", "--seed"): " ".join(str(s) for s in calibration.seeds),
+        ("calibrate", "--coverage"): str(calibration.coverage),
+        ("demo", "-o"): str(DemoParams().output),
+        ("demo", "--workers"): str(DemoParams().workers),
+        ("demo", "--seeds"): f"{len(DemoParams().seeds)}; --quick {len(DemoParams(quick=True).seeds)}",
+    }
+    assert {k: shown.get(k) for k in expected} == expected
+
+
+def test_options_not_given_keep_the_configs_defaults() -> None:
+    """Parser defaults of None leave the config's own default: the same configs as before."""
+    from thor.cli.common import recognizer_params, segment_params
+    from thor.cli.library import _library_config
+    from thor.cli.parser import build_parser
+    from thor.library.config import PAPER_TRAINSET
+    from thor.recognize import RecognizerParams
+    from thor.segment import SegmentParams
+
+    parse = build_parser().parse_args
+    build = ["build-library", "--procedural", "-o", "lib"]
+    assert _library_config(parse(build)) == LibraryConfig()
+    assert _library_config(parse([*build, "--paper"])).trainset == PAPER_TRAINSET
+    given = _library_config(parse([*build, "--view-step", "10", "--hidden", "8,4", "--epochs", "7", "--jobs", "1"]))
+    assert given.trainset.view_step_deg == 10 and given.n_jobs == 1
+    assert given.classifier == ClassifierConfig(hidden_layers=(8, 4), max_epochs=7)
+    segment = ["segment", "--depth", "d.png", "--intrinsics", "c.json", "-o", "l.png"]
+    assert segment_params(parse(segment), 0.001) == SegmentParams(depth_unit=0.001)
+    assert segment_params(parse([*segment, "--seed", "3"]), 0.001) == SegmentParams(depth_unit=0.001, random_state=3)
+    assert recognizer_params(parse(["recognize", "lib"])) == RecognizerParams()
+    assert recognizer_params(parse(["serve", "lib"])).max_workers == 2  # serve's own default
 
 
 def test_version(tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ from thor.datasets import read_color_image, read_depth_image, read_label_image
 from thor.errors import CommandError, InputFileError, UsageError
 
 __all__ = [
+    "given",
     "load_library",
     "log",
     "mesh_source",
@@ -32,6 +33,12 @@ __all__ = [
 ]
 
 log = logging.getLogger("thor.cli")
+
+
+def given(**values: Any) -> dict[str, Any]:
+    """The options given: ``values`` without the ``None`` ones, whose parser default ``None``
+    means "the config's default" (:func:`thor.cli.options.config_default`)."""
+    return {k: v for k, v in values.items() if v is not None}
 
 
 def read_image(path: Path, kind: str) -> NDArray[Any]:
@@ -99,8 +106,7 @@ def recognizer_params(args: argparse.Namespace) -> Any:
         size_check=not args.no_size_check,
         reject_below=args.reject_below,
         max_novelty=args.max_novelty,
-        top_k=args.top_k,
-        max_workers=args.workers,
+        **given(top_k=args.top_k, max_workers=args.workers),
     )
 
 
@@ -134,11 +140,13 @@ def segment_params(args: argparse.Namespace, depth_unit: float) -> Any:
 
     return SegmentParams(
         depth_unit=depth_unit,
-        min_pixels=args.min_pixels,
         max_pixels=args.max_pixels,
-        plane_threshold_m=args.plane_threshold,
-        min_height_m=args.min_height,
-        max_height_m=args.max_height,
         merge=args.merge,
-        random_state=args.seed,
+        **given(
+            min_pixels=args.min_pixels,
+            plane_threshold_m=args.plane_threshold,
+            min_height_m=args.min_height,
+            max_height_m=args.max_height,
+            random_state=args.seed,
+        ),
     )

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from thor._extras import check_extra
-from thor.cli.common import progress
-from thor.cli.options import add_command, positive_int
+from thor.cli.common import given, progress
+from thor.cli.options import add_command, config_default, positive_int
 from thor.demo import DemoLibrary, DemoParams, DemoScenes, Stage, run
 from thor.evaluation.report import format_table
 
@@ -49,7 +49,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     check_extra("train", "thor demo")
     check_extra("report", "thor demo")
     params = DemoParams(
-        output=args.output, quick=args.quick, n_seeds=args.seeds, n_scenes=args.scenes, workers=args.workers
+        quick=args.quick, **given(output=args.output, n_seeds=args.seeds, n_scenes=args.scenes, workers=args.workers)
     )
     result = run(params, progress=progress(), on_stage=_print_stage)
     summary, plain, workers = result.summary, result.plain, params.workers
@@ -82,13 +82,21 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "scenes (unseen seeds, both camera heights, sensor noise), recognize them with and "
         "without heuristics, print per-class accuracy and timings, write a report folder.",
     )
-    p.add_argument(
-        "-o", "--output", type=Path, default=Path("thor-demo"), help="output folder (library/, scenes/, report/)"
+    config_default(
+        p.add_argument("-o", "--output", type=Path, help="output folder (library/, scenes/, report/)"),
+        lambda: DemoParams().output,
     )
     p.add_argument("--quick", action="store_true", help="coarse library and few scenes: under a minute")
-    p.add_argument("--seeds", type=positive_int, default=None, help="scene seeds (folds) [3; --quick 2]")
-    p.add_argument(
-        "--scenes", type=positive_int, default=None, help="scenes per seed, each seen by 2 cameras [8; --quick 2]"
+    config_default(
+        p.add_argument("--seeds", type=positive_int, help="scene seeds (folds)"),
+        lambda: f"{len(DemoParams().seeds)}; --quick {len(DemoParams(quick=True).seeds)}",
     )
-    p.add_argument("--workers", type=positive_int, default=2, help="worker processes (library build and recognition)")
+    config_default(
+        p.add_argument("--scenes", type=positive_int, help="scenes per seed, each seen by 2 cameras"),
+        lambda: f"{DemoParams().scenes_per_seed}; --quick {DemoParams(quick=True).scenes_per_seed}",
+    )
+    config_default(
+        p.add_argument("--workers", type=positive_int, help="worker processes (library build and recognition)"),
+        lambda: DemoParams().workers,
+    )
     p.set_defaults(handler=cmd_demo)

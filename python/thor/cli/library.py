@@ -14,11 +14,12 @@ import numpy as np
 
 from thor._extras import check_extra
 from thor._io import check_output_path, recover_output
-from thor.cli.common import load_library, log, mesh_source, print_json, progress
+from thor.cli.common import given, load_library, log, mesh_source, print_json, progress
 from thor.cli.options import (
     add_command,
     add_mesh_source,
     add_scheduler,
+    config_default,
     coverage,
     figure_path,
     layer_sizes,
@@ -36,16 +37,40 @@ __all__ = ["cmd_build_library", "cmd_calibrate", "cmd_inspect", "register"]
 
 # --------------------------------------------------------------------------- build-library
 def _library_config(args: argparse.Namespace) -> Any:
+    """The LibraryConfig of the options; an option not given keeps the config's default."""
     from thor.library import LibraryConfig  # these import scikit-learn
     from thor.library.classifiers import ClassifierConfig
     from thor.library.config import PAPER_TRAINSET, TrainsetConfig
 
     base = PAPER_TRAINSET if args.paper else TrainsetConfig()
-    copies = base.occluded_copies if args.occluded_copies is None else args.occluded_copies
-    trainset = replace(base, view_step_deg=args.view_step, occluded_copies=copies)
-    hidden = args.hidden if args.hidden else ClassifierConfig().hidden_layers
-    classifier = ClassifierConfig(kind=args.classifier, hidden_layers=hidden, max_epochs=args.epochs)
-    return LibraryConfig(trainset=trainset, classifier=classifier, n_jobs=args.jobs)
+    trainset = replace(base, **given(view_step_deg=args.view_step, occluded_copies=args.occluded_copies))
+    classifier = ClassifierConfig(**given(kind=args.classifier, hidden_layers=args.hidden, max_epochs=args.epochs))
+    return LibraryConfig(trainset=trainset, classifier=classifier, **given(n_jobs=args.jobs))
+
+
+def _trainsets() -> tuple[Any, Any]:
+    """The default and the ``--paper`` TrainsetConfig, for help."""
+    from thor.library.config import PAPER_TRAINSET, TrainsetConfig  # scikit-learn
+
+    return TrainsetConfig(), PAPER_TRAINSET
+
+
+def _trainset_default(field: str) -> str:
+    """A TrainsetConfig field's default as help shows it, with ``--paper``'s where it differs."""
+    default, paper = (getattr(t, field) for t in _trainsets())
+    return str(default) if default == paper else f"{default}; --paper {paper}"
+
+
+def _classifier() -> Any:
+    from thor.library.classifiers import ClassifierConfig  # scikit-learn
+
+    return ClassifierConfig()
+
+
+def _jobs() -> int:
+    from thor.library import LibraryConfig  # scikit-learn
+
+    return int(LibraryConfig().n_jobs)
 
 
 def cmd_build_library(args: argparse.Namespace) -> int:
@@ -244,12 +269,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     meshes = _calibration_meshes(args, lib)
     k = len(meshes)
     scenes = SceneParams(n_objects=(min(4, k), min(6, k)), region_m=(0.9, 0.6))
+    seeds = None if args.seed is None else tuple(args.seed)
     params = CalibrationParams(
-        seeds=tuple(args.seed),
-        n_scenes=args.scenes,
-        scenes=scenes,
-        per_group=args.per_group,
-        coverage=args.coverage,
+        scenes=scenes, per_group=args.per_group, **given(seeds=seeds, n_scenes=args.scenes, coverage=args.coverage)
     )
     t0 = time.perf_counter()
     report = calibrate_library_report(args.library, meshes, params)
@@ -313,26 +335,38 @@ def _register_build_library(sub: argparse._SubParsersAction[argparse.ArgumentPar
     )
     add_mesh_source(p)
     p.add_argument("-o", "--output", type=Path, required=True, help="library folder to create")
-    p.add_argument("--view-step", type=positive_float, default=5.0, help="view-sphere step (degrees; the paper's 5)")
+    config_default(
+        p.add_argument("--view-step", type=positive_float, help="view-sphere step (degrees; the paper's 5)"),
+        lambda: _trainset_default("view_step_deg"),
+    )
     p.add_argument(
         "--paper",
         action="store_true",
         help="training views as the paper makes them (ideal depth, one distance, 4 mm voxels, no outlier "
         "removal) instead of through the sensor model and the test-time preprocessing",
     )
-    p.add_argument(
-        "--occluded-copies",
-        type=non_negative_int,
-        default=None,
-        help="occluded copies of every training view (an occluder edge at a random angle keeping 40-90 %% of "
-        "the view, boundary-flagged) [TrainsetConfig's default; 0 with --paper]",
+    config_default(
+        p.add_argument(
+            "--occluded-copies",
+            type=non_negative_int,
+            help="occluded copies of every training view (an occluder edge at a random angle keeping 40-90 %% of "
+            "the view, boundary-flagged)",
+        ),
+        lambda: _trainset_default("occluded_copies"),
     )
-    p.add_argument("--classifier", choices=["mlp", "svm"], default="mlp", help="classifier kind")
-    p.add_argument(
-        "--hidden", type=layer_sizes, default=None, help="MLP hidden layer sizes, comma separated [512,256,128,64]"
+    config_default(
+        p.add_argument("--classifier", choices=["mlp", "svm"], help="classifier kind"), lambda: _classifier().kind
     )
-    p.add_argument("--epochs", type=positive_int, default=40, help="MLP maximum epochs")
-    p.add_argument("--jobs", type=positive_int, default=2, help="local worker processes for rendering and training")
+    config_default(
+        p.add_argument("--hidden", type=layer_sizes, help="MLP hidden layer sizes, comma separated"),
+        lambda: ",".join(str(n) for n in _classifier().hidden_layers),
+    )
+    config_default(
+        p.add_argument("--epochs", type=positive_int, help="MLP maximum epochs"), lambda: _classifier().max_epochs
+    )
+    config_default(
+        p.add_argument("--jobs", type=positive_int, help="local worker processes for rendering and training"), _jobs
+    )
     p.add_argument(
         "--cache",
         "--cache-dir",
@@ -364,10 +398,19 @@ def _register_calibrate(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         default=None,
         help="mesh folder or file of the library's classes [the embedded procedural objects]",
     )
-    p.add_argument("--scenes", type=positive_int, default=12, help="scenes per seed (each seen by both cameras)")
-    p.add_argument("--seed", type=seed, nargs="+", default=[9000, 9001], help="scene seeds (never those of a test set)")
+    config_default(
+        p.add_argument("--scenes", type=positive_int, help="scenes per seed (each seen by both cameras)"),
+        lambda: CalibrationParams().n_scenes,
+    )
+    config_default(
+        p.add_argument("--seed", type=seed, nargs="+", help="scene seeds (never those of a test set)"),
+        lambda: CalibrationParams().seeds,
+    )
     p.add_argument("--per-group", action="store_true", help="one temperature per model group (default: shared)")
-    p.add_argument("--coverage", type=coverage, default=0.95, help="fraction of known instances the thresholds accept")
+    config_default(
+        p.add_argument("--coverage", type=coverage, help="fraction of known instances the thresholds accept"),
+        lambda: CalibrationParams().coverage,
+    )
     p.add_argument(
         "--figure",
         type=figure_path,

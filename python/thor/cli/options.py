@@ -8,6 +8,7 @@ makes the top-level parser and calls every module's ``register``.
 from __future__ import annotations
 
 import argparse
+import weakref
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -16,12 +17,14 @@ import numpy as np
 
 __all__ = [
     "FIGURE_SUFFIXES",
+    "HelpFormatter",
     "add_command",
     "add_depth_unit",
     "add_mesh_source",
     "add_recognition_options",
     "add_scheduler",
     "add_segment_options",
+    "config_default",
     "coverage",
     "figure_path",
     "layer_sizes",
@@ -110,12 +113,56 @@ def figure_path(text: str) -> Path:
     return path
 
 
+# --------------------------------------------------------------------------- help
+#: Options whose parser default ``None`` means "the config's default": the value help shows.
+_CONFIG_DEFAULTS: weakref.WeakKeyDictionary[argparse.Action, Callable[[], object]] = weakref.WeakKeyDictionary()
+
+
+def config_default(action: argparse.Action, shown: Callable[[], object]) -> argparse.Action:
+    """Mark ``action`` (added with ``default=None``: the command then keeps the config's own
+    default) to show ``shown()`` as its default in help, e.g. ``TrainsetConfig().view_step_deg``;
+    ``shown`` runs only when help is printed, so it may import what parsing must not.
+    Raises ValueError if the action has a default of its own (the default would be written twice)."""
+    if action.default is not None:
+        raise ValueError(f"{action.dest}: config_default needs default=None, not {action.default!r}")
+    _CONFIG_DEFAULTS[action] = shown
+    return action
+
+
+def _shown(value: object) -> str:
+    """A default as it would be typed: sequences space-separated."""
+    if isinstance(value, (list, tuple)):
+        return " ".join(str(v) for v in value)
+    return str(value)
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Each option's default shown once, as ``(default: X)``: the config's for options marked
+    with :func:`config_default`, else the parser's; nothing for flags or a default of ``None``
+    or ``[]`` (their help says in words what happens), nor where the help already has one."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if "%(default)" in text or "(default:" in text:
+            return action.help
+        shown = _CONFIG_DEFAULTS.get(action)
+        if shown is not None:
+            value = _shown(shown())
+        elif action.nargs == 0 or action.default in (None, argparse.SUPPRESS, [], ()):
+            return action.help
+        elif not action.option_strings and action.nargs not in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return action.help  # a required positional
+        else:
+            value = _shown(action.default)
+        return f"{text} (default: {value.replace('%', '%%')})"
+
+
 # --------------------------------------------------------------------------- subparsers and option groups
 def add_command(
     sub: argparse._SubParsersAction[argparse.ArgumentParser], name: str, *, help: str, description: str
 ) -> argparse.ArgumentParser:
     """The subparser of ``thor <name>``, with ``-v`` and the help formatter every command uses."""
-    p = sub.add_parser(name, formatter_class=argparse.ArgumentDefaultsHelpFormatter, help=help, description=description)
+    p = sub.add_parser(name, formatter_class=HelpFormatter, help=help, description=description)
     p.add_argument("-v", "--verbose", action="count", default=0, help="log progress (-v) or details (-vv) to stderr")
     return p
 
@@ -148,8 +195,15 @@ def add_depth_unit(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_recognition_options(p: argparse.ArgumentParser, workers: int) -> None:
-    """The options ``recognize`` and ``serve`` share (read by :func:`thor.cli.common.recognizer_params`)."""
+def _recognizer() -> Any:
+    from thor.recognize import RecognizerParams  # scikit-learn
+
+    return RecognizerParams()
+
+
+def add_recognition_options(p: argparse.ArgumentParser, workers: int | None) -> None:
+    """The options ``recognize`` and ``serve`` share (read by :func:`thor.cli.common.recognizer_params`);
+    ``workers``: the command's own default, or ``None`` for RecognizerParams'."""
     add_depth_unit(p)
     p.add_argument("--background", type=int, nargs="+", default=[0], help="label values that are not objects")
     p.add_argument("--no-heuristics", action="store_true", help="use all three model groups (no face/curvature rules)")
@@ -164,8 +218,19 @@ def add_recognition_options(p: argparse.ArgumentParser, workers: int) -> None:
         help="answer 'unknown' above this novelty (0-1, see RecognizerParams.novelty), or 'calibrated': the "
         "threshold `thor calibrate` stored (keeps 95 %% of known calibration instances)",
     )
-    p.add_argument("--top-k", type=positive_int, default=3, help="(class, probability) pairs per instance")
-    p.add_argument("--workers", type=positive_int, default=workers, help="worker processes over instances")
+    config_default(
+        p.add_argument("--top-k", type=positive_int, default=None, help="(class, probability) pairs per instance"),
+        lambda: _recognizer().top_k,
+    )
+    a = p.add_argument("--workers", type=positive_int, default=workers, help="worker processes over instances")
+    if workers is None:
+        config_default(a, lambda: _recognizer().max_workers)
+
+
+def _segmentation() -> Any:
+    from thor.segment import SegmentParams  # SciPy
+
+    return SegmentParams()
 
 
 def add_segment_options(p: argparse.ArgumentParser) -> None:
@@ -173,17 +238,31 @@ def add_segment_options(p: argparse.ArgumentParser) -> None:
     ``evaluate --segment``; read by :func:`thor.cli.common.segment_params`); the rest of
     :class:`thor.segment.SegmentParams` keeps its defaults."""
     g = p.add_argument_group("segmentation from depth (thor.segment)")
-    g.add_argument("--min-pixels", type=positive_int, default=150, help="smallest instance (pixels)")
-    g.add_argument("--max-pixels", type=positive_int, default=None, help="largest instance (pixels) [no limit]")
-    g.add_argument(
-        "--plane-threshold", type=positive_float, default=0.01, help="RANSAC inlier distance to the support plane (m)"
+    config_default(
+        g.add_argument("--min-pixels", type=positive_int, default=None, help="smallest instance (pixels)"),
+        lambda: _segmentation().min_pixels,
     )
-    g.add_argument("--min-height", type=float, default=0.008, help="lowest object point above the plane (m)")
-    g.add_argument("--max-height", type=positive_float, default=0.5, help="highest object point above the plane (m)")
+    g.add_argument("--max-pixels", type=positive_int, default=None, help="largest instance (pixels) [no limit]")
+    config_default(
+        g.add_argument(
+            "--plane-threshold", type=positive_float, help="RANSAC inlier distance to the support plane (m)"
+        ),
+        lambda: _segmentation().plane_threshold_m,
+    )
+    config_default(
+        g.add_argument("--min-height", type=float, help="lowest object point above the plane (m)"),
+        lambda: _segmentation().min_height_m,
+    )
+    config_default(
+        g.add_argument("--max-height", type=positive_float, help="highest object point above the plane (m)"),
+        lambda: _segmentation().max_height_m,
+    )
     g.add_argument(
         "--merge",
         action="store_true",
         help="merge segments split by an occluder (recognize/evaluate: only when the union is recognized more "
         "confidently than both parts); off by default: measured neutral with that check, harmful without",
     )
-    g.add_argument("--seed", type=seed, default=0, help="RANSAC random state")
+    config_default(
+        g.add_argument("--seed", type=seed, help="RANSAC random state"), lambda: _segmentation().random_state
+    )

@@ -137,7 +137,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--folder", type=Path, default=None, help="recognize every frame of this dataset folder (see thor evaluate)"
     )
     p.add_argument("--kind", choices=["auto", *DATASET_KINDS], default="auto", help="--folder layout")
-    add_recognition_options(p, workers=1)
+    add_recognition_options(p, workers=None)
     add_segment_options(p)
     p.add_argument("--overlay", type=Path, default=None, help="write a PNG with the labels drawn on the image")
     p.set_defaults(handler=cmd_recognize)
