@@ -684,10 +684,34 @@ def test_usage_errors_exit_2(args: tuple[str, ...], prog: str, phrases: list[str
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["build-library", "-o", "{tmp}/lib"], "give a MESHES folder or --procedural"),  # the command's own check
+        (["scenes", "--procedural", "-o", "{tmp}/s", "-n", "0"], "argument -n: 0 must be >= 1"),  # argparse's
+    ],
+    ids=["command-check", "argparse"],
+)
+def test_a_usage_error_shows_the_commands_usage(
+    args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The usage line before ``thor <command>: error:`` is the command's, not the top level's."""
+    from thor.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(tmp=tmp_path) for a in args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"usage: thor {args[0]} [-h] [-v]"), err
+    assert err.splitlines()[-1].startswith(f"thor {args[0]}: error: {message}"), err
+    assert list(tmp_path.iterdir()) == []
+
+
 @needs("build_both", "build_neither")
 def test_build_library_needs_meshes_xor_procedural(cli: Inputs) -> None:
     for name in ("build_both", "build_neither"):
         assert_usage_error(cli.batch[name], "thor build-library", "MESHES", "--procedural", "not both or neither")
+        assert cli.batch[name].err.startswith("usage: thor build-library "), str(cli.batch[name])
     assert not (cli.root / "x").exists()
 
 

@@ -42,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         return _broken_pipe()
     except UsageError as exc:
-        parser.print_usage(sys.stderr)
+        args.command_parser.print_usage(sys.stderr)  # the command's usage, as argparse's own errors show
         _fail(prog, str(exc), 2)
     except (CommandError, ThorError) as exc:
         if args.verbose >= 2:

@@ -161,9 +161,11 @@ class HelpFormatter(argparse.HelpFormatter):
 def add_command(
     sub: argparse._SubParsersAction[argparse.ArgumentParser], name: str, *, help: str, description: str
 ) -> argparse.ArgumentParser:
-    """The subparser of ``thor <name>``, with ``-v`` and the help formatter every command uses."""
+    """The subparser of ``thor <name>``, with ``-v`` and the help formatter every command uses;
+    a parsed command's ``command_parser`` is it (its usage line precedes a UsageError's message)."""
     p = sub.add_parser(name, formatter_class=HelpFormatter, help=help, description=description)
     p.add_argument("-v", "--verbose", action="count", default=0, help="log progress (-v) or details (-vv) to stderr")
+    p.set_defaults(command_parser=p)  # for the usage line of the command's own usage errors
     return p
 
 
