@@ -12,17 +12,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from thor._extras import check_extra
 from thor._io import check_output_path
 from thor._validate import check_bool, check_int
-from thor.datasets import open_dataset
-from thor.evaluation.report import write_report
-from thor.evaluation.summary import EvaluationSummary, summarize
-from thor.preprocess import preprocess_cloud
+
+if TYPE_CHECKING:
+    from thor.evaluation.summary import EvaluationSummary
 
 __all__ = ["FIRST_SEED", "DemoLibrary", "DemoParams", "DemoResult", "DemoScenes", "run"]
 
@@ -149,6 +148,9 @@ def run(
     params = DemoParams() if params is None else params
     check_extra("train", "thor.demo.run")
     check_extra("report", "thor.demo.run")
+    from thor.datasets import open_dataset
+    from thor.evaluation.report import write_report
+    from thor.evaluation.summary import summarize
     from thor.library import DEMO_CONFIG, DEMO_QUICK_CONFIG, Library, build_library  # Open3D, scikit-learn
     from thor.synthetic.scenes import SceneParams, generate_scenes
 
@@ -267,6 +269,7 @@ def _best_instance_view(f: Any, preprocess: Any) -> tuple[int, Any] | None:
     view-normalized as recognition does: (its instance id, its normalized view), or ``None``."""
     from thor.frames import extract_instances  # SciPy
     from thor.normalize import normalize_view
+    from thor.preprocess import preprocess_cloud
 
     clouds = [
         r

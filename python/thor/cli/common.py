@@ -16,7 +16,6 @@ from numpy.typing import NDArray
 
 from thor._extras import requires
 from thor._files import check_mesh_header, read_npy, read_text
-from thor.datasets import read_color_image, read_depth_image, read_label_image
 from thor.errors import CommandError, InputFileError, UsageError
 
 __all__ = [
@@ -44,6 +43,8 @@ def given(**values: Any) -> dict[str, Any]:
 def read_image(path: Path, kind: str) -> NDArray[Any]:
     """A ``kind`` ("depth", "label" or "colour") image from a PNG (thor.datasets' checked
     readers) or a .npy array, named in errors."""
+    from thor.datasets import read_color_image, read_depth_image, read_label_image  # 0.1 s
+
     what = {"depth": "depth image", "label": "label image", "colour": "colour image"}[kind]
     if not path.is_file():
         raise CommandError(f"{what} {path}: no such file")

@@ -13,7 +13,6 @@ from thor._extras import check_extra
 from thor.cli.common import given, progress
 from thor.cli.options import add_command, config_default, positive_int
 from thor.demo import DemoLibrary, DemoParams, DemoScenes, Stage, run
-from thor.evaluation.report import format_table
 
 __all__ = ["cmd_demo", "register"]
 
@@ -48,6 +47,8 @@ def _print_stage(stage: Stage) -> None:
 def cmd_demo(args: argparse.Namespace) -> int:
     check_extra("train", "thor demo")
     check_extra("report", "thor demo")
+    from thor.evaluation.report import format_table
+
     params = DemoParams(
         quick=args.quick, **given(output=args.output, n_seeds=args.seeds, n_scenes=args.scenes, workers=args.workers)
     )

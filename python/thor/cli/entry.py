@@ -12,7 +12,7 @@ from typing import Any, NoReturn
 
 from thor.cli.common import log
 from thor.cli.parser import build_parser
-from thor.errors import CommandError, UsageError
+from thor.errors import CommandError, ThorError, UsageError
 
 
 def _fail(prog: str, message: str, code: int) -> NoReturn:
@@ -22,8 +22,6 @@ def _fail(prog: str, message: str, code: int) -> NoReturn:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``thor`` console script; returns the exit code."""
-    from thor.errors import ThorError
-
     parser = build_parser()
     args = parser.parse_args(argv)  # usage errors exit 2 here
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)

@@ -7,12 +7,13 @@ import argparse
 import contextlib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from thor._extras import check_extra
 from thor._io import check_output_path
 from thor.cli.common import load_library, print_json, progress, segment_params
 from thor.cli.options import (
+    DATASET_LAYOUTS,
     add_command,
     add_scheduler,
     add_segment_options,
@@ -20,11 +21,10 @@ from thor.cli.options import (
     positive_int,
     probability,
 )
-from thor.datasets import DATASET_KINDS, open_dataset
 from thor.errors import CommandError, UsageError
-from thor.evaluation.openset import format_open_set, summarize_open_set, write_open_set
-from thor.evaluation.report import calibration_summary, format_table, write_report
-from thor.evaluation.summary import EvaluationSummary, summarize
+
+if TYPE_CHECKING:
+    from thor.evaluation.summary import EvaluationSummary
 
 __all__ = ["cmd_evaluate", "register"]
 
@@ -86,6 +86,8 @@ def _check_options(args: argparse.Namespace) -> None:
 def _open_dataset(args: argparse.Namespace, lib: Any) -> Any:
     """The dataset; with ``--open-set`` it keeps the ground truth of classes the library does
     not know (the unknowns)."""
+    from thor.datasets import open_dataset  # with thor.evaluation: 0.2 s
+
     ds = open_dataset(
         args.dataset, args.kind, classes=None if args.open_set else lib.classes_, class_map=args.class_map
     )
@@ -106,6 +108,10 @@ def _print_without_heuristics(other: EvaluationSummary) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    from thor.evaluation.openset import format_open_set, summarize_open_set, write_open_set
+    from thor.evaluation.report import calibration_summary, format_table, write_report
+    from thor.evaluation.summary import summarize
+
     _check_options(args)
     lib = load_library(args.library)
     ds = _open_dataset(args, lib)
@@ -179,11 +185,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def _evaluate_segmented(args: argparse.Namespace, lib: Any, ds: Any, modes: Sequence[bool]) -> int:
     """``thor evaluate --segment``: every frame segmented from its depth, every ground-truth
     instance scored by the segment matching it (IoU >= 0.5), plus the segmentation report."""
+    from thor.evaluation.report import format_table, write_report
     from thor.evaluation.segmentation import (  # scikit-learn
         evaluate_segmented,
         summarize_segmentation,
         write_segmentation_report,
     )
+    from thor.evaluation.summary import summarize
     from thor.recognize import Recognizer, RecognizerParams
 
     seg_params = segment_params(args, 0.001)  # each frame's own depth unit replaces this one
@@ -238,7 +246,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("library", type=Path, help="library folder")
     p.add_argument("dataset", type=Path, help="dataset folder")
-    p.add_argument("--kind", choices=["auto", *DATASET_KINDS], default="auto", help="dataset layout")
+    p.add_argument("--kind", choices=DATASET_LAYOUTS, default="auto", help="dataset layout")
     p.add_argument("--class-map", type=Path, default=None, help="OCID class map CSV (sequence,label,class)")
     p.add_argument("-o", "--output", type=Path, default=Path("thor-evaluation"), help="report folder")
     p.add_argument("--fold-by", default=None, help="frame attribute whose values are folds for mean ± std (e.g. seed)")

@@ -29,8 +29,6 @@ from thor.cli.options import (
     seed,
 )
 from thor.errors import CommandError, MissingExtraError
-from thor.library.calibration import CalibrationParams
-from thor.synthetic.views import GROUPS
 
 __all__ = ["cmd_build_library", "cmd_calibrate", "cmd_inspect", "register"]
 
@@ -154,6 +152,8 @@ def _open_set_doc(lib: Any) -> dict[str, Any]:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
+    from thor.synthetic.views import GROUPS
+
     lib = load_library(args.library)
     doc = _inspect_doc(lib)
     if args.json:
@@ -251,7 +251,7 @@ def _calibration_meshes(args: argparse.Namespace, lib: Any) -> dict[str, Any]:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     check_extra("train", "thor calibrate (it renders the calibration scenes)")
-    from thor.library.calibration import calibrate_library_report  # Open3D, scikit-learn
+    from thor.library.calibration import CalibrationParams, calibrate_library_report  # Open3D, scikit-learn
     from thor.synthetic.scenes import SceneParams
 
     lib = load_library(args.library)
@@ -381,6 +381,12 @@ def _register_build_library(sub: argparse._SubParsersAction[argparse.ArgumentPar
     p.set_defaults(handler=cmd_build_library)
 
 
+def _calibration() -> Any:
+    from thor.library.calibration import CalibrationParams
+
+    return CalibrationParams()
+
+
 def _register_calibrate(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = add_command(
         sub,
@@ -400,16 +406,16 @@ def _register_calibrate(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     )
     config_default(
         p.add_argument("--scenes", type=positive_int, help="scenes per seed (each seen by both cameras)"),
-        lambda: CalibrationParams().n_scenes,
+        lambda: _calibration().n_scenes,
     )
     config_default(
         p.add_argument("--seed", type=seed, nargs="+", help="scene seeds (never those of a test set)"),
-        lambda: CalibrationParams().seeds,
+        lambda: _calibration().seeds,
     )
     p.add_argument("--per-group", action="store_true", help="one temperature per model group (default: shared)")
     config_default(
         p.add_argument("--coverage", type=coverage, help="fraction of known instances the thresholds accept"),
-        lambda: CalibrationParams().coverage,
+        lambda: _calibration().coverage,
     )
     p.add_argument(
         "--figure",

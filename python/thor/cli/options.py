@@ -15,7 +15,10 @@ from typing import Any
 
 import numpy as np
 
+from thor.errors import ClusterError
+
 __all__ = [
+    "DATASET_LAYOUTS",
     "FIGURE_SUFFIXES",
     "HelpFormatter",
     "add_command",
@@ -90,7 +93,6 @@ def layer_sizes(text: str) -> tuple[int, ...]:
 def scheduler(text: str) -> str:
     """``--scheduler``: ``local:N`` or a Dask scheduler address (see :func:`thor.cluster.parse_scheduler`)."""
     from thor.cluster import parse_scheduler  # tqdm; only when the option is given
-    from thor.errors import ClusterError
 
     try:
         parse_scheduler(text)
@@ -98,6 +100,10 @@ def scheduler(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return text
 
+
+#: ``--kind``: "auto" and :data:`thor.datasets.DATASET_KINDS` (not imported: 0.1 s; a test
+#: checks they agree).
+DATASET_LAYOUTS = ("auto", "uwis", "ocid", "ycbv", "thor")
 
 #: What ``describe -o`` and ``calibrate --figure`` can write (Matplotlib's Agg backend).
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")

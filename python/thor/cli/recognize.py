@@ -11,9 +11,8 @@ from typing import Any
 
 from thor._io import check_output_path
 from thor.cli.common import load_library, log, recognizer_params, segment_params
-from thor.cli.options import add_command, add_recognition_options, add_segment_options
+from thor.cli.options import DATASET_LAYOUTS, add_command, add_recognition_options, add_segment_options
 from thor.cli.serve import depth_job, file_job, folder_jobs, read_intrinsics, recognize_job, result_doc
-from thor.datasets import DATASET_KINDS
 from thor.errors import CommandError, UsageError
 
 __all__ = ["cmd_recognize", "register"]
@@ -136,7 +135,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--folder", type=Path, default=None, help="recognize every frame of this dataset folder (see thor evaluate)"
     )
-    p.add_argument("--kind", choices=["auto", *DATASET_KINDS], default="auto", help="--folder layout")
+    p.add_argument("--kind", choices=DATASET_LAYOUTS, default="auto", help="--folder layout")
     add_recognition_options(p, workers=None)
     add_segment_options(p)
     p.add_argument("--overlay", type=Path, default=None, help="write a PNG with the labels drawn on the image")

@@ -1,25 +1,9 @@
 """Frames for ``thor recognize`` (one or many per process) and ``thor serve`` (a stream).
 
 ``thor serve LIB`` is for clients that are not Python -- a ROS node, a shell pipeline: it
-loads the library and starts the workers once, then reads newline-delimited JSON requests
-on stdin and writes one JSON line per recognized frame on stdout, flushed at once.  A
-request is an object with these keys (all but one frame source optional)::
-
-    {"id": <any JSON, echoed>,
-     "depth": "d.png", "labels": "l.png", "rgb": "c.png"     -- one frame, or
-     "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder
-     "intrinsics": "cam.json" or {"fx": ..., ...},           -- default: serve's --intrinsics
-     "depth_unit": 0.001,                                     -- metres per raw unit
-     "background": [0], "instance_ids": [3, 5], "use_heuristics": true}
-
-A result line is ``thor recognize``'s JSON (``instances``, ``total_ms``, ``timings_ms``)
-with ``"id"`` and ``"frame"`` (the depth path, or the dataset's frame id) added.  A request
-that cannot be served -- bad JSON, an unknown key, a missing file, mismatched images --
-gets one line ``{"id": ..., "error": "<one line>", "error_type": "<class>"}`` and the
-server reads on; end of input ends it (exit 0).  Requests are answered in order.
-
-Depth units follow ``thor recognize``: the request's ``depth_unit``, else serve's
-``--depth-unit``, else the camera file's ``depth_scale``, else 0.001 (millimetres).
+loads the library and starts the workers once, then answers newline-delimited JSON requests
+on stdin with one JSON line per recognized frame on stdout, flushed at once;
+:func:`cmd_serve` states the request and result formats.
 """
 
 from __future__ import annotations
@@ -36,10 +20,8 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from thor.camera import CameraIntrinsics, check_depth_unit, read_depth_unit
 from thor.cli.common import load_library, log, read_image, recognizer_params
 from thor.cli.options import add_command, add_recognition_options
-from thor.datasets import open_dataset
 from thor.errors import CommandError, ThorError, UsageError
 
 __all__ = [
@@ -159,6 +141,8 @@ def depth_job(depth_path: Path, rgb_path: Path | None, intr: Any, intr_name: str
 def folder_jobs(folder: Path, kind: str, classes: Sequence[str]) -> Iterator[FrameJob]:
     """Every frame of a dataset folder (any :func:`thor.datasets.open_dataset` layout), with
     the dataset's own camera, depth unit and background ids."""
+    from thor.datasets import open_dataset  # 0.1 s
+
     ds = open_dataset(folder, kind, classes=classes)
     if len(ds) == 0:
         raise CommandError(f"folder {folder}: no frames found")
@@ -168,6 +152,8 @@ def folder_jobs(folder: Path, kind: str, classes: Sequence[str]) -> Iterator[Fra
 
 def read_intrinsics(path: Path) -> tuple[Any, float | None]:
     """A camera file's intrinsics and the depth unit it states (``None``: none stated)."""
+    from thor.camera import CameraIntrinsics, read_depth_unit
+
     if not path.is_file():
         raise CommandError(f"intrinsics {path}: no such file (a JSON with fx, fy, cx, cy, width, height)")
     return CameraIntrinsics.read(path), read_depth_unit(path)
@@ -227,6 +213,8 @@ class _Server:
         )
 
     def jobs(self, req: dict[str, Any]) -> Iterator[FrameJob]:
+        from thor.camera import CameraIntrinsics, check_depth_unit
+
         unknown = sorted(set(req) - REQUEST_KEYS)
         if unknown:
             raise CommandError(f"unknown request keys {unknown}; a request has {sorted(REQUEST_KEYS)}")
@@ -306,6 +294,24 @@ class _Server:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    """Answer requests until end of input (exit 0).  A request is a JSON object, all keys but
+    one frame source optional::
+
+        {"id": <any JSON, echoed>,
+         "depth": "d.png", "labels": "l.png", "rgb": "c.png"     -- one frame, or
+         "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder
+         "intrinsics": "cam.json" or {"fx": ..., ...},           -- default: serve's --intrinsics
+         "depth_unit": 0.001,                                     -- metres per raw unit
+         "background": [0], "instance_ids": [3, 5], "use_heuristics": true}
+
+    A result line is ``thor recognize``'s JSON (``instances``, ``total_ms``, ``timings_ms``)
+    with ``"id"`` and ``"frame"`` (the depth path, or the dataset's frame id) added.  A request
+    that cannot be served -- bad JSON, an unknown key, a missing file, mismatched images --
+    gets one line ``{"id": ..., "error": "<one line>", "error_type": "<class>"}`` and the
+    server reads on.  Requests are answered in order.  Depth units follow ``thor recognize``:
+    the request's ``depth_unit``, else serve's ``--depth-unit``, else the camera file's
+    ``depth_scale``, else 0.001 (millimetres).
+    """
     from thor.recognize import Recognizer  # scikit-learn
 
     t0 = time.perf_counter()
