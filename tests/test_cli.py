@@ -13,6 +13,7 @@ worker pool's start-up costs more than it saves at this size.
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import os
@@ -500,6 +501,97 @@ def test_help_exits_0_and_names_options_and_units(command: str, tmp_path: Path) 
         assert phrase in text, f"{phrase!r} missing from `thor {command} --help`"
 
 
+def _subcommand_helps() -> dict[str, str]:
+    """Every subcommand's ``--help`` text, rendered in this process."""
+    from thor.cli.parser import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return {name: p.format_help() for name, p in sub.choices.items()}
+
+
+def _help_entries(text: str) -> dict[str, str]:
+    """Option (and positional) name -> its help entry, whitespace-joined: an entry starts on a
+    line indented by two spaces and goes on over the lines indented further."""
+    entries: dict[str, list[str]] = {}
+    current: list[str] = []
+    for line in text.splitlines():
+        if re.match(r"  \S", line):
+            current = entries.setdefault(line.split()[0].rstrip(","), [])
+        elif not line.startswith("   "):
+            current = []
+            continue
+        current.append(line)
+    return {name: " ".join(" ".join(lines).split()) for name, lines in entries.items()}
+
+
+def test_help_shows_each_default_once_from_the_config(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Options whose parser default is None show the default of the config dataclass the
+    command reads; no help says "(default: None)" or "(default: [])", none says it twice."""
+    from thor.demo import DemoParams
+    from thor.library.calibration import CalibrationParams
+    from thor.recognize import RecognizerParams
+    from thor.segment import SegmentParams
+
+    monkeypatch.setenv("COLUMNS", "200")
+    helps = _subcommand_helps()
+    assert set(helps) >= set(HELP_PHRASES) - {""} | {"segment", "serve"}
+    shown: dict[tuple[str, str], str] = {}
+    for command, text in helps.items():
+        for bad in ("(default: None)", "(default: [])", "(default: False)", "(default: ())"):
+            assert bad not in text, f"`thor {command} --help` says {bad}"
+        for name, entry in _help_entries(text).items():
+            defaults = re.findall(r"\(default: ([^()]*)\)", entry)
+            assert len(defaults) <= 1, f"thor {command} {name}: {entry}"
+            if defaults:
+                shown[command, name] = defaults[0]
+    trainset, classifier, calibration = TrainsetConfig(), ClassifierConfig(), CalibrationParams()
+    expected = {
+        ("build-library", "--view-step"): str(trainset.view_step_deg),
+        ("build-library", "--occluded-copies"): str(trainset.occluded_copies),
+        ("build-library", "--classifier"): classifier.kind,
+        ("build-library", "--hidden"): ",".join(str(n) for n in classifier.hidden_layers),
+        ("build-library", "--epochs"): str(classifier.max_epochs),
+        ("build-library", "--jobs"): str(LibraryConfig().n_jobs),
+        ("recognize", "--top-k"): str(RecognizerParams().top_k),
+        ("recognize", "--workers"): str(RecognizerParams().max_workers),
+        ("segment", "--min-pixels"): str(SegmentParams().min_pixels),
+        ("segment", "--plane-threshold"): str(SegmentParams().plane_threshold_m),
+        ("segment", "--min-height"): str(SegmentParams().min_height_m),
+        ("segment", "--max-height"): str(SegmentParams().max_height_m),
+        ("segment", "--seed"): str(SegmentParams().random_state),
+        ("calibrate", "--scenes"): str(calibration.n_scenes),
+        ("calibrate", "--seed"): " ".join(str(s) for s in calibration.seeds),
+        ("calibrate", "--coverage"): str(calibration.coverage),
+        ("demo", "-o"): str(DemoParams().output),
+        ("demo", "--workers"): str(DemoParams().workers),
+        ("demo", "--seeds"): f"{len(DemoParams().seeds)}; --quick {len(DemoParams(quick=True).seeds)}",
+    }
+    assert {k: shown.get(k) for k in expected} == expected
+
+
+def test_options_not_given_keep_the_configs_defaults() -> None:
+    """Parser defaults of None leave the config's own default: the same configs as before."""
+    from thor.cli.common import recognizer_params, segment_params
+    from thor.cli.library import _library_config
+    from thor.cli.parser import build_parser
+    from thor.library.config import PAPER_TRAINSET
+    from thor.recognize import RecognizerParams
+    from thor.segment import SegmentParams
+
+    parse = build_parser().parse_args
+    build = ["build-library", "--procedural", "-o", "lib"]
+    assert _library_config(parse(build)) == LibraryConfig()
+    assert _library_config(parse([*build, "--paper"])).trainset == PAPER_TRAINSET
+    given = _library_config(parse([*build, "--view-step", "10", "--hidden", "8,4", "--epochs", "7", "--jobs", "1"]))
+    assert given.trainset.view_step_deg == 10 and given.n_jobs == 1
+    assert given.classifier == ClassifierConfig(hidden_layers=(8, 4), max_epochs=7)
+    segment = ["segment", "--depth", "d.png", "--intrinsics", "c.json", "-o", "l.png"]
+    assert segment_params(parse(segment), 0.001) == SegmentParams(depth_unit=0.001)
+    assert segment_params(parse([*segment, "--seed", "3"]), 0.001) == SegmentParams(depth_unit=0.001, random_state=3)
+    assert recognizer_params(parse(["recognize", "lib"])) == RecognizerParams()
+    assert recognizer_params(parse(["serve", "lib"])).max_workers == 2  # serve's own default
+
+
 def test_version(tmp_path: Path) -> None:
     r = thor_cmd("--version", cwd=tmp_path)
     assert r.code == 0 and r.out.strip() == f"thor {thor.__version__}", str(r)
@@ -514,6 +606,17 @@ def test_installed_script(tmp_path: Path) -> None:
     r = thor_cmd("--version", cwd=tmp_path, exe=(script,))
     assert r.code == 0 and r.out.strip() == f"thor {thor.__version__}", str(r)
     assert_usage_error(thor_cmd(cwd=tmp_path, exe=(script,)), "thor", "COMMAND")
+
+
+def test_the_old_commands_module_warns_and_forwards() -> None:
+    """``thor.cli.commands`` (split by command) keeps working for one release."""
+    import thor.cli.commands as old
+    from thor.cli.scenes import cmd_scenes
+
+    with pytest.warns(DeprecationWarning, match=r"thor\.cli\.commands\.cmd_scenes is deprecated.*thor\.cli\.scenes"):
+        assert old.cmd_scenes is cmd_scenes
+    with pytest.raises(AttributeError, match="no_such_command"):
+        old.no_such_command  # noqa: B018
 
 
 @pytest.mark.parametrize(
@@ -581,10 +684,34 @@ def test_usage_errors_exit_2(args: tuple[str, ...], prog: str, phrases: list[str
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["build-library", "-o", "{tmp}/lib"], "give a MESHES folder or --procedural"),  # the command's own check
+        (["scenes", "--procedural", "-o", "{tmp}/s", "-n", "0"], "argument -n: 0 must be >= 1"),  # argparse's
+    ],
+    ids=["command-check", "argparse"],
+)
+def test_a_usage_error_shows_the_commands_usage(
+    args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The usage line before ``thor <command>: error:`` is the command's, not the top level's."""
+    from thor.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(tmp=tmp_path) for a in args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"usage: thor {args[0]} [-h] [-v]"), err
+    assert err.splitlines()[-1].startswith(f"thor {args[0]}: error: {message}"), err
+    assert list(tmp_path.iterdir()) == []
+
+
 @needs("build_both", "build_neither")
 def test_build_library_needs_meshes_xor_procedural(cli: Inputs) -> None:
     for name in ("build_both", "build_neither"):
         assert_usage_error(cli.batch[name], "thor build-library", "MESHES", "--procedural", "not both or neither")
+        assert cli.batch[name].err.startswith("usage: thor build-library "), str(cli.batch[name])
     assert not (cli.root / "x").exists()
 
 
@@ -812,8 +939,30 @@ def test_demo_quick_one_seed_one_scene(cli: Inputs) -> None:
     r = cli.batch["demo"]
     _check_demo(r, cli.root / "demo")
     assert "1 x 1 cluttered scenes x 2 cameras" in r.out and "scenes: 2 frames" in r.out
+    lines = r.out.splitlines()  # a line per stage, in order, then the table and the totals
+    assert lines[0].startswith("thor demo --quick: 12 embedded procedural objects -> library -> "), str(r)
+    assert lines[1].startswith("library: 12 classes, ") and lines[2].startswith("scenes: 2 frames (640x480, ")
+    assert "seeds [1000] unseen in training" in lines[2]
     with (cli.root / "demo" / "report" / "instances.csv").open(newline="") as fh:
         assert {row["seed"] for row in csv.DictReader(fh)} == {"1000"}
+
+
+def test_demo_params_resolve_the_defaults(tmp_path: Path) -> None:
+    """``thor.demo.DemoParams``: what ``thor demo`` runs without --seeds/--scenes, checked counts."""
+    from thor.demo import DemoParams, run
+    from thor.errors import InvalidParameterError, OutputPathError
+
+    assert DemoParams().seeds == (1000, 1001, 1002) and DemoParams().scenes_per_seed == 8
+    quick = DemoParams(quick=True)
+    assert quick.seeds == (1000, 1001) and quick.scenes_per_seed == 2
+    assert DemoParams(quick=True, n_seeds=1, n_scenes=5).seeds == (1000,)
+    with pytest.raises(InvalidParameterError, match="n_scenes"):
+        DemoParams(n_scenes=0)
+    (tmp_path / "file").write_text("")
+    seen: list[object] = []
+    with pytest.raises(OutputPathError):
+        run(DemoParams(output=tmp_path / "file"), on_stage=seen.append)
+    assert seen == []  # nothing reported before the output folder is checked
 
 
 @pytest.mark.slow

@@ -10,9 +10,9 @@ import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
-from thor.cli._common import log
+from thor.cli.common import log
 from thor.cli.parser import build_parser
-from thor.errors import CommandError, UsageError
+from thor.errors import CommandError, ThorError, UsageError
 
 
 def _fail(prog: str, message: str, code: int) -> NoReturn:
@@ -22,8 +22,6 @@ def _fail(prog: str, message: str, code: int) -> NoReturn:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``thor`` console script; returns the exit code."""
-    from thor.errors import ThorError
-
     parser = build_parser()
     args = parser.parse_args(argv)  # usage errors exit 2 here
     level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
@@ -34,15 +32,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     warnings.formatwarning = one_line_warning
     prog = f"thor {args.command}"
-    func: Callable[[argparse.Namespace], int] = args.func
+    handler: Callable[[argparse.Namespace], int] = args.handler
     try:
-        code = func(args)
+        code = handler(args)
         sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
         return code
     except BrokenPipeError:
         return _broken_pipe()
     except UsageError as exc:
-        parser.print_usage(sys.stderr)
+        args.command_parser.print_usage(sys.stderr)  # the command's usage, as argparse's own errors show
         _fail(prog, str(exc), 2)
     except (CommandError, ThorError) as exc:
         if args.verbose >= 2:

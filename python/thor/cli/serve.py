@@ -1,25 +1,9 @@
 """Frames for ``thor recognize`` (one or many per process) and ``thor serve`` (a stream).
 
 ``thor serve LIB`` is for clients that are not Python -- a ROS node, a shell pipeline: it
-loads the library and starts the workers once, then reads newline-delimited JSON requests
-on stdin and writes one JSON line per recognized frame on stdout, flushed at once.  A
-request is an object with these keys (all but one frame source optional)::
-
-    {"id": <any JSON, echoed>,
-     "depth": "d.png", "labels": "l.png", "rgb": "c.png"     -- one frame, or
-     "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder
-     "intrinsics": "cam.json" or {"fx": ..., ...},           -- default: serve's --intrinsics
-     "depth_unit": 0.001,                                     -- metres per raw unit
-     "background": [0], "instance_ids": [3, 5], "use_heuristics": true}
-
-A result line is ``thor recognize``'s JSON (``instances``, ``total_ms``, ``timings_ms``)
-with ``"id"`` and ``"frame"`` (the depth path, or the dataset's frame id) added.  A request
-that cannot be served -- bad JSON, an unknown key, a missing file, mismatched images --
-gets one line ``{"id": ..., "error": "<one line>", "error_type": "<class>"}`` and the
-server reads on; end of input ends it (exit 0).  Requests are answered in order.
-
-Depth units follow ``thor recognize``: the request's ``depth_unit``, else serve's
-``--depth-unit``, else the camera file's ``depth_scale``, else 0.001 (millimetres).
+loads the library and starts the workers once, then answers newline-delimited JSON requests
+on stdin with one JSON line per recognized frame on stdout, flushed at once;
+:func:`cmd_serve` states the request and result formats.
 """
 
 from __future__ import annotations
@@ -36,10 +20,22 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from thor.cli._common import _load_library, _read_image, _recognizer_params, log
+from thor.cli.common import load_library, log, read_image, recognizer_params
+from thor.cli.options import add_command, add_recognition_options
 from thor.errors import CommandError, ThorError, UsageError
 
-__all__ = ["FrameJob", "MAX_REQUEST_BYTES", "cmd_serve", "file_job", "folder_jobs", "result_doc"]
+__all__ = [
+    "FrameJob",
+    "MAX_REQUEST_BYTES",
+    "cmd_serve",
+    "depth_job",
+    "file_job",
+    "folder_jobs",
+    "read_intrinsics",
+    "recognize_job",
+    "register",
+    "result_doc",
+]
 
 #: Longest request line read (bytes): a request names files, it does not carry images.
 MAX_REQUEST_BYTES = 1 << 20
@@ -88,9 +84,9 @@ def file_job(
     instance_ids: list[int] | None = None,
 ) -> FrameJob:
     """Read and check one frame's files (one-line errors naming the file)."""
-    depth = _read_image(depth_path, "depth")
-    labels = _read_image(labels_path, "label")
-    rgb = _read_image(rgb_path, "colour") if rgb_path is not None else None
+    depth = read_image(depth_path, "depth")
+    labels = read_image(labels_path, "label")
+    rgb = read_image(rgb_path, "colour") if rgb_path is not None else None
     if depth.ndim != 2:
         raise CommandError(f"depth image {depth_path}: expected one channel (H, W), got shape {depth.shape}")
     if labels.ndim != 2:
@@ -119,10 +115,33 @@ def file_job(
     return FrameJob(str(depth_path), depth, labels, rgb, intrinsics, depth_unit, tuple(background), instance_ids)
 
 
+def depth_job(depth_path: Path, rgb_path: Path | None, intr: Any, intr_name: str, depth_unit: float) -> FrameJob:
+    """A frame without labels: its depth (and colour), checked as :func:`file_job` checks them;
+    ``labels`` is ``None`` until segmentation."""
+    depth = read_image(depth_path, "depth")
+    if depth.ndim != 2:
+        raise CommandError(f"depth image {depth_path}: expected one channel (H, W), got shape {depth.shape}")
+    if (intr.height, intr.width) != depth.shape:
+        raise CommandError(
+            f"intrinsics {intr_name} are for {intr.width}x{intr.height} images but depth image "
+            f"{depth_path} is {depth.shape[1]}x{depth.shape[0]}"
+        )
+    rgb = None
+    if rgb_path is not None:
+        rgb = read_image(rgb_path, "colour")
+        if rgb.ndim != 3 or rgb.shape[2] < 3 or rgb.shape[:2] != depth.shape:
+            raise CommandError(
+                f"colour image {rgb_path}: expected RGB of the depth image's size {depth.shape[1]}x{depth.shape[0]}, "
+                f"got shape {rgb.shape}"
+            )
+        rgb = np.ascontiguousarray(rgb[:, :, :3])
+    return FrameJob(str(depth_path), depth, None, rgb, intr, depth_unit, (0,))
+
+
 def folder_jobs(folder: Path, kind: str, classes: Sequence[str]) -> Iterator[FrameJob]:
     """Every frame of a dataset folder (any :func:`thor.datasets.open_dataset` layout), with
     the dataset's own camera, depth unit and background ids."""
-    from thor.datasets import open_dataset
+    from thor.datasets import open_dataset  # 0.1 s
 
     ds = open_dataset(folder, kind, classes=classes)
     if len(ds) == 0:
@@ -142,7 +161,7 @@ def read_intrinsics(path: Path) -> tuple[Any, float | None]:
 
 def recognize_job(rec: Any, job: FrameJob, use_heuristics: bool | None = None) -> Any:
     """``rec.recognize_frame`` of a job with labels (a :class:`~thor.recognize.FrameRecognition`)."""
-    from thor.frames import FrameParams
+    from thor.frames import FrameParams  # SciPy
 
     if job.labels is None:
         raise UsageError(f"frame {job.frame} has no labels: segment it first (thor.segment)")
@@ -275,11 +294,29 @@ class _Server:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from thor.recognize import Recognizer
+    """Answer requests until end of input (exit 0).  A request is a JSON object, all keys but
+    one frame source optional::
+
+        {"id": <any JSON, echoed>,
+         "depth": "d.png", "labels": "l.png", "rgb": "c.png"     -- one frame, or
+         "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder
+         "intrinsics": "cam.json" or {"fx": ..., ...},           -- default: serve's --intrinsics
+         "depth_unit": 0.001,                                     -- metres per raw unit
+         "background": [0], "instance_ids": [3, 5], "use_heuristics": true}
+
+    A result line is ``thor recognize``'s JSON (``instances``, ``total_ms``, ``timings_ms``)
+    with ``"id"`` and ``"frame"`` (the depth path, or the dataset's frame id) added.  A request
+    that cannot be served -- bad JSON, an unknown key, a missing file, mismatched images --
+    gets one line ``{"id": ..., "error": "<one line>", "error_type": "<class>"}`` and the
+    server reads on.  Requests are answered in order.  Depth units follow ``thor recognize``:
+    the request's ``depth_unit``, else serve's ``--depth-unit``, else the camera file's
+    ``depth_scale``, else 0.001 (millimetres).
+    """
+    from thor.recognize import Recognizer  # scikit-learn
 
     t0 = time.perf_counter()
-    lib = _load_library(args.library)
-    params = _recognizer_params(args)
+    lib = load_library(args.library)
+    params = recognizer_params(args)
     stdin = sys.stdin.buffer
     with Recognizer(lib, params).start() as rec:
         server = _Server(args, lib, rec)
@@ -299,3 +336,25 @@ def cmd_serve(args: argparse.Namespace) -> int:
                 continue
             if line.strip():
                 server.answer(line, sys.stdout)
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``serve`` to the subcommands."""
+    p = add_command(
+        sub,
+        "serve",
+        help="keep a library and warm workers; answer JSON-line requests on stdin",
+        description="Load a library and start the workers once, then read one JSON request per line on "
+        'stdin ({"depth": ..., "labels": ..., "intrinsics": ...} or {"folder": ...}; see thor.cli.serve) '
+        "and write one JSON result per frame per line on stdout (thor recognize's JSON with 'id' and "
+        "'frame').  A bad request gets a one-line {\"error\": ...} result; end of input ends the server.",
+    )
+    p.add_argument("library", type=Path, help="library folder")
+    p.add_argument(
+        "--intrinsics",
+        type=Path,
+        default=None,
+        help="camera file (JSON or ROS CameraInfo YAML) for requests naming none",
+    )
+    add_recognition_options(p, workers=2)
+    p.set_defaults(handler=cmd_serve)
