@@ -528,7 +528,7 @@ def test_help_shows_each_default_once_from_the_config(monkeypatch: pytest.Monkey
     """Options whose parser default is None show the default of the config dataclass the
     command reads; no help says "(default: None)" or "(default: [])", none says it twice."""
     from thor.demo import DemoParams
-    from thor.library.calibration import CalibrationParams
+    from thor.calibrate import CalibrationParams
     from thor.recognize import RecognizerParams
     from thor.segment import SegmentParams
 
