@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -34,17 +35,18 @@ from thor.errors import (
     ThorValueError,
     UntrustedModelError,
 )
-from thor.library import format as lf
 from thor.library.format import (
     FORMAT_NAME,
     FORMAT_VERSION,
     TRUSTED_TYPES,
     ModelKey,
+    canonical_dump,
     load_library,
     read_manifest,
     verify_library,
     write_library,
 )
+from thor.library.format.manifest import TRUSTED_LOADERS, audit, dump_types
 from thor.params import TopsParams
 
 CLASSES = ["bowl", "mug", "can"]
@@ -157,7 +159,7 @@ def test_expected_params_accepts_tuples_and_lists(tmp_path: Path, fitted: dict[s
 
 
 def _types_of(model: BaseEstimator) -> tuple[set[str], set[str]]:
-    return lf._dump_types(skops.io.dumps(model), "test")
+    return dump_types(skops.io.dumps(model), "test")
 
 
 def test_trusted_types_are_sufficient_and_minimal() -> None:
@@ -179,7 +181,7 @@ def test_trusted_types_are_sufficient_and_minimal() -> None:
         platt = _fit(Pipeline([("scale", StandardScaler()), ("svm", SVC(probability=True))]), x, y)
     assert _types_of(platt)[0] <= set(TRUSTED_TYPES)
     assert len(TRUSTED_TYPES) == len(set(TRUSTED_TYPES))
-    assert loaders <= lf._TRUSTED_LOADERS
+    assert loaders <= TRUSTED_LOADERS
 
 
 def test_trusted_sklearn_names_resolve_to_the_public_classes() -> None:
@@ -263,7 +265,7 @@ def test_untrusted_loader_refused() -> None:
                 content = json.dumps(schema).encode()
             dst.writestr(name, content)
     with pytest.raises(UntrustedModelError, match=r"loaders \['FunctionNode'\]"):
-        lf._audit(buf.getvalue(), "crafted.skops")
+        audit(buf.getvalue(), "crafted.skops")
 
 
 # ------------------------------------------------------------------------------- integrity
@@ -472,14 +474,14 @@ def test_failed_rename_restores_old_library(
 ) -> None:
     lib = _write(tmp_path / "lib", fitted)
     before = read_manifest(lib)
-    real_rename = lf.os.rename
+    real_rename = os.rename
 
     def rename(src: Any, dst: Any) -> None:
         if ".tmp-" in str(src):
             raise OSError("simulated rename failure")
         real_rename(src, dst)
 
-    monkeypatch.setattr(lf.os, "rename", rename)
+    monkeypatch.setattr(os, "rename", rename)
     with pytest.raises(OSError, match="simulated rename failure"):
         _write(lib, fitted, overwrite=True)
     monkeypatch.undo()
@@ -566,10 +568,10 @@ def test_model_files_depend_on_the_model_alone(kind: str) -> None:
     x, y = _data()
     a = _fit(_svm() if kind == "svm" else _mlp(), x, y)
     b = _fit(_svm() if kind == "svm" else _mlp(), x, y)  # a second fit: other object ids
-    first = lf.canonical_dump(a)
+    first = canonical_dump(a)
     time.sleep(1.1)  # zip stamps have 2 s resolution: make the clock move on
-    assert lf.canonical_dump(b) == first
-    assert lf.canonical_dump(pickle.loads(pickle.dumps(a))) == first  # as a model from a worker process
+    assert canonical_dump(b) == first
+    assert canonical_dump(pickle.loads(pickle.dumps(a))) == first  # as a model from a worker process
     assert skops.io.dumps(a) != skops.io.dumps(b)  # what the canonical form is for
-    back = skops.io.loads(first, trusted=list(lf.TRUSTED_TYPES))
+    back = skops.io.loads(first, trusted=list(TRUSTED_TYPES))
     np.testing.assert_array_equal(back.predict_proba(x), a.predict_proba(x))

@@ -40,7 +40,7 @@ from thor.library.calibration import (
     calibrate_library_report,
     reliability_bins,
 )
-from thor.library.format import _FORMAT_KEYS, load_arrays, verify_library, write_library
+from thor.library.format import FORMAT_KEYS, load_arrays, verify_library, write_library
 from thor.library.forward import compile_forward
 from thor.library.novelty import NOVELTY_METHOD, fit_model_stats, pack_stats, stats_file_name, unpack_stats
 from thor.recognize import Recognizer, RecognizerParams
@@ -66,7 +66,7 @@ def calibrated(small_library: Library, tmp_path_factory: pytest.TempPathFactory)
 
 
 def _manifest(lib: Library) -> dict[str, Any]:
-    return {k: v for k, v in lib.manifest.items() if k not in _FORMAT_KEYS}
+    return {k: v for k, v in lib.manifest.items() if k not in FORMAT_KEYS}
 
 
 # ------------------------------------------------------------------------------ the statistics

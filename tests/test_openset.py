@@ -29,7 +29,7 @@ from thor.library.calibration import (
     fit_temperature,
     reliability_bins,
 )
-from thor.library.format import _FORMAT_KEYS, write_library
+from thor.library.format import FORMAT_KEYS, write_library
 from thor.library.forward import compile_forward
 from thor.recognize import Recognizer, RecognizerParams, _novelty
 from thor.synthetic.procedural import make_object
@@ -274,7 +274,7 @@ def test_calibrate_library_stores_temperatures_that_recognition_applies(library:
 def test_a_tampered_calibration_is_refused(library: Library, tmp_path: Path) -> None:
     path = tmp_path / "lib"
     shutil.copytree(library.path, path)
-    manifest = {k: v for k, v in library.manifest.items() if k not in _FORMAT_KEYS}
+    manifest = {k: v for k, v in library.manifest.items() if k not in FORMAT_KEYS}
     manifest["calibration"] = {**GOOD, "temperatures": {"front": -1.0}}
     write_library(path, manifest, library.models_, overwrite=True)  # consistent checksums, bad field
     with pytest.raises(LibraryFormatError, match="temperatures"):

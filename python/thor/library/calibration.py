@@ -485,7 +485,8 @@ def calibrate_library_report(
 ) -> CalibrationReport:
     """:func:`calibrate_library`, also returning the reliability bins before and after."""
     from thor.frames import FrameParams, extract_instances
-    from thor.library.format import _FORMAT_KEYS, write_library
+    from thor.library.format import FORMAT_KEYS as _FORMAT_KEYS
+    from thor.library.format import write_library
     from thor.library.load import Library
     from thor.normalize import normalize_view
     from thor.preprocess import preprocess_cloud

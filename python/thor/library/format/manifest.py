@@ -17,7 +17,7 @@ Safety and integrity:
 - Models are stored with :mod:`skops.io` (never pickle) and are loaded only if *every* node of
   the file's schema is of a type in :data:`TRUSTED_TYPES`, an explicit, minimal list (skops's own
   default trust list, which admits every scikit-learn estimator, is not relied on), and uses
-  one of the plain skops loaders in ``_TRUSTED_LOADERS`` (no function, method or ``__reduce__``
+  one of the plain skops loaders in ``TRUSTED_LOADERS`` (no function, method or ``__reduce__``
   nodes).  The same check runs when the library is written, so an unloadable library is never
   produced.
 - The manifest cannot hold its own hash, so manifest tampering is detected in three layers:
@@ -134,7 +134,7 @@ TRUSTED_TYPES: tuple[str, ...] = (
 
 #: skops node loaders a model file may use: plain data, arrays and estimator objects restored
 #: from their ``__dict__``.  Function, method, operator, ``__reduce__`` and other nodes are refused.
-_TRUSTED_LOADERS: frozenset[str] = frozenset(
+TRUSTED_LOADERS: frozenset[str] = frozenset(
     {"ObjectNode", "DictNode", "ListNode", "TupleNode", "JsonNode", "TypeNode", "NdArrayNode", "RandomStateNode"}
 )
 
@@ -149,7 +149,7 @@ _BUILDER_KEYS: dict[str, tuple[type, ...]] = {
     "config": (dict,),
 }
 #: Keys :func:`write_library` adds (the builder must not supply them).
-_FORMAT_KEYS: tuple[str, ...] = (
+FORMAT_KEYS: tuple[str, ...] = (
     "format",
     "format_version",
     "package_version",
@@ -232,7 +232,7 @@ def _json_problem(obj: object, where: str) -> str | None:
     return f"{where} is a {type(obj).__name__}, not a JSON value (dict/list/str/int/float/bool/None)"
 
 
-def _dump_types(data: bytes, where: str) -> tuple[set[str], set[str]]:
+def dump_types(data: bytes, where: str) -> tuple[set[str], set[str]]:
     """The fully-qualified types and the loaders of every node in a skops dump's schema.
 
     Only the zip directory and ``schema.json`` are read (plain JSON): nothing is imported or
@@ -273,11 +273,11 @@ def _dump_types(data: bytes, where: str) -> tuple[set[str], set[str]]:
     return types, loaders
 
 
-def _audit(data: bytes, where: str) -> None:
+def audit(data: bytes, where: str) -> None:
     """Raise :class:`UntrustedModelError` unless every node type and loader is trusted."""
-    types, loaders = _dump_types(data, where)
+    types, loaders = dump_types(data, where)
     bad_types = sorted(types - set(TRUSTED_TYPES))
-    bad_loaders = sorted(loaders - _TRUSTED_LOADERS)
+    bad_loaders = sorted(loaders - TRUSTED_LOADERS)
     if bad_types or bad_loaders:
         parts = []
         if bad_types:
@@ -528,7 +528,7 @@ def write_library(
     where = f"library {target}"
     if not isinstance(manifest, dict):
         raise LibraryFormatError(f"{where}: manifest is a {type(manifest).__name__}, expected a dict")
-    reserved = sorted(set(manifest) & set(_FORMAT_KEYS))
+    reserved = sorted(set(manifest) & set(FORMAT_KEYS))
     if reserved:
         raise LibraryFormatError(
             f"{where}: manifest keys {reserved} are written by write_library; remove them from the builder's manifest"
@@ -577,7 +577,7 @@ def write_library(
         for key in sorted(keys):
             rel = model_file_name(key)
             data = canonical_dump(models[key])
-            _audit(data, f"{where}: model {_key_str(key)} ({type(models[key]).__name__})")
+            audit(data, f"{where}: model {_key_str(key)} ({type(models[key]).__name__})")
             write_new_file(tmp / rel, data)
             files[rel] = _sha256(data)
             sizes[rel] = len(data)
@@ -916,7 +916,7 @@ def load_library(
         file = root / entry["file"]
         # Read once; hash, audit and load these very bytes.
         data = _check_file(root, entry["file"], entry["sha256"], manifest["sizes"][entry["file"]])
-        _audit(data, str(file))
+        audit(data, str(file))
         try:
             model = skops.io.loads(data, trusted=list(TRUSTED_TYPES))
         except UntrustedTypesFoundException as exc:
