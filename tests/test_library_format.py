@@ -46,7 +46,7 @@ from thor.library.format import (
     verify_library,
     write_library,
 )
-from thor.library.format.manifest import TRUSTED_LOADERS, audit, dump_types
+from thor.library.format.models import TRUSTED_LOADERS, audit, dump_types
 from thor.params import TopsParams
 
 CLASSES = ["bowl", "mug", "can"]

@@ -1,31 +1,31 @@
-"""The on-disk format of a trained THOR library (the library of paper Sec. IV-C): a safe,
-versioned, verified folder of a manifest, skops model files and npz array files.
+"""The on-disk format of a trained THOR library (the library of paper Sec. IV-C; the format is
+this package's own): a safe, versioned, verified folder, one module per kind of file.
 
-- :mod:`thor.library.format.manifest` -- the manifest and its format version, sha256 of every
-  file, :func:`write_library`, :func:`verify_library`, :func:`load_library`
+- :mod:`thor.library.format.manifest` -- ``manifest.json`` + sidecar: schema, format version, verification
+- :mod:`thor.library.format.models`   -- skops model files: canonical bytes, the trusted-type audit
+- :mod:`thor.library.format.arrays`   -- npz array files beside the models
+- :mod:`thor.library.format.files`    -- what every file shares: sha256/size/path checks, the stable zip
+- :mod:`thor.library.format.folder`   -- :func:`write_library` (atomic), :func:`load_library` (verified)
 
-``thor.library.format`` is the import path: the names below are re-exported here.
+Layout of a folder: ``manifest.json``, ``manifest.sha256``, ``models/front_03.skops`` (one per
+(group, n_slices) model), optional ``<folder>/<name>.npz`` (e.g. ``novelty/front_03.npz``).
+Import from ``thor.library.format``: the names below are re-exported here.
 """
 
 from __future__ import annotations
 
+from thor.library.format.arrays import load_arrays
+from thor.library.format.files import MANIFEST_HASH_NAME, MANIFEST_NAME
+from thor.library.format.folder import load_library, write_library
 from thor.library.format.manifest import (
     FORMAT_KEYS,
     FORMAT_NAME,
     FORMAT_VERSION,
-    MANIFEST_HASH_NAME,
-    MANIFEST_NAME,
-    TRUSTED_TYPES,
-    ModelKey,
-    canonical_dump,
     is_thor_library,
-    load_arrays,
-    load_library,
-    model_file_name,
     read_manifest,
     verify_library,
-    write_library,
 )
+from thor.library.format.models import TRUSTED_TYPES, ModelKey, canonical_dump, model_file_name
 
 __all__ = [
     "FORMAT_NAME",
