@@ -4,7 +4,9 @@
 - :mod:`thor.library.trainset`    -- training samples (views -> normalized clouds -> slice images), cached per object
 - :mod:`thor.library.classifiers` -- the MLP and calibrated-SVM pipelines (and how the MLP differs from the paper's)
 - :mod:`thor.library.build`       -- :func:`build_library`: samples -> a model per (group, slice count) -> folder
-- :mod:`thor.library.format`      -- the library folder: manifest, sha256 of every file, skops models, trusted types
+- :mod:`thor.library.format`      -- the library folder, a module per kind of file: ``.manifest`` (schema,
+  version, sha256 of every file, verify), ``.models`` (skops, trusted types), ``.arrays`` (npz), ``.files``
+  (shared checks, the stable zip), ``.folder`` (``write_library``, ``load_library``)
 - :mod:`thor.library.load`        -- :class:`Library`: load, verify, predict
 
 Loading names lazily keeps ``import thor.library`` cheap, and loading a library never

@@ -50,13 +50,9 @@ ModelKey = tuple[str, int]
 MODEL_KEY_RE = re.compile(r"(front|side|top)/([1-9][0-9]*)")
 
 #: Every type a library model file may contain, by skops's fully-qualified name (defining
-#: module + qualified name).  Derived empirically (scikit-learn 1.9.1, skops 0.16.0, numpy 2.4):
-#: fit Pipeline(StandardScaler, [VarianceThreshold,] CalibratedClassifierCV(SVC)) and
-#: Pipeline(VarianceThreshold|StandardScaler, MLPClassifier(solver='adam')) on float32/float64
-#: features with int, str and object labels, dump with skops and collect the ``__module__`` +
-#: ``__class__`` of every schema node.  ``tests/test_library_format.py`` re-derives the set and
-#: requires it to equal this tuple exactly (sufficient and minimal), and checks that each
-#: scikit-learn name still resolves to the public class it stands for.
+#: module + qualified name): exactly the types skops dumps of thor's SVM and MLP pipelines hold.
+#: ``tests/test_library_format.py`` re-derives the set and requires it to equal this tuple (how
+#: it was derived: docs/decisions/format.md, "How TRUSTED_TYPES was derived").
 TRUSTED_TYPES: tuple[str, ...] = (
     # containers and scalars of the skops schema itself
     "builtins.dict",
@@ -181,19 +177,12 @@ def audit(data: bytes, where: str) -> None:
 def canonical_dump(model: BaseEstimator) -> bytes:
     """The skops file of ``model``, as bytes that depend on the model alone.
 
-    ``skops.io.dumps`` names schema nodes and array members by Python object ids and stamps
-    each zip member with the current time, so two dumps of one model never match.  Here the
-    ids are renumbered 1, 2, ... in order of first appearance in ``schema.json`` (a bijection:
-    skops uses them only to restore shared references), the array members renamed to match,
-    and every member dated at the zip epoch: a library built twice, or on a cluster, is the
-    same file for file (the sha256 in the manifest).
-
-    skops also records which schema nodes are one Python object, and that sharing depends on
-    the model's history: a fresh fit shares constant floats such as ``beta_1 = momentum =
-    0.9``, a model that came back from a worker process (pickled on the way) does not.  The
-    model is therefore dumped from an in-memory pickle copy, whose sharing is pickle's own
-    (numbers never shared, strings, containers and arrays as in the model) wherever the model
-    was made.  Nothing is pickled to disk."""
+    Schema ids are renumbered 1, 2, ... in order of first appearance in ``schema.json`` (array
+    members renamed to match), every member is dated at the zip epoch, and the model is dumped
+    from an in-memory pickle copy, so that which nodes skops records as shared does not depend
+    on where the model was fitted (in this process or a worker).  Two fits of one model on the
+    same data, and a model and its pickle round trip, give the same bytes.  Why each step:
+    docs/decisions/format.md, "Canonical model files".  Nothing is pickled to disk."""
     model = pickle.loads(pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL))  # noqa: S301 -- our own object
     raw = skops.io.dumps(model)
     with zipfile.ZipFile(io.BytesIO(raw)) as src:
