@@ -527,8 +527,8 @@ def _help_entries(text: str) -> dict[str, str]:
 def test_help_shows_each_default_once_from_the_config(monkeypatch: pytest.MonkeyPatch) -> None:
     """Options whose parser default is None show the default of the config dataclass the
     command reads; no help says "(default: None)" or "(default: [])", none says it twice."""
-    from thor.demo import DemoParams
     from thor.calibrate import CalibrationParams
+    from thor.demo import DemoParams
     from thor.recognize import RecognizerParams
     from thor.segment import SegmentParams
 

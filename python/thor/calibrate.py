@@ -36,8 +36,7 @@ from thor.library.calibration import (
     fit_temperature,
     reliability_bins,
 )
-from thor.library.format import _FORMAT_KEYS as FORMAT_KEYS  # noqa: I001
-from thor.library.format import write_library
+from thor.library.format import FORMAT_KEYS, write_library
 from thor.library.load import Library
 from thor.recognize import Evidence, Recognizer, RecognizerParams
 
