@@ -1,30 +1,17 @@
-"""thor: THOR / TOPS topological object recognition for RGB-D scenes.
+"""thor: THOR / TOPS topological recognition of occluded objects in cluttered RGB-D scenes.
 
-The pipeline, one module per stage (or a subpackage where a stage outgrew one file):
+Stages in pipeline order: :mod:`thor.camera` (intrinsics, back-projection), :mod:`thor.frames`
+(frame -> instance clouds -> normalized views), :mod:`thor.segment` (instances from depth
+alone), :mod:`thor.preprocess`, :mod:`thor.normalize`, :mod:`thor.descriptor` (TOPS and
+persistence images; parameters in :mod:`thor.params`), :mod:`thor.faces`, :mod:`thor.curvature`
+and :mod:`thor.groups` (the model-set heuristics), :mod:`thor.library` (train, store, load),
+:mod:`thor.recognize`, :mod:`thor.calibrate` (temperatures, open-set thresholds),
+:mod:`thor.evaluation`, :mod:`thor.figures`.  Around them: :mod:`thor.synthetic` (meshes,
+views, sensor noise, scenes), :mod:`thor.datasets`, :mod:`thor.parallel` (processes, Dask),
+:mod:`thor.demo`, :mod:`thor.cli`, :mod:`thor.testing` (the kernels' oracles), :mod:`thor.errors`.
 
-- :mod:`thor.camera`     -- pinhole intrinsics, depth conversion, back-projection
-- :mod:`thor.frames`     -- RGB-D frame + instance labels -> object clouds, occlusion boundary
-- :mod:`thor.preprocess` -- voxel downsampling, radius outlier removal, scaling (boundary-keeping)
-- :mod:`thor.normalize`  -- view normalization (object constancy), mirroring augmentation
-- :mod:`thor.params`     -- the typed, validated TOPS parameter object (paper defaults, Sec. VI-A2)
-- :mod:`thor.descriptor` -- TOPS diagrams (Rust core), persistence images, descriptors
-- :mod:`thor.synthetic`  -- meshes, procedural objects, training views, sensor noise, cluttered scenes
-- :mod:`thor.groups`     -- the three view groups front/side/top and how views map to them
-- :mod:`thor.faces`      -- box faces, primary face, face-area relation codes, model-set rules
-- :mod:`thor.curvature`  -- per-point curvature and the curvature flow of face surfaces
-- :mod:`thor.library`    -- training sets, classifiers, building, the on-disk format, loading
-- :mod:`thor.recognize`  -- test-time recognition of a frame's instances
-- :mod:`thor.datasets`   -- readers for UW-IS Occluded, OCID and thor's own scene folders
-- :mod:`thor.evaluation` -- a recognizer over a dataset -> per-instance records -> accuracy numbers -> report folder
-- :mod:`thor.figures`    -- the TOPS figure of a cloud, label overlays on frames
-- :mod:`thor.parallel`   -- batch tasks on local processes or a Dask cluster, the recognizer's worker pool
-- :mod:`thor.cli`        -- the ``thor`` command line (``thor demo``, ``thor --help``)
-- :mod:`thor.testing`    -- NumPy/SciPy oracles of the Rust kernels (tests, benchmark baselines)
-- :mod:`thor.errors`     -- the typed errors every stage raises
-
-The names below are the short public API (``from thor import Library, Recognizer``); they
-load on first use, so ``import thor`` imports neither scikit-learn nor Open3D.  The version
-number comes from the Rust crate (``Cargo.toml``) through the extension.
+The names below are the short public API (``from thor import Library, Recognizer``); they load
+on first use, so ``import thor`` imports neither scikit-learn nor Open3D.
 """
 
 from __future__ import annotations
