@@ -129,9 +129,10 @@ class InstanceResult:
         return None if self.error is None else str(self.error)
 
 
-def _check_frame(
+def check_frame(
     depth: NDArray[Any], labels: NDArray[Any], intrinsics: CameraIntrinsics, color: NDArray[Any] | None
 ) -> None:
+    """Raise :class:`FrameError` unless depth, labels, intrinsics and colour form one frame."""
     if depth.ndim != 2:
         raise FrameError(f"depth image must be 2-D (H, W), got shape {depth.shape}")
     if labels.shape != depth.shape:
@@ -155,6 +156,48 @@ def _check_frame(
             )
         if not (color.dtype == np.uint8 or np.issubdtype(color.dtype, np.floating)):
             raise FrameError(f"colour image dtype {color.dtype} must be uint8 or float in [0, 1]")
+
+
+def frame_arrays(
+    depth: NDArray[Any], labels: NDArray[Any], intrinsics: CameraIntrinsics, color: NDArray[Any] | None
+) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any] | None]:
+    """``(depth, labels, color)`` as arrays, checked by :func:`check_frame` (raises :class:`FrameError`)."""
+    depth = np.asarray(depth)
+    labels = np.asarray(labels)
+    color = None if color is None else np.asarray(color)
+    check_frame(depth, labels, intrinsics, color)
+    return depth, labels, color
+
+
+def requested_instances(instance_ids: Iterable[int] | None, params: FrameParams) -> list[int] | None:
+    """Sorted unique ``instance_ids`` (None stays None); raises InvalidParameterError on a background id."""
+    if instance_ids is None:
+        return None
+    wanted = sorted({int(i) for i in instance_ids})
+    bad = [i for i in wanted if i in params.background_ids]
+    if bad:
+        raise InvalidParameterError(
+            f"instance ids {bad} are background ids {params.background_ids}; drop them "
+            "from instance_ids or change FrameParams.background_ids"
+        )
+    return wanted
+
+
+def empty_instance_result(inst: int) -> InstanceResult:
+    """The :class:`InvalidCloudError` result of a requested id no pixel of the label map has."""
+    err = InvalidCloudError(f"instance {inst}: no pixel of the label map has this id (empty instance)")
+    return InstanceResult(inst, error=err, stage="extract")
+
+
+def no_depth_result(inst: int, n_pixels: int, params: FrameParams) -> InstanceResult:
+    """The :class:`InvalidCloudError` result of an instance none of whose ``n_pixels`` has a valid depth."""
+    lo, hi = params.range_m
+    err = InvalidCloudError(
+        f"instance {inst}: none of its {n_pixels} pixels has a valid depth in "
+        f"[{lo}, {hi}] m (depth_unit {params.depth_unit} m); check depth_unit and "
+        "depth_range"
+    )
+    return InstanceResult(inst, error=err, stage="extract")
 
 
 #: Depth dtypes the kernel reads in place; any other integer or float depth is converted to
@@ -229,20 +272,8 @@ def extract_instances(
     increasing order); a requested id without pixels or without valid depth gets an
     :class:`InvalidCloudError` result.  Returns ``{id: InstanceResult}`` in id order.
     """
-    depth = np.asarray(depth)
-    labels = np.asarray(labels)
-    color = None if color is None else np.asarray(color)
-    _check_frame(depth, labels, intrinsics, color)
-    wanted: list[int] | None = None
-    if instance_ids is not None:
-        wanted = sorted({int(i) for i in instance_ids})
-        bad = [i for i in wanted if i in params.background_ids]
-        if bad:
-            raise InvalidParameterError(
-                f"instance ids {bad} are background ids {params.background_ids}; drop them "
-                "from instance_ids or change FrameParams.background_ids"
-            )
-
+    depth, labels, color = frame_arrays(depth, labels, intrinsics, color)
+    wanted = requested_instances(instance_ids, params)
     d, lab, background = _kernel_inputs(depth, labels, params)
     rgb = None
     if color is not None:
@@ -272,17 +303,11 @@ def extract_instances(
     for inst in wanted:  # per instance, not per pixel
         k = where.get(inst)
         if k is None:
-            err = InvalidCloudError(f"instance {inst}: no pixel of the label map has this id (empty instance)")
-            results[inst] = InstanceResult(inst, error=err, stage="extract")
+            results[inst] = empty_instance_result(inst)
             continue
         points, boundary, pix, cols = clouds[k]
         if pix.size == 0:
-            err = InvalidCloudError(
-                f"instance {inst}: none of its {int(n_pixels[k])} pixels has a valid depth in "
-                f"[{lo}, {hi}] m (depth_unit {params.depth_unit} m); check depth_unit and "
-                "depth_range"
-            )
-            results[inst] = InstanceResult(inst, error=err, stage="extract")
+            results[inst] = no_depth_result(inst, int(n_pixels[k]), params)
             continue
         cloud = ObjectCloud(
             instance_id=inst,

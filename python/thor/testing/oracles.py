@@ -25,8 +25,16 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from thor._arrays import Float64Array
 from thor.camera import CameraIntrinsics, pixels_to_points, raw_to_metres
-from thor.errors import DegenerateCloudError, FrameError, InvalidCloudError, InvalidParameterError
-from thor.frames import FrameParams, InstanceResult, ObjectCloud, _check_frame
+from thor.errors import DegenerateCloudError, FrameError
+from thor.frames import (
+    FrameParams,
+    InstanceResult,
+    ObjectCloud,
+    empty_instance_result,
+    frame_arrays,
+    no_depth_result,
+    requested_instances,
+)
 from thor.params import TopsParams
 
 __all__ = [
@@ -298,18 +306,11 @@ def numpy_extract_instances(
     params: FrameParams = FrameParams(),
     instance_ids: Iterable[int] | None = None,
 ) -> dict[int, InstanceResult]:
-    """Back-project every instance of a frame (paper Sec. VI-A4) with boundary flags (paper Sec. IV-D3).
+    """NumPy reference of :func:`thor.frames.extract_instances`: same arguments, checks, errors and result.
 
-    ``depth`` (H, W) raw (uint16 or float; metres = raw x ``params.depth_unit``),
-    ``labels`` (H, W) integer instance ids, ``color`` (H, W, 3) uint8 or float in [0, 1].
-    ``instance_ids``: the ids to return (default: every non-background id present, in
-    increasing order); a requested id without pixels or without valid depth gets an
-    :class:`InvalidCloudError` result.  Returns ``{id: InstanceResult}`` in id order.
+    Back-projects every instance of a frame (paper Sec. VI-A4) with boundary flags (paper Sec. IV-D3).
     """
-    depth = np.asarray(depth)
-    labels = np.asarray(labels)
-    color = None if color is None else np.asarray(color)
-    _check_frame(depth, labels, intrinsics, color)
+    depth, labels, color = frame_arrays(depth, labels, intrinsics, color)
 
     flat_l = labels.reshape(-1)
     fg = np.flatnonzero(_frame_is_instance(flat_l, params.background_ids))
@@ -325,40 +326,25 @@ def numpy_extract_instances(
     z = _frame_metres(depth.reshape(-1)[fg], params)
     boundary = _frame_boundary_flat(labels, depth, params)
 
-    if instance_ids is None:
-        wanted = [int(i) for i in ids]
-    else:
-        wanted = sorted({int(i) for i in instance_ids})
-        bad = [i for i in wanted if i in params.background_ids]
-        if bad:
-            raise InvalidParameterError(
-                f"instance ids {bad} are background ids {params.background_ids}; drop them "
-                "from instance_ids or change FrameParams.background_ids"
-            )
+    requested = requested_instances(instance_ids, params)
+    wanted = [int(i) for i in ids] if requested is None else requested
     where = {int(i): k for k, i in enumerate(ids)}
     flat_color = None
     if color is not None:
         flat_color = color.reshape(-1, 3)
 
     results: dict[int, InstanceResult] = {}
-    lo, hi = params.range_m
     for inst in wanted:  # per instance, not per pixel
         k = where.get(inst)
         if k is None:
-            err = InvalidCloudError(f"instance {inst}: no pixel of the label map has this id (empty instance)")
-            results[inst] = InstanceResult(inst, error=err, stage="extract")
+            results[inst] = empty_instance_result(inst)
             continue
         sl = slice(int(starts[k]), int(starts[k] + n_pixels[k]))
         zk = z[sl]
         valid = np.isfinite(zk)
         n_valid = int(np.count_nonzero(valid))
         if n_valid == 0:
-            err = InvalidCloudError(
-                f"instance {inst}: none of its {int(n_pixels[k])} pixels has a valid depth in "
-                f"[{lo}, {hi}] m (depth_unit {params.depth_unit} m); check depth_unit and "
-                "depth_range"
-            )
-            results[inst] = InstanceResult(inst, error=err, stage="extract")
+            results[inst] = no_depth_result(inst, int(n_pixels[k]), params)
             continue
         pix = fg[sl][valid]
         cols = None
