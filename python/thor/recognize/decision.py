@@ -81,3 +81,25 @@ def choose(
         return pr / pr.sum(), int(np.argmax(pr)), best
     chosen = max(candidates, key=lambda g: (probas[g][best[g]], -groups.index(g)))
     return probas[chosen], best[chosen], best
+
+
+def choose_sized(
+    library: Library,
+    params: RecognizerParams,
+    probas: Mapping[str, NDArray[np.float64]],
+    fits: NDArray[np.bool_] | None,
+    groups: list[str],
+    code: int,
+) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64], int, dict[str, int], bool]:
+    """:func:`choose` over the classes the size check ``fits`` leaves (``None`` or all
+    ``False``: no restriction); when the restricted answer's probability is below
+    ``params.min_probability`` the size check gives up and the unrestricted answer is used.
+    Returns (the groups' probabilities used, the answer's class probabilities, its class
+    index, each group's best, whether the restriction was kept)."""
+    if fits is not None and fits.any():
+        kept = {g: restrict(pr, fits) for g, pr in probas.items()}
+        pr, index, best = choose(library, params, kept, groups, code)
+        if float(pr[index]) >= params.min_probability:
+            return kept, pr, index, best, True
+    pr, index, best = choose(library, params, probas, groups, code)
+    return dict(probas), pr, index, best, False

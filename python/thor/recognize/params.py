@@ -60,6 +60,10 @@ class RecognizerParams:
         size_tolerance: relative slack of the size check (0.15 = 15 %: segmentation
             bleed, sensor noise and voxelization make real views larger or smaller).
         size_margin_m: absolute slack of the size check (metres, 0.005).
+        min_probability: the floor (a probability in [0, 1], 0.05) below which no answer is
+            presented as a label: a size-check-restricted answer below it falls back to the
+            unrestricted answer (the size check gives up); an answer still below it is
+            ``"unknown"`` (label ``None``, ``top_k`` kept).  0 disables the floor.
         calibrated: divide each model group's logits by the temperature the library's
             calibration stored (:mod:`thor.library.calibration`; a library without one is
             used as it is); ``False``: the models' own probabilities.
@@ -83,6 +87,7 @@ class RecognizerParams:
     size_tolerance: float = 0.15
     size_margin_m: float = 0.005
     calibrated: bool = True
+    min_probability: float = 0.05
 
     def __post_init__(self) -> None:
         owner = "RecognizerParams"
@@ -110,6 +115,7 @@ class RecognizerParams:
                 "set calibrated=True or give a numeric max_novelty and novelty='support'"
             )
         check_number(owner, "size_tolerance", self.size_tolerance, lo=0, hi=1, hi_open=True, unit="a fraction")
+        check_number(owner, "min_probability", self.min_probability, lo=0, hi=1, unit="a probability")
         check_number(owner, "size_margin_m", self.size_margin_m, lo=0, hi=1, unit="metres")
         if self.blas_threads is not None:
             check_int(owner, "blas_threads", self.blas_threads, lo=1, what="or None")

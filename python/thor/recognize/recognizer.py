@@ -32,7 +32,7 @@ from thor.groups import GROUPS
 from thor.library import Library
 from thor.normalize import NormalizedView, mirror, occluded_end_is_low
 from thor.parallel.pool import WorkerPool
-from thor.recognize.decision import choose, open_set, restrict, support_novelty
+from thor.recognize.decision import choose, choose_sized, open_set, restrict, support_novelty
 from thor.recognize.params import RecognizerParams
 from thor.recognize.results import Evidence, FrameRecognition, InstanceRecognition
 
@@ -381,16 +381,13 @@ class Recognizer:
             probas = {g: pr[0] for g, (pr, _, _, _) in scores.items()}
             energies = [float(e[0]) for _, e, _, _ in scores.values() if e is not None]
             distances = [float(d[0]) for _, _, d, _ in scores.values() if d is not None]
-            excluded = None
             fits = None
             if p.size_check and lib.view_extents_ is not None:
                 fits = lib.view_extents_.plausible(
                     view.extents / lib.params_.sigma_s, occluded, p.size_tolerance, p.size_margin_m
                 )
-                if fits.any():
-                    excluded = int(np.count_nonzero(~fits))
-                    probas = {g: restrict(pr, fits) for g, pr in probas.items()}
-        pr, label_index, best = choose(lib, p, probas, groups, relation.code)
+        probas, pr, label_index, best, sized = choose_sized(lib, p, probas, fits, groups, relation.code)
+        excluded = int(np.count_nonzero(~fits)) if sized and fits is not None else None
         uncalibrated = None
         if temps and any(temps.get(g, 1.0) != 1.0 for g in groups):
             raw = {g: pr_[0] for g, (_, _, _, pr_) in scores.items()}
@@ -410,8 +407,10 @@ class Recognizer:
                 kind = "support"
             else:
                 novelty = cal.combined(novelty, distance)
-        rejected = (p.reject_below is not None and prob < p.reject_below) or (
-            self.max_novelty_ is not None and novelty > self.max_novelty_
+        rejected = (
+            prob < p.min_probability
+            or (p.reject_below is not None and prob < p.reject_below)
+            or (self.max_novelty_ is not None and novelty > self.max_novelty_)
         )
         return InstanceRecognition(
             instance_id=instance_id,
