@@ -66,3 +66,13 @@ def test_an_answer_below_the_floor_is_unknown_with_its_top_k(small_library: Libr
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(InvalidParameterError, match="min_probability"):
             RecognizerParams(min_probability=bad)
+
+
+def test_a_view_taller_than_the_image_grid_is_recognized_not_failed(small_library: Library) -> None:
+    from thor.descriptor import diagrams
+
+    view = box_view(size=(0.5, 1.2, 0.1))  # persistence 1.2 > the grid's 0.775 (scaled units)
+    dgms = diagrams(view.points, small_library.params_)
+    assert max(float((d[:, 1] - d[:, 0]).max()) for d in dgms) > small_library.params_.pi_pers_range[1]
+    r = Recognizer(small_library, RecognizerParams(max_workers=1, min_probability=0.0)).recognize_view(view)
+    assert r.status == "ok" and r.label is not None

@@ -285,3 +285,33 @@ def test_from_dict_is_strict_about_fields(cls: str) -> None:
         klass.from_dict({k: v for k, v in good.items() if k != first})
     with pytest.raises(InvalidParameterError, match="expected a mapping"):
         klass.from_dict(["not", "a", "dict"])
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    arrays(
+        np.float64,
+        st.tuples(st.integers(1, 12), st.just(2)),
+        elements=st.floats(-0.3, 1.4, allow_nan=False, allow_infinity=False),
+    )
+)
+def test_lenient_images_of_pairs_outside_the_grid_equal_persim(raw: np.ndarray) -> None:
+    # pairs (birth, death) with birth and persistence anywhere in [-0.3, 1.4]: many outside the grid
+    dgm = np.column_stack([raw[:, 0], raw[:, 0] + np.abs(raw[:, 1])])
+    ours = persistence_images([dgm], strict=False)[0]
+    np.testing.assert_allclose(ours, persim_imager(P).transform(dgm, skew=True), rtol=0, atol=1e-12)
+
+
+def test_a_pair_outside_the_grid_keeps_its_mass_inside_and_strict_still_refuses() -> None:
+    dgm = np.array([[0.925, 0.975], [0.1, 0.3]])  # birth 0.925: the cracker box of issue 24
+    with pytest.raises(GridRangeError, match="birth 0.925"):
+        persistence_images([dgm])
+    lenient = persistence_images([dgm], strict=False)[0]
+    inside = persistence_images([dgm[1:]])[0]
+    np.testing.assert_allclose(lenient, inside, rtol=0, atol=1e-15)  # 0.925: 9 kernel widths past 0.775
+    edge = np.array([[0.78, 0.9]])  # just past the edge: about half its mass inside
+    img = persistence_images([edge], strict=False)[0]
+    assert 0.3 * 0.12 < img.sum() < 0.7 * 0.12
+    assert persistence_images([np.array([[0.1, np.inf]])], strict=False)[0].sum() == 0.0
+    with pytest.raises(InvalidFiltrationError):
+        persistence_images([np.array([[0.1, np.nan]])], strict=False)

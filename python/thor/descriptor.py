@@ -182,26 +182,33 @@ def _check_grid(births: NDArray[np.float64], pers: NDArray[np.float64], params: 
             )
 
 
-def persistence_images(dgms: Sequence[ArrayLike], params: TopsParams | None = None) -> NDArray[np.float64]:
+def persistence_images(
+    dgms: Sequence[ArrayLike], params: TopsParams | None = None, *, strict: bool = True
+) -> NDArray[np.float64]:
     """Persistence images of diagrams, one per diagram: (len(dgms), nb, np).
 
     Equal to ``persim.PersistenceImager`` (Gaussian kernel with variance ``pi_variance``,
     weight persistence ** ``pi_weight_power``) on the params' grid, to ~1e-12.  A pair
-    outside the grid raises :class:`GridRangeError` instead of being dropped; a pair with a
-    NaN or a death before its birth raises :class:`InvalidFiltrationError` (never a NaN
-    image).
+    outside the grid raises :class:`GridRangeError` with ``strict`` (the default) instead
+    of being dropped; with ``strict=False`` it contributes what persim gives it, the part
+    of its Gaussian mass that falls inside the grid (a pair with an infinite birth or
+    death contributes nothing).  A pair with a NaN or a death before its birth raises
+    :class:`InvalidFiltrationError` either way (never a NaN image).
     """
     p = params or _DEFAULT
     nb, npers = p.pi_shape
     arrays = _as_pairs(dgms)
     _check_pairs(arrays)
+    if not strict:
+        arrays = [a[np.isfinite(a).all(axis=1)] for a in arrays]
     out = np.zeros((len(arrays), nb, npers))
     counts = np.array([len(a) for a in arrays], dtype=np.int64)
     if counts.sum() == 0:
         return out
     allp = np.concatenate(arrays)
     births, pers = allp[:, 0], allp[:, 1] - allp[:, 0]
-    _check_grid(births, pers, p)
+    if strict:
+        _check_grid(births, pers, p)
     b_edges, p_edges = p.pixel_edges()
     std = np.sqrt(p.pi_variance)
     # Pixel integral of a product kernel = product of the 1-D CDF differences.
@@ -216,11 +223,18 @@ def persistence_images(dgms: Sequence[ArrayLike], params: TopsParams | None = No
 
 
 def stack_diagrams(
-    dgms: Sequence[NDArray[np.float64]], params: TopsParams, n_slices: int | None = None, name: str = "points"
+    dgms: Sequence[NDArray[np.float64]],
+    params: TopsParams,
+    n_slices: int | None = None,
+    name: str = "points",
+    *,
+    strict: bool = True,
 ) -> NDArray[np.float64]:
     """Descriptor of per-slice diagrams: their flattened images, padded with
     ``params.pad_value`` to ``n_slices`` slices (1-D, n_slices * pi_size).  More diagrams
-    than ``n_slices`` raise :class:`SliceCountError` naming ``name``."""
+    than ``n_slices`` raise :class:`SliceCountError` naming ``name``; ``strict`` is that of
+    :func:`persistence_images` (recognition passes ``False``: no library object fails on
+    the grid)."""
     n = len(dgms)
     if n_slices is None:
         n_slices = n
@@ -231,7 +245,7 @@ def stack_diagrams(
             f"n_slices or check the cloud's scale"
         )
     out = np.full((n_slices, params.pi_size), params.pad_value, dtype=np.float64)
-    out[:n] = persistence_images(dgms, params).reshape(n, -1)
+    out[:n] = persistence_images(dgms, params, strict=strict).reshape(n, -1)
     return out.reshape(-1)
 
 

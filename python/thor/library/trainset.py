@@ -196,7 +196,7 @@ def object_samples(
     s = max((len(d) for d in dgms), default=1)
     images = np.zeros((len(dgms), s, tops.pi_size), dtype=np.float32)
     for k, d in enumerate(dgms):
-        images[k, : len(d)] = persistence_images(d, tops).reshape(len(d), -1)
+        images[k, : len(d)] = persistence_images(d, tops, strict=False).reshape(len(d), -1)
     return ObjectSamples(
         images=images,
         n_slices=np.array([len(d) for d in dgms], dtype=np.int16),

@@ -337,7 +337,7 @@ class Recognizer:
                 view = mirror(view, "xy")
             dgms = diagrams(view.points, lib.params_)
             n = min(len(dgms), lib.n_slices_) if occluded else lib.n_slices_
-            x = stack_diagrams(dgms[:n], lib.params_, n, f"instance {instance_id}")
+            x = stack_diagrams(dgms[:n], lib.params_, n, f"instance {instance_id}", strict=False)
 
         with _timed(timings, "faces"):
             analysis = analyze_faces(view, p.faces, name=f"instance {instance_id}")
