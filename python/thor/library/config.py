@@ -22,7 +22,7 @@ from thor.errors import InvalidParameterError
 from thor.library.classifiers import ClassifierConfig
 from thor.params import TopsParams
 from thor.preprocess import PreprocessParams, scale_aware_outlier_params
-from thor.synthetic.sensor import SensorNoise
+from thor.synthetic.sensor import SensorFamily, SensorNoise
 from thor.synthetic.views import DEFAULT_INTRINSICS, ViewSphere, sphere_angles
 
 __all__ = ["DEMO_CONFIG", "DEMO_QUICK_CONFIG", "PAPER_TRAINSET", "LibraryConfig", "TrainsetConfig"]
@@ -45,7 +45,9 @@ class TrainsetConfig:
         tops: descriptor parameters (σs, σ1, σ2, α, image grid, pad value 0.0).
         noise: the depth-sensor model each rendered view passes through before
             back-projection (:class:`~thor.synthetic.sensor.SensorNoise`; the default
-            structured-light model), or ``None`` for ideal depth (the paper's training views).
+            structured-light model), a :class:`~thor.synthetic.sensor.SensorFamily` (each
+            view draws its own sensor from its seeded generator, :meth:`view_noise`), or
+            ``None`` for ideal depth (the paper's training views).
         distance_range_m: (near, far) camera distance from the object's centre, drawn
             uniformly per view (metres; 0.5 .. 1.6 m), or ``None`` for the sphere's one
             distance per object (the nearest that keeps the object within 80 % of the image).
@@ -81,7 +83,7 @@ class TrainsetConfig:
     # per-class accuracy on two held-out synthetic clutter configurations and 13/21 real
     # YCB-Video instances; these defaults 89.0 ± 1.3 / 84.3 ± 3.9 % and 16/21
     # (benches/bench_accuracy.py, 3 seeds x 6 scenes).
-    noise: SensorNoise | None = field(default_factory=SensorNoise)
+    noise: SensorNoise | SensorFamily | None = field(default_factory=SensorNoise)
     distance_range_m: tuple[float, float] | None = (0.5, 1.6)
     outlier_removal: bool = True
     random_state: int = 0
@@ -140,6 +142,14 @@ class TrainsetConfig:
             return None
         return np.random.default_rng([self.random_state, int(view)])
 
+    def view_noise(self, rng: np.random.Generator | None) -> SensorNoise | None:
+        """The sensor model of a view whose generator is ``rng`` (:meth:`view_rng`, after its
+        distance draw): ``noise`` itself, or a draw from it when it is a family."""
+        if isinstance(self.noise, SensorFamily):
+            assert rng is not None  # view_rng gives one whenever noise is set
+            return self.noise.sample(rng)
+        return self.noise
+
     def occlusion_rng(self, view: int, copy: int) -> np.random.Generator:
         """The generator of occluded copy ``copy`` of view ``view`` (independent of the view's
         noise and distance draws, so adding copies leaves the whole views unchanged)."""
@@ -155,7 +165,10 @@ class TrainsetConfig:
         d = asdict(self)
         d["intrinsics"] = self.intrinsics.to_dict()
         d["tops"] = self.tops.to_dict()
-        d["noise"] = None if self.noise is None else self.noise.to_dict()
+        if isinstance(self.noise, SensorFamily):
+            d["noise"] = {"family": self.noise.to_dict()}
+        else:
+            d["noise"] = None if self.noise is None else self.noise.to_dict()
         d["distance_range_m"] = None if self.distance_range_m is None else list(self.distance_range_m)
         d["visible_range"] = list(self.visible_range)
         return d
@@ -166,7 +179,9 @@ class TrainsetConfig:
         d = {**_BEFORE_ADDED, **check_fields(cls, data, optional=_BEFORE_ADDED)}
         d["intrinsics"] = CameraIntrinsics.from_dict(d["intrinsics"])
         d["tops"] = TopsParams.from_dict(d["tops"])
-        if d.get("noise") is not None:
+        if isinstance(d.get("noise"), dict) and "family" in d["noise"]:
+            d["noise"] = SensorFamily.from_dict(check_fields(_FamilyForm, d["noise"])["family"])
+        elif d.get("noise") is not None:
             d["noise"] = SensorNoise.from_dict(d["noise"])
         if d.get("distance_range_m") is not None:
             d["distance_range_m"] = tuple(d["distance_range_m"])
@@ -182,6 +197,13 @@ class TrainsetConfig:
             if d[name] == before:
                 del d[name]
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class _FamilyForm:
+    """The JSON form of a family-valued ``TrainsetConfig.noise``: ``{"family": {...}}``."""
+
+    family: dict[str, Any]
 
 
 #: Fields added to TrainsetConfig after libraries of format version 1 were first written,

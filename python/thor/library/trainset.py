@@ -165,7 +165,14 @@ def object_samples(
             assert rng is not None
             distance = float(rng.uniform(*config.distance_range_m))
         rv = render_view(
-            caster, int(v), sphere, config.intrinsics, nthreads=1, distance_m=distance, noise=config.noise, rng=rng
+            caster,
+            int(v),
+            sphere,
+            config.intrinsics,
+            nthreads=1,
+            distance_m=distance,
+            noise=config.view_noise(rng),
+            rng=rng,
         )
         if rv.points.shape[0] == 0:
             skipped[int(v)] = "the mesh is not visible in this view (no pixel hit)"
