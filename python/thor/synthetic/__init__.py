@@ -4,7 +4,7 @@
 - :mod:`thor.synthetic.procedural`   -- the embedded default objects: 12 procedural household classes
 - :mod:`thor.synthetic.render`       -- training views on a view sphere (CPU ray casting)
 - :mod:`thor.synthetic.views`        -- the view sphere and camera poses (groups: :mod:`thor.groups`)
-- :mod:`thor.synthetic.sensor`       -- the depth-sensor noise model
+- :mod:`thor.synthetic.sensor`       -- the depth-sensor noise model and families of them
 - :mod:`thor.synthetic.scenes`       -- cluttered table-top scenes seen by robot-like cameras
 - :mod:`thor.synthetic.scene_format` -- the ``thor-scene`` on-disk format (reading needs no renderer)
 
@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from thor.synthetic.render import render_view, render_views
     from thor.synthetic.scene_format import InstanceInfo, SceneFrame, list_frames, read_frame, write_frame
     from thor.synthetic.scenes import CameraRig, SceneParams, generate_scenes
-    from thor.synthetic.sensor import SensorNoise, apply_sensor_noise
+    from thor.synthetic.sensor import SensorFamily, SensorNoise, apply_sensor_noise
     from thor.synthetic.views import ViewSphere
 
 __all__ = [
@@ -32,6 +32,7 @@ __all__ = [
     "InstanceInfo",
     "SceneFrame",
     "SceneParams",
+    "SensorFamily",
     "SensorNoise",
     "ViewSphere",
     "apply_sensor_noise",
@@ -63,6 +64,7 @@ __getattr__, __dir__ = lazy_exports(
         "CameraRig": "thor.synthetic.scenes",
         "SceneParams": "thor.synthetic.scenes",
         "generate_scenes": "thor.synthetic.scenes",
+        "SensorFamily": "thor.synthetic.sensor",
         "SensorNoise": "thor.synthetic.sensor",
         "apply_sensor_noise": "thor.synthetic.sensor",
     },
