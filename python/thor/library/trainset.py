@@ -165,7 +165,14 @@ def object_samples(
             assert rng is not None
             distance = float(rng.uniform(*config.distance_range_m))
         rv = render_view(
-            caster, int(v), sphere, config.intrinsics, nthreads=1, distance_m=distance, noise=config.noise, rng=rng
+            caster,
+            int(v),
+            sphere,
+            config.intrinsics,
+            nthreads=1,
+            distance_m=distance,
+            noise=config.view_noise(rng),
+            rng=rng,
         )
         if rv.points.shape[0] == 0:
             skipped[int(v)] = "the mesh is not visible in this view (no pixel hit)"
@@ -196,7 +203,7 @@ def object_samples(
     s = max((len(d) for d in dgms), default=1)
     images = np.zeros((len(dgms), s, tops.pi_size), dtype=np.float32)
     for k, d in enumerate(dgms):
-        images[k, : len(d)] = persistence_images(d, tops).reshape(len(d), -1)
+        images[k, : len(d)] = persistence_images(d, tops, strict=False).reshape(len(d), -1)
     return ObjectSamples(
         images=images,
         n_slices=np.array([len(d) for d in dgms], dtype=np.int16),
