@@ -10,7 +10,8 @@
 set -euo pipefail
 wheel=$(realpath "${1:?usage: smoke-aarch64.sh WHEEL [ROOTFS]}")
 root=${2:-/tmp/thor-arm64-root}
-repo=$(cd "$(dirname "$0")/.." && pwd)
+source "$(dirname "$0")/_python.sh"  # repo, py: the checkout and its environment
+require_python
 [ "$(id -u)" -eq 0 ] || { echo "smoke-aarch64.sh: needs root (debootstrap, binfmt_misc, chroot)" >&2; exit 1; }
 for tool in debootstrap qemu-aarch64-static dpkg-deb; do
     command -v "$tool" >/dev/null || { echo "smoke-aarch64.sh: $tool not found; apt-get install debootstrap qemu-user-static" >&2; exit 1; }
@@ -43,7 +44,7 @@ done
 python3 -m pip install --quiet --disable-pip-version-check --target "$root/site" "${platforms[@]}" \
     --only-binary=:all: --python-version 3.11 --implementation cp --abi cp311 --abi abi3 --abi none "$wheel"
 
-python3 "$repo/scripts/_smoke_frame.py" "$root/work"
+"$py" "$repo/scripts/_smoke_frame.py" "$root/work"
 cat >"$root/work/plain.py" <<'PY'
 import platform, sys, time
 

@@ -1,15 +1,17 @@
 #!/usr/bin/env bash
 # The project's test command: install with test extras, the lint gate (scripts/lint.sh),
-# then the Rust core's tests (unit + proptest properties) and the Python suite.
+# then the Rust core's tests (unit + proptest properties) and the Python suite, in the
+# checkout's environment (scripts/_python.sh: .venv/ unless THOR_PYTHON or a venv is active).
 # "No tests collected" is a failure.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+source scripts/_python.sh
 
 bash scripts/install.sh test
 bash scripts/lint.sh
 cargo test --quiet
 status=0
-python3 -m pytest "$@" || status=$?
+"$py" -m pytest "$@" || status=$?
 if [ "$status" -eq 5 ]; then
     echo "test.sh: pytest collected no tests -- treating that as a failure" >&2
     exit 1

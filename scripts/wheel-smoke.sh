@@ -8,12 +8,13 @@
 # Usage: bash scripts/wheel-smoke.sh dist/thor_tops-*-manylinux2014_x86_64*.whl
 set -euo pipefail
 wheel=$(realpath "${1:?usage: wheel-smoke.sh WHEEL}")
-repo=$(cd "$(dirname "$0")/.." && pwd)
+source "$(dirname "$0")/_python.sh"  # repo, py: the checkout and its environment
+require_python
 work=$(mktemp -d /tmp/thor-wheel-smoke.XXXXXX)
 trap 'rm -rf "$work"' EXIT
 
 echo "wheel-smoke: library and frame from the checkout's environment"
-python3 "$repo/scripts/_smoke_frame.py" "$work"
+"$py" "$repo/scripts/_smoke_frame.py" "$work"
 
 echo "wheel-smoke: fresh venv, base install of $(basename "$wheel")"
 clean_env=(env -i "HOME=$work" "PATH=/usr/local/bin:/usr/bin:/bin" "LANG=C.UTF-8")
