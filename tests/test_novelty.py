@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from sklearn.covariance import ledoit_wolf
 from sklearn.exceptions import ConvergenceWarning
@@ -85,6 +85,7 @@ def _tiny_mlp(seed: int, n_classes: int = 3) -> tuple[Pipeline, np.ndarray, np.n
 
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 10_000))
+@example(seed=857)  # even count, middle pair 0.78 / 1.40: np.median of the distances is -0.043
 def test_distance_is_the_tied_mahalanobis_distance_to_the_closest_class(seed: int) -> None:
     model, x, y = _tiny_mlp(seed)
     stats = fit_model_stats(model, x, y)
@@ -100,8 +101,13 @@ def test_distance_is_the_tied_mahalanobis_distance_to_the_closest_class(seed: in
     probe = hidden[:5] + np.random.default_rng(seed).normal(size=(5, 6))
     want = np.array([min((p - m) @ precision @ (p - m) for m in means) for p in probe])
     assert stats.squared(probe) == pytest.approx(want, rel=2e-3, abs=1e-3)
-    # log scale relative to the median training view: the median training view is 0
-    assert float(np.median(stats.distance(hidden))) == pytest.approx(0.0, abs=2e-2)
+    # log scale relative to the median training view: the scale is the median squared distance,
+    # so 0 lies between the two middle training distances.  (Not np.median of the logs: with an
+    # even count that is the log of the middle pair's geometric mean over their arithmetic
+    # mean, e.g. -0.043 for seed 857, whose middle pair is 0.78 and 1.40.)
+    assert stats.scale == pytest.approx(float(np.median(stats.squared(hidden))), rel=1e-12)
+    ranked = np.sort(stats.distance(hidden))
+    assert ranked[(ranked.size - 1) // 2] <= 0.0 <= ranked[ranked.size // 2]
     # far from every class is farther
     assert stats.distance(hidden[:1] + 1e3)[0] > stats.distance(hidden[:1])[0]
 
