@@ -521,6 +521,24 @@ def test_reliability_figure(tmp_path: Path) -> None:
         reliability_figure({})
 
 
+@pytest.mark.parametrize("n_panels", [1, 2])
+def test_reliability_figure_keeps_a_long_title_and_every_label_inside(n_panels: int) -> None:
+    from matplotlib.text import Text
+
+    b = reliability_bins([0.1, 0.5, 0.9, 0.95], [False, True, True, True])
+    panels = {"uncalibrated": b, "temperature-scaled": b}
+    title = "THOR evaluation of /home/someone/datasets/UW-IS-Occluded with /home/someone/libraries/lib-ycb-17"
+    fig = reliability_figure(dict(list(panels.items())[:n_panels]), title=f"{title}: reliability of the answers")
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    width, height = fig.bbox.width, fig.bbox.height
+    texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text()]
+    assert any("lib-ycb-17" in t.get_text() for t in texts)
+    for t in texts:
+        box = t.get_window_extent(renderer)
+        assert box.x0 >= -2 and box.x1 <= width + 2 and box.y0 >= -2 and box.y1 <= height + 2, t.get_text()
+
+
 # ------------------------------------------------------------------------------ the command line
 
 
