@@ -51,16 +51,29 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def _new_temp_file(path: Path) -> Path:
+    """Create an empty ``.<name>.<random>.tmp`` next to ``path``, as any new file is created:
+    mode 0666 less the umask (and the folder's default ACL), not the 0600 of
+    :func:`tempfile.mkstemp`, since it becomes ``path`` itself."""
+    while True:
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+        except FileExistsError:
+            continue
+        os.close(fd)
+        return tmp
+
+
 def atomic_write(path: Path, write: Callable[[Path], object]) -> Path:
     """Call ``write(tmp)`` on a temporary file next to ``path``, then move it into place.
 
-    ``write`` may write the file by name (Pillow, NumPy); it is fsynced afterwards.  On any
-    error the temporary file is removed and the error propagates; ``path`` is untouched.
+    ``write`` may write the file by name (Pillow, NumPy); it is fsynced afterwards.  The file
+    gets the mode a plain ``open(path, "w")`` of a new file would: 0666 less the umask.  On
+    any error the temporary file is removed and the error propagates; ``path`` is untouched.
     """
     path = Path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    tmp = _new_temp_file(path)
     try:
         write(tmp)
         with open(tmp, "rb+") as fh:
