@@ -2,10 +2,11 @@
 # The project's test command: install with test extras, the lint gate (scripts/lint.sh),
 # then the Rust core's tests (unit + proptest properties) and the Python suite, in the
 # checkout's environment (scripts/_python.sh: .venv/ unless THOR_PYTHON or a venv is active).
-# "No tests collected" is a failure.
+# "No tests collected" is a failure.  The total wall time is printed at the end, pass or fail.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/_python.sh
+trap 'echo "test.sh: total wall time $((SECONDS / 60)) min $((SECONDS % 60)) s" >&2' EXIT
 
 bash scripts/install.sh test
 bash scripts/lint.sh
