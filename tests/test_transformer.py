@@ -202,7 +202,7 @@ def test_tags_declare_non_tabular_input() -> None:
         ec.check_estimator(TopsTransformer())
 
 
-#: sklearn estimator checks that do not feed 2-D numeric arrays to fit (docs/decisions/docstrings.md,
+#: sklearn estimator checks that do not feed 2-D numeric arrays to fit (docs/decisions.md,
 #: "TopsTransformer and scikit-learn's estimator checks").
 APPLICABLE_CHECKS: list[Callable[[str, Any], None]] = [
     ec.check_estimator_cloneable,

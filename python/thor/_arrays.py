@@ -16,7 +16,7 @@ _ScalarT = TypeVar("_ScalarT", bound=np.generic)
 
 
 def col_min(a: NDArray[_ScalarT]) -> NDArray[_ScalarT]:
-    """Per-column minimum of an (n, k) array, (k,), computed column by column (docs/decisions/docstrings.md)."""
+    """Per-column minimum of an (n, k) array, (k,), computed column by column (docs/decisions.md)."""
     return np.array([a[:, j].min() for j in range(a.shape[1])])
 
 

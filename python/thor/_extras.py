@@ -8,7 +8,7 @@ A module that needs an extra imports it inside ``with requires("train", "what it
 a missing module then raises :class:`~thor.errors.MissingExtraError` naming the extra
 (chained to the original ``ModuleNotFoundError``), which the command line prints as one line.
 Only the extra's own modules are translated: any other import error propagates unchanged.
-Measurements: docs/decisions/docstrings.md ("Optional extras: a small base install").
+Measurements: docs/decisions.md ("Optional extras: a small base install").
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ Shared by :mod:`thor.faces` (normals) and :mod:`thor.curvature` (curvature, its 
 
 A point is **valid** if its ball holds at least ``min_neighbours`` points (itself included)
 and is not collinear (middle eigenvalue > :data:`COLLINEAR_TOL` x trace); else NaN normals.
-Measurements: docs/decisions/docstrings.md ("Ball neighbourhoods: grid kernels, offsets, closed form").
+Measurements: docs/decisions.md ("Ball neighbourhoods: grid kernels, offsets, closed form").
 """
 
 from __future__ import annotations

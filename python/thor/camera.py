@@ -11,7 +11,7 @@ reading (raw 0, negative, non-finite, or outside the depth range), never 0, so a
 non-positive depths, so it accepts either convention.  (With ``depth_range=None`` a raw
 ``+inf`` stays ``+inf``; :func:`backproject` and :func:`thor.frames.extract_instances`
 drop it as non-finite.)
-Measurements: docs/decisions/docstrings.md ("Back-projection: one formula in NumPy and Rust").
+Measurements: docs/decisions.md ("Back-projection: one formula in NumPy and Rust").
 """
 
 from __future__ import annotations

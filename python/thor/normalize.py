@@ -99,7 +99,7 @@ def min_area_rectangle(points_2d: ArrayLike) -> tuple[Float64Array, Float64Array
     (:func:`thor._tops.min_area_rectangle`; :func:`thor.testing.oracles.numpy_min_area_rectangle` is
     the tests' oracle): no rasterization, no angle convention.  Raises
     :class:`DegenerateCloudError` for collinear input.
-    Measurements: docs/decisions/docstrings.md ("Exact minimum-area rectangles in Rust").
+    Measurements: docs/decisions.md ("Exact minimum-area rectangles in Rust").
     """
     pts = np.require(points_2d, dtype=np.float64, requirements=("C", "A"))
     if pts.ndim != 2 or pts.shape[1] != 2:

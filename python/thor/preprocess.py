@@ -10,7 +10,7 @@ any other by :func:`remove_radius_outliers` (flying pixels gather at occlusion e
 removed one hands its flag to the nearest kept point within ``radius``, so the boundary is
 never lost where the object survives.  :func:`scale_aware_outlier_params` derives the outlier
 parameters from the voxel size.
-Measurements: docs/decisions/docstrings.md ("Preprocessing kernels in Rust", "Scale-aware
+Measurements: docs/decisions.md ("Preprocessing kernels in Rust", "Scale-aware
 outlier removal").
 """
 

@@ -10,7 +10,7 @@ a :class:`~sklearn.pipeline.Pipeline` and their parameters can be searched with
     predicted = model.predict(test_clouds)
 
 A sample is a whole variable-size cloud, not a row of features, so sklearn's generic checks
-on 2-D arrays do not apply (the tags say so); which checks pass: docs/decisions/docstrings.md
+on 2-D arrays do not apply (the tags say so); which checks pass: docs/decisions.md
 ("TopsTransformer and scikit-learn's estimator checks").
 """
 

@@ -10,7 +10,7 @@ Layout: one module per command (``library``: build-library, inspect, calibrate),
 its ``cmd_<name>`` and the ``register`` adding its subparser; :mod:`thor.cli.options` (types,
 shared option groups), :mod:`thor.cli.parser` (top level), :mod:`thor.cli.common` (checked
 readers), :mod:`thor.cli.entry` (:func:`main`: exit codes and one-line errors).  Commands
-import the pipeline when they run, so ``thor --help`` stays cheap (docs/decisions/cli.md).
+import the pipeline when they run, so ``thor --help`` stays cheap (docs/decisions.md).
 """
 
 from thor.cli.entry import main

@@ -10,7 +10,7 @@ resident memory at its end (:class:`BuildReport`).  The work is tasks
 then one per (group, n) classifier, on ``config.n_jobs`` local processes or a Dask cluster
 (``scheduler=``), each with one BLAS thread, so the library does not depend on where its
 tasks ran.  Memory stays flat: one object's samples at a time, and a model task reads only
-its own rows.  Measurements: docs/decisions/docstrings.md ("Library build: flat memory").
+its own rows.  Measurements: docs/decisions.md ("Library build: flat memory").
 """
 
 from __future__ import annotations

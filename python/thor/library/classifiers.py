@@ -10,7 +10,7 @@ The SVM is the reference's: standardize, RBF ``SVC(gamma='auto')`` inside
 ``CalibratedClassifierCV(cv=3)`` (Platt scaling, ``method='sigmoid'``).  Both optionally
 drop constant features first (``remove_constant``: variance at most ``constant_variance`` =
 1e-12, i.e. pixels that only ever see a Gaussian tail).
-Why each difference: docs/decisions/docstrings.md ("The MLP in scikit-learn").
+Why each difference: docs/decisions.md ("The MLP in scikit-learn").
 """
 
 from __future__ import annotations

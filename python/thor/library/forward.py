@@ -9,7 +9,7 @@ the logistic of a two-class model).  The operations are the ones
 with ``predict_proba`` to float32 rounding (tested to 1e-6 on every stored model of a built
 library).  Pipelines of any other shape (the SVM, a custom step) keep ``predict_proba``:
 :func:`compile_forward` returns ``None`` for them.
-Measurements: docs/decisions/docstrings.md ("MLP forward pass without scikit-learn's validation").
+Measurements: docs/decisions.md ("MLP forward pass without scikit-learn's validation").
 """
 
 from __future__ import annotations

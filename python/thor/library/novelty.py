@@ -10,7 +10,7 @@ class mean relative to its median over the training views, on a log scale
 (:meth:`MahalanobisStats.distance`; 0 = as typical as a median training view); its distance
 is the mean over the model groups the recognizer selected.  :mod:`thor.library.calibration`
 combines it with the support novelty of :mod:`thor.recognize`.  Storage: :func:`pack_stats`.
-Measurements: docs/decisions/docstrings.md ("Mahalanobis novelty: cost, AUROC, combination").
+Measurements: docs/decisions.md ("Mahalanobis novelty: cost, AUROC, combination").
 """
 
 from __future__ import annotations

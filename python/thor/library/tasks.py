@@ -308,7 +308,7 @@ def _model_task(
     Model n learns the first n slices of every whole view and the occluded copies with
     exactly n slices: the recognizer sends an occluded instance of k slices to model k
     (and every unoccluded instance to model Ns), so that is what each model meets
-    (measurements: ``docs/decisions/sizes.md``)."""
+    (measurements: ``docs/decisions.md``)."""
     g = GROUPS[gi]
     root = Path(workdir)
     images = np.load(root / f"{g}.images.npy", mmap_mode="r")

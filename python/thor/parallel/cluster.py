@@ -11,7 +11,7 @@ Raises: a task that raises fails the run with the error's own type and the task'
 prefixed (the other tasks are cancelled; Dask does not retry it); a task whose Dask worker
 dies ``allowed-failures`` times (3) is a :class:`~thor.errors.WorkerError` naming it; an
 unreachable or cancelled cluster is a :class:`~thor.errors.ClusterError`.  Windowing, the
-bit-identity claim and the local workers' settings: docs/decisions/layout.md.
+bit-identity claim and the local workers' settings: docs/decisions.md.
 """
 
 from __future__ import annotations
@@ -297,7 +297,7 @@ def parse_scheduler(spec: str) -> tuple[str, int | str]:
 
 #: Worker settings of the LocalCluster that ``local:N`` starts: no ``MALLOC_TRIM_THRESHOLD_``
 #: (it made NumPy temporaries fresh mmaps), no statistical profiler, slower admin ticks.  A
-#: remote cluster's workers keep their own settings.  Measurements: docs/decisions/layout.md.
+#: remote cluster's workers keep their own settings.  Measurements: docs/decisions.md.
 _LOCAL_WORKER_CONFIG: dict[str, object] = {
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
     "distributed.worker.profile.enabled": False,

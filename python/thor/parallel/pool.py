@@ -11,7 +11,7 @@ A worker ends when its input pipe closes (the owner closed the pool or died), on
 ``None`` message, or -- while busy -- through :func:`thor.parallel.workers.exit_with_parent`.
 Workers ignore SIGINT (Ctrl-C is the owner's to handle).  A worker that fails to start or
 dies is a :class:`~thor.errors.WorkerError`.  POSIX only (``os.fork``, inherited pipes).
-Design and start-up measurements: docs/decisions/layout.md.
+Design and start-up measurements: docs/decisions.md.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@
 worker with exit code 70 as soon as the pool's owner is gone; every worker of thor's pools
 (joblib/loky, :mod:`thor.parallel.pool`) calls it from its first task or its initializer.
 :func:`peak_rss_mib` reads the peak resident memory of this process (and its children).
-POSIX only.  Why a watchdog thread and not ``PR_SET_PDEATHSIG``: docs/decisions/layout.md.
+POSIX only.  Why a watchdog thread and not ``PR_SET_PDEATHSIG``: docs/decisions.md.
 """
 
 from __future__ import annotations

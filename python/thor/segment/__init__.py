@@ -11,7 +11,7 @@ one object cut by a nearer segment are joined, each merge reported (:class:`Merg
 The rules: :func:`segment_depth`, :class:`SegmentParams`.  The label image (0 = background)
 goes to :func:`thor.frames.extract_instances` unchanged; quality metrics are in
 :mod:`thor.evaluation.segmentation`.
-Measurements: docs/decisions/docstrings.md ("Depth segmentation: creases, merges, speed").
+Measurements: docs/decisions.md ("Depth segmentation: creases, merges, speed").
 """
 
 from __future__ import annotations

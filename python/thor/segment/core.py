@@ -1,5 +1,5 @@
 """Depth frame -> instance label image: support plane, height band, grid clustering, size
-limits, split-mask merging (:mod:`thor.segment`; measurements: docs/decisions/docstrings.md).
+limits, split-mask merging (:mod:`thor.segment`; measurements: docs/decisions.md).
 """
 
 from __future__ import annotations

@@ -52,7 +52,7 @@ class SegmentParams:
 
     Split masks ("object unity", paper Sec. I and IV-D3):
         merge: merge two segments that are parts of one object cut by a nearer segment (off by
-            default; why: docs/decisions/docstrings.md, "Depth segmentation: creases, merges, speed").
+            default; why: docs/decisions.md, "Depth segmentation: creases, merges, speed").
         merge_height_m: their highest points above the plane differ by at most this (metres).
         merge_gap_m: their facing ends are at most this far apart in 3-D (metres); the
             occluder lies between them.

@@ -6,7 +6,7 @@ the camera's.  Hypotheses are local 3-point samples (:func:`_hypotheses`) scored
 count over the thinned cloud; only planes at most ``max_camera_height_m`` from the camera
 (and, with ``up`` given, within ``max_tilt_deg`` of it) qualify, and the largest wins; three
 least-squares refits follow.
-Measurements: docs/decisions/docstrings.md ("Support plane: local triples, camera-height limit").
+Measurements: docs/decisions.md ("Support plane: local triples, camera-height limit").
 """
 
 from __future__ import annotations

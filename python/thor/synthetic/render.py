@@ -330,7 +330,7 @@ def render_views(
     ``"processes"`` (joblib/loky) build one raycaster per chunk.  Output is identical for
     every ``n_jobs`` and backend.  ``n_jobs=1`` is the fastest or close to it; to render a
     library, parallelize over meshes (processes, ``nthreads=1`` in :func:`iter_views`).
-    Measurements: docs/decisions/docstrings.md ("Rendering views: one job per mesh").
+    Measurements: docs/decisions.md ("Rendering views: one job per mesh").
     """
     n_views = sphere_angles(sphere)[0].shape[0]
     idx = list(range(n_views)) if indices is None else [int(i) for i in indices]

@@ -52,7 +52,7 @@ MODEL_KEY_RE = re.compile(r"(front|side|top)/([1-9][0-9]*)")
 #: Every type a library model file may contain, by skops's fully-qualified name (defining
 #: module + qualified name): exactly the types skops dumps of thor's SVM and MLP pipelines hold.
 #: ``tests/test_library_format.py`` re-derives the set and requires it to equal this tuple (how
-#: it was derived: docs/decisions/format.md, "How TRUSTED_TYPES was derived").
+#: it was derived: docs/decisions.md, "How TRUSTED_TYPES was derived").
 TRUSTED_TYPES: tuple[str, ...] = (
     # containers and scalars of the skops schema itself
     "builtins.dict",
@@ -182,7 +182,7 @@ def canonical_dump(model: BaseEstimator) -> bytes:
     from an in-memory pickle copy, so that which nodes skops records as shared does not depend
     on where the model was fitted (in this process or a worker).  Two fits of one model on the
     same data, and a model and its pickle round trip, give the same bytes.  Why each step:
-    docs/decisions/format.md, "Canonical model files".  Nothing is pickled to disk."""
+    docs/decisions.md, "Canonical model files".  Nothing is pickled to disk."""
     model = pickle.loads(pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL))  # noqa: S301 -- our own object
     raw = skops.io.dumps(model)
     with zipfile.ZipFile(io.BytesIO(raw)) as src:
