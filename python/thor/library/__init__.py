@@ -4,10 +4,12 @@
 - :mod:`thor.library.trainset`    -- training samples (views -> normalized clouds -> slice images), cached per object
 - :mod:`thor.library.classifiers` -- the MLP and calibrated-SVM pipelines (and how the MLP differs from the paper's)
 - :mod:`thor.library.build`       -- :func:`build_library`: samples -> a model per (group, slice count) -> folder
+- :mod:`thor.library.tasks`       -- the build's tasks: views of one object, one model's training
 - :mod:`thor.library.format`      -- the library folder, a module per kind of file: ``.manifest`` (schema,
   version, sha256 of every file, verify), ``.models`` (skops, trusted types), ``.arrays`` (npz), ``.files``
   (shared checks, the stable zip), ``.folder`` (``write_library``, ``load_library``)
-- :mod:`thor.library.load`        -- :class:`Library`: load, verify, predict
+- :mod:`thor.library.load`        -- :class:`Library`: load, verify, predict (:mod:`~thor.library.forward`)
+- :mod:`thor.library.novelty`, :mod:`thor.library.calibration` -- open-set statistics, the stored calibration
 
 Loading names lazily keeps ``import thor.library`` cheap, and loading a library never
 imports the renderer (Open3D) that building one needs.
