@@ -2,7 +2,7 @@
 
 :func:`calibrate_library` renders scenes of the library's meshes with seeds of their own
 (:class:`CalibrationParams`; never the seeds an evaluation uses), reads every known instance
-through the instance-view chain (:func:`thor.frames.process_frame`) and a
+through the instance-view chain (:func:`thor.frames.process_instance`) and a
 :class:`~thor.recognize.Recognizer` (:meth:`~thor.recognize.Recognizer.evidence`,
 :meth:`~thor.recognize.Recognizer.decide`), fits the model groups' temperatures by the
 negative log-likelihood of the true class (Guo et al., ICML 2017) and the open-set operating
@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from thor._validate import check_bool, check_int, check_number
 from thor.errors import CalibrationError, InvalidParameterError
-from thor.frames import FrameParams, process_frame
+from thor.frames import FrameParams, extract_instances, process_instance
 from thor.groups import GROUPS
 from thor.library.calibration import (
     MAX_REFERENCE,
@@ -193,12 +193,12 @@ def _scene_instances(
             for json_path in generate_scenes(objects, folder, n=params.n_scenes, seed=seed, params=scene_params):
                 frame = read_frame(json_path)
                 fp = FrameParams(depth_unit=frame.depth_unit)
-                views = process_frame(
-                    frame.depth, frame.labels, frame.intrinsics, params=fp, preprocess=rec.params.preprocess
-                )
-                for iid, res in views.items():
+                for iid, extracted in extract_instances(frame.depth, frame.labels, frame.intrinsics, params=fp).items():
                     truth = frame.instances[iid].class_name
-                    if res.view is None or truth not in index:
+                    if truth not in index:
+                        continue  # not a library class: nothing to calibrate, so not processed either
+                    res = process_instance(extracted, rec.params.preprocess)
+                    if res.view is None:
                         continue  # an instance recognition would fail on: nothing to calibrate
                     try:
                         ev = rec.evidence(res.view, iid, use_heuristics=params.use_heuristics)
