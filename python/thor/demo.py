@@ -267,12 +267,16 @@ def _figures(rec: _Recognition, lib: Any, report_dir: Path) -> dict[str, str]:
 def _best_instance_view(f: Any, preprocess: Any) -> tuple[int, Any] | None:
     """The frame's instance with the most cloud points, extracted, preprocessed and
     view-normalized as recognition does: (its instance id, its normalized view), or ``None``."""
-    from thor.frames import process_frame  # SciPy
+    from thor.frames import extract_instances, process_instance  # SciPy
 
-    views = process_frame(f.depth, f.labels, f.intrinsics, params=f.frame_params(), preprocess=preprocess)
-    seen = [r for r in views.values() if r.view is not None and r.cloud is not None]
-    if not seen:
-        return None
-    best = max(seen, key=lambda r: 0 if r.cloud is None else r.cloud.points.shape[0])
-    assert best.view is not None  # every result in seen has a view; the test is for the type checker
-    return best.instance_id, best.view
+    clouds = [
+        r
+        for r in extract_instances(f.depth, f.labels, f.intrinsics, params=f.frame_params()).values()
+        if r.cloud is not None
+    ]
+    # largest first, and only as many processed as it takes to find one that normalizes
+    for extracted in sorted(clouds, key=lambda r: -(0 if r.cloud is None else r.cloud.points.shape[0])):
+        res = process_instance(extracted, preprocess)
+        if res.view is not None:
+            return res.instance_id, res.view
+    return None
