@@ -797,7 +797,7 @@ def test_procedural_scenes_and_classes_the_library_lacks(cli: Inputs) -> None:
     assert classes <= set(CLASS_NAMES) and classes - set(CLASSES)
     # The 12-object scenes hold classes the 3-class library lacks: named with the frame file.
     line = assert_user_error(evaluated, "evaluate", "procedural-scenes", ".json", "is not one of the library's classes")
-    assert str(sorted(CLASSES)) in line
+    assert str(sorted(CLASSES)) in line and "--open-set" in line
 
 
 @needs("evaluate_json")

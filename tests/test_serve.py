@@ -58,7 +58,7 @@ def test_serve_answers_each_request_and_survives_bad_ones(setup: Setup) -> None:
     (d0, l0, c0, n0), (d1, l1, c1, n1) = setup.frames
     requests = [
         {"id": 1, "depth": str(d0), "labels": str(l0)},  # serve's --intrinsics
-        "this is not json",
+        "this is not json",  # named by its character
         {"id": "x", "depth": str(d1), "labels": str(l1), "intrinsics": str(c1), "frobnicate": 1},
         {"id": 3, "depth": str(setup.root / "missing.npy"), "labels": str(l0)},
         [1, 2],
@@ -69,6 +69,9 @@ def test_serve_answers_each_request_and_survives_bad_ones(setup: Setup) -> None:
         {"id": 9, "depth": str(d0), "labels": str(l0), "instance_ids": [999]},
         {"id": 10, "folder": str(setup.scenes)},
         {"id": 11, "depth": str(d0), "labels": str(l0), "instance_ids": "all"},
+        {"id": 12, "depth": str(d0)},  # no labels: segmented first, as thor recognize does
+        {"id": 13, "depth": str(d0), "instance_ids": [1]},
+        '{"id": 14, "depth": "d.png",',  # cut short
     ]
     text = "\n".join(r if isinstance(r, str) else json.dumps(r) for r in requests) + "\n\n"
     r = thor("serve", setup.lib, "--intrinsics", c0, "--workers", "2", stdin=text, cwd=setup.root)
@@ -77,18 +80,28 @@ def test_serve_answers_each_request_and_survives_bad_ones(setup: Setup) -> None:
     lines = [json.loads(line) for line in r.stdout.splitlines()]
     ok = {d["id"]: d for d in lines if "error" not in d}
     errors = {d["id"]: d for d in lines if "error" in d}
-    assert len(lines) == 13  # 12 requests, the folder's answered by 2 lines
+    assert len(lines) == 16  # 15 requests, the folder's answered by 2 lines
     assert len(ok[1]["instances"]) == n0 and ok[1]["frame"] == str(d0) and ok[1]["total_ms"] > 0
     assert len(ok[6]["instances"]) == n1
     assert all(set(i["groups"]) == {"front", "side", "top"} for i in ok[6]["instances"] if i["status"] == "ok")
     folder = [d for d in lines if d["id"] == 10]
     assert len(folder) == 2 and len({d["frame"] for d in folder}) == 2
     anonymous = [d for d in lines if d["id"] is None]  # the non-JSON line, the JSON list
-    assert [d["error_type"] for d in anonymous] == ["CommandError", "CommandError"]
-    assert "not JSON" in anonymous[0]["error"] and "JSON list; expected an object" in anonymous[1]["error"]
+    assert [d["error_type"] for d in anonymous] == ["CommandError", "CommandError", "CommandError"]
+    assert (
+        "not JSON: expecting value at character 1 of the line" in anonymous[0]["error"]
+        and "JSON list; expected an object" in anonymous[1]["error"]
+    )
+    # A line cut short is named by its character, not as "line 2" of a one-line request.
+    assert "expecting property name" in anonymous[2]["error"] and "at the end of the line" in anonymous[2]["error"]
+    assert "line 2" not in anonymous[2]["error"]
+    segmented = ok[12]
+    assert segmented["frame"] == str(d0) and segmented["segmentation"]["n_instances"] == len(segmented["instances"])
+    assert len(segmented["instances"]) >= 1 and segmented["total_ms"] >= segmented["timings_ms"]["segment"]
+    assert "need" in errors[13]["error"] and "labels" in errors[13]["error"]
     assert "frobnicate" in errors["x"]["error"]
     assert "missing.npy" in errors[3]["error"] and "no such file" in errors[3]["error"]
-    assert "needs both" in errors[5]["error"]
+    assert "needs its" in errors[5]["error"] and "depth" in errors[5]["error"]
     assert "top" in errors[7]["error"]
     assert "depth_unit" in errors[8]["error"] and errors[8]["error_type"] == "InvalidParameterError"
     assert "[999]" in errors[9]["error"] and errors[9]["error_type"] == "FrameError"
@@ -192,3 +205,38 @@ def test_a_job_without_labels_is_not_recognized_as_if_it_had_them() -> None:
     job = FrameJob("f.png", np.zeros((4, 4), np.uint16), None, None, intr, 1e-3, (0,))
     with pytest.raises(UsageError, match="f.png has no labels: segment it first"):
         recognize_job(object(), job)
+
+
+def _table_folder(setup: Setup, root: Path, classes: dict[str, str] | None) -> Path:
+    """A YCB-Video-style class-table folder (<name>-depth/-labels.png, camera.json and, if
+    ``classes``, a classes.json) holding the setup's first frame."""
+    from PIL import Image
+
+    d0, l0, c0, _ = setup.frames[0]
+    root.mkdir()
+    Image.fromarray(np.load(d0).astype(np.uint16)).save(root / "f-depth.png")
+    Image.fromarray(np.load(l0).astype(np.uint16)).save(root / "f-labels.png")
+    cam = json.loads(c0.read_text())
+    (root / "camera.json").write_text(json.dumps({**cam, "depth_scale": 1000.0}))
+    if classes is not None:
+        (root / "classes.json").write_text(json.dumps({"f": classes}))
+    return root
+
+
+@pytest.mark.parametrize("classes", [None, {"1": "power_drill", "2": None}], ids=["no-classes-json", "unknown-class"])
+def test_recognize_and_serve_a_folder_whatever_its_class_table_says(
+    setup: Setup, tmp_path: Path, classes: dict[str, str] | None
+) -> None:
+    """Recognition needs no ground truth: a folder without classes.json, or one naming classes
+    the library lacks, is recognized (evaluation without --open-set is what refuses those)."""
+    folder = _table_folder(setup, tmp_path / "frames", classes)
+    n = setup.frames[0][3]
+    r = thor("recognize", setup.lib, "--folder", folder, "--workers", "1", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads(r.stdout)["instances"]) == n
+    r = thor(
+        "serve", setup.lib, "--workers", "1", stdin=json.dumps({"id": 1, "folder": str(folder)}) + "\n", cwd=tmp_path
+    )
+    assert r.returncode == 0, r.stderr
+    (doc,) = (json.loads(line) for line in r.stdout.splitlines())
+    assert "error" not in doc and len(doc["instances"]) == n

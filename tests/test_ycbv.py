@@ -172,6 +172,19 @@ def test_class_table_frame_without_entry(tmp_path: Path) -> None:
         open_dataset(tmp_path, kind="ycbv")
 
 
+def test_class_table_folder_without_classes_json_has_frames_but_no_ground_truth(tmp_path: Path) -> None:
+    _table(tmp_path)
+    (tmp_path / "classes.json").unlink()
+    assert detect_layout(tmp_path) == "ycbv"
+    (f,) = open_dataset(tmp_path)
+    assert f.instances == {} and set(f.skipped) == {1, 2, 3}
+    assert all("no classes.json" in why and "no ground-truth class" in why for why in f.skipped.values())
+    assert f.depth_unit == pytest.approx(1e-4)
+    (tmp_path / "camera.json").unlink()  # neither table: not this layout
+    with pytest.raises(DatasetError, match="dataset layout not recognized"):
+        detect_layout(tmp_path)
+
+
 def test_empty_folder_is_not_ycbv(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="no YCB-Video frames"):
         open_dataset(tmp_path, kind="ycbv")

@@ -5,14 +5,21 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
 from thor._io import check_output_path
 from thor.cli.common import load_library, log, recognizer_params, segment_params
 from thor.cli.options import DATASET_LAYOUTS, add_command, add_recognition_options, add_segment_options
-from thor.cli.serve import depth_job, file_job, folder_jobs, read_intrinsics, recognize_job, result_doc
+from thor.cli.serve import (
+    depth_job,
+    file_job,
+    folder_jobs,
+    read_intrinsics,
+    recognize_job,
+    result_doc,
+    segmented_job,
+)
 from thor.errors import CommandError, UsageError
 
 __all__ = ["cmd_recognize", "register"]
@@ -27,7 +34,7 @@ def _recognize_jobs(args: argparse.Namespace, lib: Any) -> list[Any]:
             )
         if not args.folder.is_dir():
             raise CommandError(f"folder {args.folder}: no such folder")
-        return list(folder_jobs(args.folder, args.kind, lib.classes_))
+        return list(folder_jobs(args.folder, args.kind))
     if args.labels and len(args.depth) != len(args.labels):
         raise UsageError(
             f"{len(args.depth)} --depth but {len(args.labels)} --labels; give them in pairs, or no --labels "
@@ -53,15 +60,6 @@ def _recognize_jobs(args: argparse.Namespace, lib: Any) -> list[Any]:
     ]
 
 
-def _recognize_segmented(rec: Any, job: Any, args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
-    """Segment a depth-only job, recognize its segments: (the job with its labels, the JSON document)."""
-    seg, result = rec.recognize_depth(
-        job.depth, job.intrinsics, segment_params(args, job.depth_unit), job.rgb, confident_merges=True
-    )
-    doc = {**asdict(result), "segmentation": seg.to_dict()}
-    return replace(job, labels=seg.labels), {"result": result, "doc": doc}
-
-
 def cmd_recognize(args: argparse.Namespace) -> int:
     from thor.recognize import Recognizer  # scikit-learn
 
@@ -75,7 +73,7 @@ def cmd_recognize(args: argparse.Namespace) -> int:
     with Recognizer(lib, params) as rec:
         for job in jobs:
             if job.labels is None:
-                job, out = _recognize_segmented(rec, job, args)
+                job, out = segmented_job(rec, job, segment_params(args, job.depth_unit))
                 result, doc = out["result"], out["doc"]
             else:
                 result = recognize_job(rec, job)

@@ -13,15 +13,15 @@ import json
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from thor.cli.common import load_library, log, read_image, recognizer_params
-from thor.cli.options import add_command, add_recognition_options
+from thor.cli.common import load_library, log, read_image, recognizer_params, segment_params
+from thor.cli.options import add_command, add_recognition_options, add_segment_options
 from thor.errors import CommandError, ThorError, UsageError
 
 __all__ = [
@@ -138,12 +138,14 @@ def depth_job(depth_path: Path, rgb_path: Path | None, intr: Any, intr_name: str
     return FrameJob(str(depth_path), depth, None, rgb, intr, depth_unit, (0,))
 
 
-def folder_jobs(folder: Path, kind: str, classes: Sequence[str]) -> Iterator[FrameJob]:
+def folder_jobs(folder: Path, kind: str) -> Iterator[FrameJob]:
     """Every frame of a dataset folder (any :func:`thor.datasets.open_dataset` layout), with
-    the dataset's own camera, depth unit and background ids."""
+    the dataset's own camera, depth unit and background ids.  Every labelled instance is
+    recognized: the folder's ground truth (a ``classes.json``, say) is not read for classes,
+    so one naming classes the library lacks, or none at all, does not stop recognition."""
     from thor.datasets import open_dataset  # 0.1 s
 
-    ds = open_dataset(folder, kind, classes=classes)
+    ds = open_dataset(folder, kind, classes=None)
     if len(ds) == 0:
         raise CommandError(f"folder {folder}: no frames found")
     for f in ds:
@@ -157,6 +159,19 @@ def read_intrinsics(path: Path) -> tuple[Any, float | None]:
     if not path.is_file():
         raise CommandError(f"intrinsics {path}: no such file (a JSON with fx, fy, cx, cy, width, height)")
     return CameraIntrinsics.read(path), read_depth_unit(path)
+
+
+def segmented_job(
+    rec: Any, job: FrameJob, seg_params: Any, use_heuristics: bool | None = None
+) -> tuple[FrameJob, dict[str, Any]]:
+    """Segment a depth-only job (``labels is None``) and recognize its segments, as ``thor
+    recognize`` without ``--labels`` does: (the job with its labels, ``{"result":
+    FrameRecognition, "doc": its JSON document with "segmentation"}``)."""
+    seg, result = rec.recognize_depth(
+        job.depth, job.intrinsics, seg_params, job.rgb, confident_merges=True, use_heuristics=use_heuristics
+    )
+    doc = {**asdict(result), "segmentation": seg.to_dict()}
+    return replace(job, labels=seg.labels), {"result": result, "doc": doc}
 
 
 def recognize_job(rec: Any, job: FrameJob, use_heuristics: bool | None = None) -> Any:
@@ -203,6 +218,31 @@ def _ids(req: dict[str, Any], key: str) -> list[int] | None:
     return [int(v) for v in value]
 
 
+def _parse_request(line: bytes) -> Any:
+    """One request line as JSON; a line that is not, as a CommandError that names the
+    character of the line where it stops (a request is one line, so no line numbers)."""
+    try:
+        text = line.decode("utf-8").strip()
+    except UnicodeDecodeError as exc:
+        raise CommandError(
+            f"request is not UTF-8 text (byte {exc.start + 1} of the line); send one JSON object per line"
+        ) from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        where = "at the end of the line" if exc.pos >= len(text) else f"at character {exc.pos + 1} of the line"
+        near = text[max(0, exc.pos - 20) : exc.pos + 20]
+        raise CommandError(
+            f"request is not JSON: {exc.msg.lower()} {where} (near {near!r}); "
+            'send one JSON object per line, e.g. {"depth": "d.png", "labels": "l.png"}'
+        ) from None
+
+
+def _unit(unit: float | None) -> float:
+    """Metres per raw depth unit: the stated one, else millimetres."""
+    return 0.001 if unit is None else float(unit)
+
+
 class _Server:
     def __init__(self, args: argparse.Namespace, lib: Any, rec: Any) -> None:
         self.args = args
@@ -222,16 +262,19 @@ class _Server:
         depth = _field(req, "depth", str, "a depth image path")
         labels = _field(req, "labels", str, "a label image path")
         if (folder is None) == (depth is None and labels is None):
-            raise CommandError('a request needs "depth" and "labels" (one frame) or "folder" (a dataset), not both')
+            raise CommandError(
+                'a request needs "depth" (with "labels", or without to segment it first) or "folder" (a '
+                "dataset), not both"
+            )
         if folder is not None:
             kind = _field(req, "kind", str, "a dataset layout") or "auto"
             extra = sorted(k for k in ("rgb", "intrinsics", "depth_unit", "background", "instance_ids") if k in req)
             if extra:
                 raise CommandError(f'request keys {extra} do not apply to a "folder": its frames carry their own')
-            yield from folder_jobs(Path(folder), kind, self.lib.classes_)
+            yield from folder_jobs(Path(folder), kind)
             return
-        if depth is None or labels is None:
-            raise CommandError('a one-frame request needs both "depth" and "labels"')
+        if depth is None:
+            raise CommandError('a request with "labels" needs its "depth" image too')
         intr_doc = req.get("intrinsics")
         stated: float | None
         if intr_doc is None:
@@ -253,13 +296,18 @@ class _Server:
             unit = self.args.depth_unit if self.args.depth_unit is not None else stated
         background = _ids(req, "background")
         rgb = _field(req, "rgb", str, "a colour image path")
+        if labels is None:  # segmented from depth first, as thor recognize does without --labels
+            if background is not None or "instance_ids" in req:
+                raise CommandError('"background" and "instance_ids" need "labels"; without them the depth is segmented')
+            yield depth_job(Path(depth), Path(rgb) if rgb is not None else None, intr, intr_name, _unit(unit))
+            return
         yield file_job(
             Path(depth),
             Path(labels),
             Path(rgb) if rgb is not None else None,
             intr,
             intr_name,
-            0.001 if unit is None else float(unit),
+            _unit(unit),
             self.args.background if background is None else background,
             _ids(req, "instance_ids"),
         )
@@ -267,17 +315,18 @@ class _Server:
     def answer(self, line: bytes, out: IO[str]) -> None:
         request_id: Any = None
         try:
-            try:
-                req = json.loads(line)
-            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-                raise CommandError(f"request is not JSON ({exc})") from exc
+            req = _parse_request(line)
             if not isinstance(req, dict):
                 raise CommandError(f"request is a JSON {type(req).__name__}; expected an object")
             request_id = req.get("id")
             heur = _field(req, "use_heuristics", bool, "true or false")
             for job in self.jobs(req):
-                result = recognize_job(self.rec, job, heur)
-                out.write(json.dumps(result_doc(result, job.frame, request_id, with_id=True)) + "\n")
+                if job.labels is None:
+                    _, done = segmented_job(self.rec, job, segment_params(self.args, job.depth_unit), heur)
+                    doc = {"id": request_id, "frame": job.frame, **done["doc"]}
+                else:
+                    doc = result_doc(recognize_job(self.rec, job, heur), job.frame, request_id, with_id=True)
+                out.write(json.dumps(doc) + "\n")
                 out.flush()
         except (ThorError, OSError) as exc:
             self.error(out, request_id, exc)
@@ -298,7 +347,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     one frame source optional::
 
         {"id": <any JSON, echoed>,
-         "depth": "d.png", "labels": "l.png", "rgb": "c.png"     -- one frame, or
+         "depth": "d.png", "labels": "l.png", "rgb": "c.png"     -- one frame (no "labels":
+                                                                  segmented first), or
          "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder
          "intrinsics": "cam.json" or {"fx": ..., ...},           -- default: serve's --intrinsics
          "depth_unit": 0.001,                                     -- metres per raw unit
@@ -308,7 +358,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     with ``"id"`` and ``"frame"`` (the depth path, or the dataset's frame id) added.  A request
     that cannot be served -- bad JSON, an unknown key, a missing file, mismatched images --
     gets one line ``{"id": ..., "error": "<one line>", "error_type": "<class>"}`` and the
-    server reads on.  Requests are answered in order.  Depth units follow ``thor recognize``:
+    server reads on.  A frame without ``"labels"`` is segmented from its depth first (serve's
+    segmentation options, as ``thor recognize``) and its line adds ``"segmentation"``.
+    Requests are answered in order.  Depth units follow ``thor recognize``:
     the request's ``depth_unit``, else serve's ``--depth-unit``, else the camera file's
     ``depth_scale``, else 0.001 (millimetres).
     """
@@ -357,4 +409,5 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="camera file (JSON or ROS CameraInfo YAML) for requests naming none",
     )
     add_recognition_options(p, workers=2)
+    add_segment_options(p)
     p.set_defaults(handler=cmd_serve)

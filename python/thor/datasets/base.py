@@ -245,5 +245,8 @@ class Dataset(ABC):
         lib = self._library_classes
         if lib is not None and name not in lib:
             alias = f" (dataset name {original!r})" if original is not None and original != name else ""
-            raise DatasetError(f"{where}: class {name!r}{alias} is not one of the library's classes {sorted(lib)}")
+            raise DatasetError(
+                f"{where}: class {name!r}{alias} is not one of the library's classes {sorted(lib)}; to score "
+                "it as an unknown object evaluate with --open-set (Python: open_dataset(..., classes=None))"
+            )
         return name

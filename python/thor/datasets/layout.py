@@ -22,7 +22,8 @@ DATASET_KINDS = ("uwis", "ocid", "ycbv", "thor")
 _LAYOUT_NEEDS = (
     "uwis: <video>/images/ folders with <id>_depth.png, <id>_labels.png, <id>_poses.yaml; "
     "ocid: seq*/ folders with depth/ and label/; "
-    "ycbv: data/<video>/<NNNNNN>-meta.mat, or <name>-labels.png with classes.json; "
+    "ycbv: data/<video>/<NNNNNN>-meta.mat, or <name>-depth.png + <name>-labels.png with camera.json "
+    "(and classes.json for ground truth); "
     "thor: <id>.json files of format 'thor-scene'"
 )
 

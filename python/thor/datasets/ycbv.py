@@ -69,9 +69,16 @@ class _Record:
 
 def is_ycbv_folder(root: Path) -> bool:
     """Whether ``root`` looks like either YCB-Video layout (cheap: names only)."""
-    if (root / "classes.json").is_file() and any(root.glob("*-labels.png")):
+    if _is_table_folder(root):
         return True
     return bool(_video_dirs(root))
+
+
+def _is_table_folder(root: Path) -> bool:
+    """``<name>-labels.png`` frames with a ``classes.json`` (ground truth) or, for
+    recognition without ground truth, a ``camera.json``."""
+    has_table = (root / "classes.json").is_file() or (root / "camera.json").is_file()
+    return has_table and any(root.glob("*-labels.png"))
 
 
 def _video_dirs(root: Path) -> list[Path]:
@@ -109,7 +116,9 @@ class YcbvDataset(Dataset):
     ``<root>/camera.json`` (``fx, fy, cx, cy, width, height`` and ``depth_scale``, raw depth
     units per metre) and ``<root>/classes.json`` (``{"<name>": {"<instance id>": "<class>" or
     null}}``; ``null`` marks an object that is not a YCB object, which is skipped with that
-    reason, as is an id the table does not list).  Attributes: ``sequence`` (the folder's name).
+    reason, as is an id the table does not list).  Without ``classes.json`` the frames have no
+    ground truth (every instance is skipped with that reason): they can be recognized
+    (``thor recognize --folder``), not scored.  Attributes: ``sequence`` (the folder's name).
     """
 
     kind = "ycbv"
@@ -124,7 +133,7 @@ class YcbvDataset(Dataset):
         self._intrinsics_override = intrinsics
         self._table: dict[str, dict[str, str | None]] | None = None
         self._table_camera: tuple[CameraIntrinsics, float] | None = None
-        if (root / "classes.json").is_file():
+        if _is_table_folder(root):
             self._scan_table_folder(root)
         else:
             for video in _video_dirs(root):
@@ -151,7 +160,8 @@ class YcbvDataset(Dataset):
     # -- the class-table layout -----------------------------------------------------------
     def _scan_table_folder(self, root: Path) -> None:
         path = root / "classes.json"
-        doc = read_json(path, "YCB-Video class table", error=DatasetError)
+        # Without a class table the frames have no ground truth: they can be recognized, not scored.
+        doc = read_json(path, "YCB-Video class table", error=DatasetError) if path.is_file() else {}
         if not isinstance(doc, dict):
             raise DatasetError(f"{path}: expected a JSON object frame name -> {{instance id: class}}")
         table: dict[str, dict[str, str | None]] = {}
@@ -170,7 +180,7 @@ class YcbvDataset(Dataset):
             labels = root / f"{name}-labels.png"
             if not labels.is_file():
                 raise DatasetError(f"{labels} is missing; each frame needs <name>-depth.png and <name>-labels.png")
-            if name not in table:
+            if name not in table and path.is_file():
                 raise DatasetError(f"{path}: no entry for frame {name!r} (frames: {sorted(table)})")
             color = root / f"{name}-color.png"
             self._records[f"ycbv/{root.name}/{name}"] = _Record(
@@ -240,10 +250,12 @@ class YcbvDataset(Dataset):
         if rec.meta is None:
             intr, unit = self._camera()
             assert self._table is not None
-            entry = self._table[rec.name]
+            entry = self._table.get(rec.name)
             for label in present:
-                cls = entry.get(str(label), "")
-                if cls is None:
+                cls = "" if entry is None else entry.get(str(label), "")
+                if entry is None:
+                    skipped[label] = f"no classes.json in {self.root}: no ground-truth class"
+                elif cls is None:
                     skipped[label] = "not a YCB object (null in classes.json)"
                 elif not cls:
                     skipped[label] = f"label {label} has no entry in classes.json"
