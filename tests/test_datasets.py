@@ -613,7 +613,9 @@ def test_thor_round_trip(thor_root: Path) -> None:
 
     ds = open_dataset(thor_root)
     assert isinstance(ds, ThorSceneDataset) and ds.kind == "thor"
-    assert ds.frame_ids() == ["thor/0000_lower", "thor/0000_upper"]
+    # Named with the folder, so frames of two seed folders never share an id.
+    assert ds.frame_ids() == [f"thor/{thor_root.name}/0000_lower", f"thor/{thor_root.name}/0000_upper"]
+    assert open_dataset(thor_root / "other").frame_ids() == ["thor/other/0000_lower"]
     names: set[str] = set()
     for path, f in zip(list_frames(thor_root), ds, strict=True):
         sf = read_frame(path)
@@ -637,12 +639,12 @@ def test_thor_unknown_class_and_bad_metadata(thor_root: Path, tmp_path: Path) ->
     with pytest.raises(
         DatasetError, match=r"0000_lower\.json: class '\w+' is not one of the library's classes \['nothing'\]"
     ):
-        ds.frame("thor/0000_lower")
+        ds.frame(f"thor/{thor_root.name}/0000_lower")
     root = tmp_path / "scenes"
     shutil.copytree(thor_root / "other", root)
     (root / "0000_lower_labels.png").unlink()
     with pytest.raises(DatasetError, match=r"0000_lower_labels\.png \(named in .*0000_lower\.json\) does not exist"):
-        open_dataset(root).frame("thor/0000_lower")
+        open_dataset(root).frame("thor/scenes/0000_lower")
 
 
 def test_thor_mismatched_image_size(thor_root: Path, tmp_path: Path) -> None:
@@ -650,7 +652,7 @@ def test_thor_mismatched_image_size(thor_root: Path, tmp_path: Path) -> None:
     shutil.copytree(thor_root / "other", root)
     _png(root / "0000_lower_labels.png", np.zeros((10, 10), np.uint8))
     with pytest.raises(DatasetError, match=r"0000_lower_labels\.png: image shape \(10, 10\) differs"):
-        open_dataset(root, "thor").frame("thor/0000_lower")
+        open_dataset(root, "thor").frame("thor/scenes/0000_lower")
 
 
 def test_thor_no_frames_and_parameters(tmp_path: Path, thor_root: Path) -> None:

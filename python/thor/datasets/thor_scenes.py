@@ -25,7 +25,7 @@ class ThorSceneDataset(Dataset):
     def __init__(self, root: Path, classes: Sequence[str] | None = None) -> None:
         super().__init__(root, classes)
         for p in thor_jsons(root):
-            self._records[f"thor/{p.stem}"] = p
+            self._records[f"thor/{root.name}/{p.stem}"] = p  # unique across folders, as ycbv/<video>/<id>
         if not self._records:
             raise DatasetError(
                 f"no thor scene frames found in {root}: expected <id>.json files written by "
