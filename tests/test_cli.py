@@ -52,7 +52,7 @@ CONFIG = LibraryConfig(
     classifier=ClassifierConfig(hidden_layers=(32,), max_epochs=20, patience=4),
     n_jobs=1,
 )
-TIMEOUT = 240.0  # seconds, per command (the demo gets more)
+TIMEOUT = 600.0  # seconds per command: a hang guard for loaded machines (the demo gets more)
 ENV = {**os.environ, "PYTHONIOENCODING": "utf-8", "COLUMNS": "100", "MPLBACKEND": "Agg"}
 REPORT_FILES = ("summary.md", "summary.html", "summary.json", "confusion.png", "instances.csv")
 
@@ -275,7 +275,7 @@ def cli(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
             "--workers",
             1,
             cwd=root,
-            timeout=280,
+            timeout=840,  # a hang guard, not a speed check: ~50 s on a quiet machine, > 280 s at load 10
         )
         meshes = root / "meshes"
         meshes.mkdir()

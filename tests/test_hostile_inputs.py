@@ -48,7 +48,7 @@ from thor.synthetic.procedural import CLASS_NAMES
 
 CLI = (sys.executable, "-m", "thor.cli")
 MEMORY_CAP = 3 * 2**30  # bytes of address space per command
-TIMEOUT = 120.0  # seconds per command
+TIMEOUT = 300.0  # seconds per command: a hang guard, generous for a loaded 2-core machine
 ENV = {**os.environ, "PYTHONIOENCODING": "utf-8", "MPLBACKEND": "Agg"}
 CLASSES = ("cracker_box", "soup_can", "bottle")
 #: A 3-class library in ~3 s (tests/test_cli.py's settings).

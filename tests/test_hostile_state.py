@@ -353,14 +353,15 @@ def test_unwritable_outputs_fail_before_any_work(tmp_path: Path) -> None:
         (["describe", str(cloud), "-o", str(blocker / "fig.png")], blocker),
         (["evaluate", str(tmp_path / "nolib"), str(tmp_path), "-o", str(blocker / "report")], blocker),
     ]
+    before = sorted(tmp_path.rglob("*"))
     for args, named in runs:
-        t = time.perf_counter()
         r = _thor(*args)
-        elapsed = time.perf_counter() - t
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 1 and len(lines) == 1 and "Traceback" not in r.stderr, (args, r.stderr)
         assert str(named) in lines[0], (args, lines)
-        assert elapsed < 15, (args, elapsed)  # before the meshes, the build or the library load
+        # Refused before any work: not a file was made (no cache, no staging folder, no
+        # half-built library), which a check after the build would have left behind.
+        assert sorted(tmp_path.rglob("*")) == before, args
 
 
 def test_output_path_helper(tmp_path: Path) -> None:
