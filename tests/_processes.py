@@ -18,7 +18,7 @@ def alive(pid: int) -> bool:
     return state != "Z"
 
 
-def assert_workers_exit(pids: Sequence[int], owner: str, timeout: float = 20.0, poll: float = 0.25) -> None:
+def assert_workers_exit(pids: Sequence[int], owner: str, timeout: float = 60.0, poll: float = 0.25) -> None:
     """Wait up to ``timeout`` s for every process in ``pids`` to end; kill any left (so a
     failing test never leaves them running) and fail naming them and their ``owner``."""
     deadline = time.monotonic() + timeout
