@@ -423,7 +423,7 @@ def test_workers_of_a_killed_build_exit(tmp_path: Path) -> None:
     build = subprocess.Popen([sys.executable, "-c", _BUILD, str(tmp_path / "lib")], preexec_fn=_cap)
     workers: set[int] = set()
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # a hang guard: seconds when quiet, far longer at load 10
         while time.monotonic() < deadline:
             workers = {
                 k
