@@ -2,7 +2,8 @@
 
 The base install is what recognition needs (a robot loads a library, recognizes frames
 and evaluates datasets without Open3D).  ``[train]`` adds Open3D, trimesh, networkx and
-joblib; ``[report]`` adds matplotlib.
+joblib; ``[report]`` adds matplotlib; ``[ros]`` adds rosbags (robot recordings in and
+out); ``[rerun]`` adds rerun-sdk (``--rerun`` recordings).
 
 A module that needs an extra imports it inside ``with requires("train", "what it is for"):``;
 a missing module then raises :class:`~thor.errors.MissingExtraError` naming the extra
@@ -26,6 +27,8 @@ EXTRAS: dict[str, frozenset[str]] = {
     "train": frozenset({"open3d", "trimesh", "networkx", "joblib"}),
     "report": frozenset({"matplotlib"}),
     "cluster": frozenset({"dask", "distributed"}),
+    "ros": frozenset({"rosbags"}),
+    "rerun": frozenset({"rerun"}),
 }
 
 

@@ -35,6 +35,7 @@ __all__ = [
     "CalibrationError",
     "NotCalibratedError",
     "DatasetError",
+    "RecordingError",
     "InputFileError",
     "WorkerError",
     "ClusterError",
@@ -163,6 +164,13 @@ class DatasetError(ThorValueError):
     """A dataset folder that cannot be read: wrong layout, no frames, images of mismatched
     sizes, ground truth naming classes the library does not know.  The message names the
     file and what was expected."""
+
+
+class RecordingError(DatasetError):
+    """A robot recording (ROS 1 bag, ROS 2 bag, MCAP file) that cannot be read as frames: a
+    missing or truncated file, a topic it does not have (the message lists those it has), a
+    message type or image encoding thor does not decode, no camera intrinsics.  The message
+    names the file (and topic) and the fix."""
 
 
 class InputFileError(ThorValueError):

@@ -12,6 +12,8 @@ colour, each instance's ground-truth class, the breakdown attributes of paper Ta
 Layouts, one module each: :mod:`~thor.datasets.uwis`, :mod:`~thor.datasets.ocid` (with
 :mod:`~thor.datasets.pcd`), :mod:`~thor.datasets.ycbv`, :mod:`~thor.datasets.thor_scenes`
 (``thor scenes`` output); :mod:`~thor.datasets.base` holds the frame types they share.
+Robot recordings (ROS 1/2 bags, MCAP; the ``ros`` extra): :func:`open_recording`
+(:mod:`~thor.datasets.rosbag`) yields their frames with the message timestamps.
 """
 
 from thor.datasets.base import (
@@ -25,6 +27,7 @@ from thor.datasets.base import (
 from thor.datasets.layout import DATASET_KINDS, detect_layout, open_dataset
 from thor.datasets.ocid import OcidDataset
 from thor.datasets.pcd import fit_intrinsics, read_pcd
+from thor.datasets.rosbag import RecordingDataset, RecordingFrame, open_recording
 from thor.datasets.thor_scenes import ThorSceneDataset
 from thor.datasets.uwis import (
     UWIS_CLASSES,
@@ -45,6 +48,8 @@ __all__ = [
     "DatasetFrame",
     "GroundTruth",
     "OcidDataset",
+    "RecordingDataset",
+    "RecordingFrame",
     "ThorSceneDataset",
     "UWIS_CLASSES",
     "UWIS_INTRINSICS",
@@ -59,6 +64,7 @@ __all__ = [
     "detect_layout",
     "fit_intrinsics",
     "open_dataset",
+    "open_recording",
     "read_color_image",
     "read_depth_image",
     "read_label_image",
