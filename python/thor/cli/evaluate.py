@@ -21,6 +21,13 @@ from thor.cli.options import (
     positive_int,
     probability,
 )
+from thor.cli.recording import (
+    add_recording_options,
+    check_recording_options,
+    open_bag,
+    read_class_map,
+    refuse_without_bag,
+)
 from thor.errors import CommandError, UsageError
 
 if TYPE_CHECKING:
@@ -77,6 +84,15 @@ def _check_options(args: argparse.Namespace) -> None:
         raise UsageError("--open-set cannot be combined with --segment")
     if args.scheduler is not None and args.segment:
         raise UsageError("--scheduler cannot be combined with --segment (segmented evaluation runs locally)")
+    if (args.dataset is None) == (args.bag is None):
+        raise UsageError("give a DATASET folder or --bag REC (a robot recording), not both or neither")
+    if args.bag is not None:  # thor.cli.recording
+        if args.labels_topic is None or args.classes is None:
+            raise UsageError("--bag needs --labels-topic (instance masks) and --classes (their classes)")
+        check_recording_options(args, "evaluate")
+        args.dataset = args.bag
+    else:
+        refuse_without_bag(args)
     check_extra("report", "thor evaluate (the report's figures)")
     if args.scheduler is not None:
         check_extra("cluster", "thor evaluate --scheduler")
@@ -88,9 +104,11 @@ def _open_dataset(args: argparse.Namespace, lib: Any) -> Any:
     not know (the unknowns)."""
     from thor.datasets import open_dataset  # with thor.evaluation: 0.2 s
 
-    ds = open_dataset(
-        args.dataset, args.kind, classes=None if args.open_set else lib.classes_, class_map=args.class_map
-    )
+    classes = None if args.open_set else lib.classes_
+    if args.bag is not None:
+        ds = open_bag(args, classes=classes, class_of=read_class_map(args.classes))
+    else:
+        ds = open_dataset(args.dataset, args.kind, classes=classes, class_map=args.class_map)
     if len(ds) == 0:
         raise CommandError(f"dataset {args.dataset}: no frames found")
     if args.fold_by is not None and args.fold_by not in ds.attribute_names():
@@ -240,12 +258,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "evaluate",
         help="evaluate a library on a dataset; write a report",
         description="Recognize every frame of a dataset (UW-IS Occluded, OCID, YCB-Video or thor scenes; see "
-        "thor.datasets) and report mean per-class accuracy with breakdowns by every "
+        "thor.datasets; or a robot recording with --bag) and report mean per-class accuracy with breakdowns by every "
         "attribute, mean ± std over folds, a confusion matrix, per-instance CSV.  Failed "
         "instances count as wrong.",
     )
     p.add_argument("library", type=Path, help="library folder")
-    p.add_argument("dataset", type=Path, help="dataset folder")
+    p.add_argument("dataset", type=Path, nargs="?", default=None, help="dataset folder (or --bag)")
     p.add_argument("--kind", choices=DATASET_LAYOUTS, default="auto", help="dataset layout")
     p.add_argument("--class-map", type=Path, default=None, help="OCID class map CSV (sequence,label,class)")
     p.add_argument("-o", "--output", type=Path, default=Path("thor-evaluation"), help="report folder")
@@ -286,4 +304,5 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--workers", type=positive_int, default=2, help="worker processes over instances")
     add_scheduler(p, "the frames (the records are the same as a local run's)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_recording_options(p, evaluate=True)
     p.set_defaults(handler=cmd_evaluate)

@@ -31,6 +31,7 @@ __all__ = [
     "coverage",
     "figure_path",
     "layer_sizes",
+    "non_negative_float",
     "non_negative_int",
     "novelty_threshold",
     "positive_float",
@@ -64,6 +65,7 @@ positive_float = _checked(float, lambda v: bool(np.isfinite(v) and v > 0), "a po
 probability = _checked(float, lambda v: 0 <= v <= 1, "a probability in [0, 1]")
 seed = _checked(int, lambda v: 0 <= v < 2**63, "a seed in [0, 2^63)")
 non_negative_int = _checked(int, lambda v: v >= 0, ">= 0")
+non_negative_float = _checked(float, lambda v: bool(np.isfinite(v) and v >= 0), "a number >= 0")
 coverage = _checked(float, lambda v: 0 < v <= 1, "a fraction in (0, 1]")
 
 

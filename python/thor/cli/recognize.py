@@ -12,6 +12,7 @@ from typing import Any
 from thor._io import check_output_path
 from thor.cli.common import load_library, log, recognizer_params, segment_params
 from thor.cli.options import DATASET_LAYOUTS, add_command, add_recognition_options, add_segment_options
+from thor.cli.recording import add_recording_options, cmd_recognize_recording, refuse_without_bag
 from thor.cli.serve import depth_job, file_job, folder_jobs, read_intrinsics, recognize_job, result_doc
 from thor.errors import CommandError, UsageError
 
@@ -65,6 +66,9 @@ def _recognize_segmented(rec: Any, job: Any, args: argparse.Namespace) -> tuple[
 def cmd_recognize(args: argparse.Namespace) -> int:
     from thor.recognize import Recognizer  # scikit-learn
 
+    if args.bag is not None:  # a robot recording (thor.cli.recording)
+        return cmd_recognize_recording(args)
+    refuse_without_bag(args)
     if args.overlay is not None:
         check_output_path(args.overlay, "overlay", kind="file")
     lib = load_library(args.library)
@@ -102,9 +106,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "recognize",
         help="recognize the instances of RGB-D frames (JSON to stdout)",
         description="Recognize every instance of one frame, of several (repeat --depth/--labels), or of "
-        "every frame of a dataset folder (--folder).  Prints JSON: per instance status, label, "
-        "probability, top-k, groups, slice count, per-stage times (ms); per frame the total.  One frame: "
-        "one JSON document; several: one JSON line per frame, with its 'frame' (depth path or frame id).",
+        "every frame of a dataset folder (--folder) or of a robot recording (--bag).  Prints JSON: per "
+        "instance status, label, probability, top-k, groups, slice count, per-stage times (ms); per frame "
+        "the total.  One frame: one JSON document; several: one JSON line per frame, with its 'frame' "
+        "(depth path, frame id, or a recording's header stamp).",
     )
     p.add_argument("library", type=Path, help="library folder")
     p.add_argument(
@@ -139,4 +144,5 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_recognition_options(p, workers=None)
     add_segment_options(p)
     p.add_argument("--overlay", type=Path, default=None, help="write a PNG with the labels drawn on the image")
+    add_recording_options(p, evaluate=False)
     p.set_defaults(handler=cmd_recognize)

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from thor.cli.common import load_library, log, read_image, recognizer_params
 from thor.cli.options import add_command, add_recognition_options
+from thor.cli.recording import RECORDING_KEYS, request_recording, segmented_job
 from thor.errors import CommandError, ThorError, UsageError
 
 __all__ = [
@@ -55,6 +56,7 @@ REQUEST_KEYS = frozenset(
         "instance_ids",
         "use_heuristics",
     }
+    | RECORDING_KEYS  # {"bag": ...}: thor.cli.recording
 )
 
 
@@ -218,6 +220,15 @@ class _Server:
         unknown = sorted(set(req) - REQUEST_KEYS)
         if unknown:
             raise CommandError(f"unknown request keys {unknown}; a request has {sorted(REQUEST_KEYS)}")
+        if req.get("bag") is not None:  # every frame of a robot recording, stamped
+            if "folder" in req or "depth" in req:
+                raise CommandError('a request names one frame source: "bag", "folder" or "depth"')
+            for f in request_recording(
+                req, self.args.background if _ids(req, "background") is None else req["background"]
+            ):
+                labels = f.labels if f.has_labels else None
+                yield FrameJob(f.frame_id, f.depth, labels, f.color, f.intrinsics, f.depth_unit, f.background_ids)
+            return
         folder = _field(req, "folder", str, "a folder path")
         depth = _field(req, "depth", str, "a depth image path")
         labels = _field(req, "labels", str, "a label image path")
@@ -276,6 +287,8 @@ class _Server:
             request_id = req.get("id")
             heur = _field(req, "use_heuristics", bool, "true or false")
             for job in self.jobs(req):
+                if job.labels is None:  # a recording without a label topic: segmented first
+                    job = segmented_job(job)
                 result = recognize_job(self.rec, job, heur)
                 out.write(json.dumps(result_doc(result, job.frame, request_id, with_id=True)) + "\n")
                 out.flush()
@@ -299,7 +312,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
         {"id": <any JSON, echoed>,
          "depth": "d.png", "labels": "l.png", "rgb": "c.png"     -- one frame, or
-         "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder
+         "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder, or
+         "bag": "rec.mcap", "depth_topic": "/cam/depth/image_raw" -- every frame of a recording (and
+           "info_topic", "color_topic", "labels_topic", "start", "end", "every", "tolerance_ms":
+           thor recognize --bag's options; segmented without "labels_topic"; "frame" is the stamp)
          "intrinsics": "cam.json" or {"fx": ..., ...},           -- default: serve's --intrinsics
          "depth_unit": 0.001,                                     -- metres per raw unit
          "background": [0], "instance_ids": [3, 5], "use_heuristics": true}
