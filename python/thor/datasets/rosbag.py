@@ -75,9 +75,18 @@ def _stamp_id(stamp: int) -> str:
     return f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}"
 
 
+def _repair_hint(path: Path) -> str:
+    if path.suffix == ".bag":
+        return f"rosbag reindex {path}"
+    if path.suffix == ".mcap" or (path.is_dir() and any(path.glob("*.mcap"))):
+        return "mcap recover FILE -o fixed.mcap"
+    return f"ros2 bag reindex {path}"
+
+
 @contextmanager
 def _reading(path: Path) -> Iterator[None]:
     """rosbags' errors (and a truncated file's decoding errors) as one :class:`RecordingError`."""
+    import apsw  # rosbags' SQLite binding
     from rosbags.highlevel import AnyReaderError
     from rosbags.rosbag1 import ReaderError as Reader1Error
     from rosbags.rosbag2 import ReaderError as Reader2Error
@@ -88,11 +97,20 @@ def _reading(path: Path) -> Iterator[None]:
         yield
     except RecordingError:
         raise
-    except (AnyReaderError, Reader1Error, Reader2Error, SerdeError, TypesysError, struct.error, EOFError) as exc:
+    except (
+        AnyReaderError,
+        Reader1Error,
+        Reader2Error,
+        SerdeError,
+        TypesysError,
+        apsw.Error,
+        struct.error,
+        EOFError,
+    ) as exc:
         raise RecordingError(
             f"{path}: cannot be read as a ROS recording ({type(exc).__name__}: {one_line(exc)[:300]}); a "
-            "truncated recording (interrupted while recording or copying) must be repaired first "
-            "(rosbag reindex, ros2 bag reindex, mcap recover) or copied again"
+            f"truncated recording (interrupted while recording or copying) must be repaired ({_repair_hint(path)}) "
+            "or copied again"
         ) from exc
 
 
@@ -137,6 +155,11 @@ class RecordingDataset(Dataset):
         _check_window(start, end, every, tolerance_ms)
         if not self.root.exists():
             raise RecordingError(f"recording {self.root}: no such file or folder")
+        if self.root.is_dir() and not (self.root / "metadata.yaml").is_file():
+            raise RecordingError(
+                f"recording {self.root}: a folder without metadata.yaml is not a ROS 2 bag; pass the bag folder, "
+                "its .db3 / .mcap file, or a ROS 1 .bag file"
+            )
         self.depth_topic, self.color_topic, self.labels_topic = depth_topic, color_topic, labels_topic
         self.intrinsics = intrinsics
         self.depth_unit = 0.001 if depth_unit is None else float(depth_unit)
@@ -145,7 +168,8 @@ class RecordingDataset(Dataset):
         self.every, self.tolerance_ns = int(every), round(tolerance_ms * 1e6)
         self._window = (start, end)
         self._count: int | None = None
-        #: counts of the last complete iteration: frames, no_labels (skipped), no_color
+        #: counts of the last complete iteration: frames, no_labels (skipped), no_color, and
+        #: max_buffered (the most messages held at once while pairing)
         self.stats: dict[str, int] = {}
         with self._open() as reader:
             self.topics = {t: (i.msgtype or "?", i.msgcount) for t, i in reader.topics.items()}
@@ -248,7 +272,7 @@ class RecordingDataset(Dataset):
         lo, hi = self._bounds()
         partners = [t for t in (self.color_topic, self.labels_topic) if t is not None]
         pairing = NearestPairing(partners, self.tolerance_ns, max(_LAG_NS, 2 * self.tolerance_ns))
-        stats = {"frames": 0, "no_labels": 0, "no_color": 0}
+        stats = {"frames": 0, "no_labels": 0, "no_color": 0, "max_buffered": 0}
         info, seen, last_id = self._first_info, 0, ""
         with self._open() as reader:
             topics = (self.depth_topic, self.info_topic, *partners)
@@ -273,6 +297,7 @@ class RecordingDataset(Dataset):
                 else:
                     msg = reader.deserialize(raw, conn.msgtype)
                     done = pairing.add_partner(conn.topic, stamp_ns(msg.header), t, (msg, conn.msgtype))
+                stats["max_buffered"] = max(stats["max_buffered"], pairing.buffered())
                 for p in done:
                     frame = self._frame(p, stats, last_id)
                     if frame is not None:

@@ -102,6 +102,7 @@ class ResultsWriter:
             from rosbags.rosbag2 import StoragePlugin, Writer
         self.ts = typestore()
         parent = self.path.absolute().parent
+        parent.mkdir(parents=True, exist_ok=True)  # checked writable by check_output_path
         self._dir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=parent))
         self._writer = Writer(self._dir / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()

@@ -52,6 +52,7 @@ class RerunWriter:
         with requires("rerun", "writing Rerun recordings (--rerun)"):
             import rerun as rr
         self.rr = rr
+        self.path.absolute().parent.mkdir(parents=True, exist_ok=True)  # checked writable by check_output_path
         self._tmp = self.path.absolute().parent / f".{self.path.name}.{secrets.token_hex(4)}.tmp"
         self.rec = rr.RecordingStream(self.application_id)
         if self.name:
