@@ -475,6 +475,13 @@ def test_usage_errors(
         open_recording(folder, depth_topic=DEPTH)
 
 
+def test_the_cli_tolerance_default_is_the_readers() -> None:
+    from thor.cli.recording import TOLERANCE_MS
+    from thor.datasets.rosbag import DEFAULT_TOLERANCE_MS
+
+    assert TOLERANCE_MS == DEFAULT_TOLERANCE_MS
+
+
 def test_a_missing_extra_is_named(monkeypatch: pytest.MonkeyPatch, one_bag: Path) -> None:
     from thor.errors import MissingExtraError
 

@@ -27,6 +27,7 @@ from thor.errors import CommandError, InputFileError, UsageError
 
 __all__ = [
     "RECORDING_KEYS",
+    "TOLERANCE_MS",
     "add_recording_options",
     "check_recording_options",
     "cmd_recognize_recording",
@@ -37,6 +38,9 @@ __all__ = [
     "segmented_job",
 ]
 
+#: ``--tolerance-ms``'s default: :data:`thor.datasets.rosbag.DEFAULT_TOLERANCE_MS` (not imported
+#: while parsing: thor.datasets takes 0.1 s; a test checks they agree).
+TOLERANCE_MS = 20.0
 #: The ``--bag`` options that mean nothing without it (``--every`` defaults to 1).
 RECORDING_OPTIONS = frozenset(
     {"depth_topic", "info_topic", "color_topic", "labels_topic", "start", "end", "every", "classes", "out", "rerun"}
@@ -50,8 +54,6 @@ RECORDING_KEYS = frozenset(
 def add_recording_options(p: argparse.ArgumentParser, *, evaluate: bool) -> None:
     """The ``--bag`` options; ``evaluate``: with ``--classes``, ``--intrinsics`` and
     ``--depth-unit`` (``recognize`` has its own), else with ``--out`` and ``--rerun``."""
-    from thor.datasets.rosbag import DEFAULT_TOLERANCE_MS
-
     g = p.add_argument_group("robot recordings (ROS 1 .bag, ROS 2 bag folder, .db3 or .mcap; the 'ros' extra)")
     g.add_argument("--bag", type=Path, default=None, help="read the frames of this recording")
     g.add_argument("--depth-topic", default=None, help="sensor_msgs/Image (16UC1, mono16, 32FC1) or compressedDepth")
@@ -73,7 +75,7 @@ def add_recording_options(p: argparse.ArgumentParser, *, evaluate: bool) -> None
     g.add_argument(
         "--tolerance-ms",
         type=non_negative_float,
-        default=DEFAULT_TOLERANCE_MS,
+        default=TOLERANCE_MS,
         help="pair colour and labels with depth by nearest header stamp within this (ms)",
     )
     if evaluate:
