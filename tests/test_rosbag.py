@@ -165,6 +165,11 @@ def test_window_every_and_tolerance(scenes: Scenes, tmp_path: Path) -> None:
     assert [f.index for f in sel] == [0, 2] and len(sel) == 2
     assert [f.stamp_ns for f in sel] == [T0_NS + 2 * period, T0_NS + 4 * period]
     assert all(not f.has_labels and not f.labels.any() for f in sel)
+    ids = sel.frame_ids()
+    assert ids == [f"1700000000.{2 * period:09d}", f"1700000000.{4 * period:09d}"]
+    assert sel.frame(ids[1]).index == 2
+    with pytest.raises(RecordingError, match="no frame '1.5'"):
+        sel.frame("1.5")
 
 
 def test_reading_holds_a_bounded_number_of_messages(tmp_path: Path) -> None:
@@ -361,6 +366,7 @@ def test_serve_answers_a_bag_request(scenes: Scenes, small_library: Library, tmp
         {"id": 1, "bag": str(bag), "depth_topic": DEPTH, "labels_topic": LABELS, "color_topic": COLOR},
         {"id": 2, "bag": str(bag), "depth_topic": "/nope"},
         {"id": 3, "bag": str(bag), "depth_topic": DEPTH, "every": "2"},
+        {"id": 4, "bag": str(bag), "depth_topic": DEPTH, "depth": "d.png", "instance_ids": [1]},
     ]
     r = subprocess.run(
         [sys.executable, "-m", "thor", "serve", str(small_library.path), "--workers", "1"],
@@ -371,12 +377,15 @@ def test_serve_answers_a_bag_request(scenes: Scenes, small_library: Library, tmp
     )
     assert r.returncode == 0, r.stderr
     lines = [json.loads(line) for line in r.stdout.splitlines()]
-    assert [d["id"] for d in lines] == [1, 1, 2, 3]
+    assert [d["id"] for d in lines] == [1, 1, 2, 3, 4]
     assert [d["frame"] for d in lines[:2]] == ["1700000000.000000000", f"1700000000.{PERIOD_NS:09d}"]
     assert all(i["status"] in ("ok", "unknown", "failed") for d in lines[:2] for i in d["instances"])
     assert lines[2]["error_type"] == "RecordingError" and "no depth topic '/nope'" in lines[2]["error"]
     assert DEPTH in lines[2]["error"] and "pass --depth-topic one of them" in lines[2]["error"]
     assert lines[3]["error"].startswith("request key 'every': expected a number")
+    assert [d["error"] for d in lines[4:]] == [
+        "request keys ['depth', 'instance_ids'] do not apply to a \"bag\": it names its topics"
+    ]
 
 
 # --------------------------------------------------------------------------- bad input
@@ -488,6 +497,35 @@ def test_a_missing_extra_is_named(monkeypatch: pytest.MonkeyPatch, one_bag: Path
     monkeypatch.setitem(sys.modules, "rosbags", None)  # import rosbags now fails as if not installed
     with pytest.raises(MissingExtraError, match=r"install the 'ros' extra: pip install 'thor-tops\[ros\]'"):
         open_recording(one_bag, depth_topic=DEPTH)
+
+
+BLOCKER = """
+import importlib.abc, sys
+
+class _Blocked(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] in BLOCKED:
+            raise ModuleNotFoundError(f"No module named {name!r} (blocked by the test)", name=name)
+        return None
+
+sys.meta_path.insert(0, _Blocked())
+from thor.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize(
+    ("blocked", "option", "extra"), [("rosbags", [], "ros"), ("rerun", ["--rerun", "v.rrd"], "rerun")]
+)
+def test_the_cli_names_a_missing_extra(
+    one_bag: Path, small_library: Library, tmp_path: Path, blocked: str, option: list[str], extra: str
+) -> None:
+    code = f"BLOCKED = {{{blocked!r}}}\n" + BLOCKER
+    args = ["recognize", str(small_library.path), "--bag", str(one_bag), "--depth-topic", DEPTH, *option]
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert r.returncode == 1 and r.stdout == "", r.stderr
+    assert f"install the {extra!r} extra: pip install 'thor-tops[{extra}]'" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "v.rrd").exists()
 
 
 def test_outputs_are_not_left_half_written(one_bag: Path, small_library: Library, tmp_path: Path) -> None:

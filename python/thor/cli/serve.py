@@ -221,8 +221,9 @@ class _Server:
         if unknown:
             raise CommandError(f"unknown request keys {unknown}; a request has {sorted(REQUEST_KEYS)}")
         if req.get("bag") is not None:  # every frame of a robot recording, stamped
-            if "folder" in req or "depth" in req:
-                raise CommandError('a request names one frame source: "bag", "folder" or "depth"')
+            foreign = sorted(k for k in ("folder", "kind", "depth", "labels", "rgb", "instance_ids") if k in req)
+            if foreign:
+                raise CommandError(f'request keys {foreign} do not apply to a "bag": it names its topics')
             for f in request_recording(
                 req, self.args.background if _ids(req, "background") is None else req["background"]
             ):
