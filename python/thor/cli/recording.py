@@ -55,27 +55,41 @@ def add_recording_options(p: argparse.ArgumentParser, *, evaluate: bool) -> None
     """The ``--bag`` options; ``evaluate``: with ``--classes``, ``--intrinsics`` and
     ``--depth-unit`` (``recognize`` has its own), else with ``--out`` and ``--rerun``."""
     g = p.add_argument_group("robot recordings (ROS 1 .bag, ROS 2 bag folder, .db3 or .mcap; the 'ros' extra)")
-    g.add_argument("--bag", type=Path, default=None, help="read the frames of this recording")
-    g.add_argument("--depth-topic", default=None, help="sensor_msgs/Image (16UC1, mono16, 32FC1) or compressedDepth")
+    g.add_argument("--bag", type=Path, default=None, metavar="REC", help="read the frames of this recording")
+    g.add_argument(
+        "--depth-topic",
+        default=None,
+        metavar="TOPIC",
+        help="sensor_msgs/Image (16UC1, mono16, 32FC1) or compressedDepth",
+    )
     g.add_argument(
         "--info-topic",
         default=None,
+        metavar="TOPIC",
         help="sensor_msgs/CameraInfo [the depth topic's sibling camera_info, or the only one]",
     )
-    g.add_argument("--color-topic", default=None, help="colour Image or CompressedImage, registered to depth")
+    g.add_argument(
+        "--color-topic", default=None, metavar="TOPIC", help="colour Image or CompressedImage, registered to depth"
+    )
     g.add_argument(
         "--labels-topic",
         default=None,
+        metavar="TOPIC",
         help="instance label images (ids)"
         + ("; required with --bag" if evaluate else "; without it every frame is segmented from depth"),
     )
-    g.add_argument("--start", type=non_negative_float, default=None, help="seconds from the recording's start")
-    g.add_argument("--end", type=non_negative_float, default=None, help="seconds from the recording's start")
-    g.add_argument("--every", type=positive_int, default=1, help="every N-th depth message")
+    g.add_argument(
+        "--start", type=non_negative_float, default=None, metavar="S", help="seconds from the recording's start"
+    )
+    g.add_argument(
+        "--end", type=non_negative_float, default=None, metavar="S", help="seconds from the recording's start"
+    )
+    g.add_argument("--every", type=positive_int, default=1, metavar="N", help="every N-th depth message")
     g.add_argument(
         "--tolerance-ms",
         type=non_negative_float,
         default=TOLERANCE_MS,
+        metavar="MS",
         help="pair colour and labels with depth by nearest header stamp within this (ms)",
     )
     if evaluate:
@@ -93,7 +107,13 @@ def add_recording_options(p: argparse.ArgumentParser, *, evaluate: bool) -> None
         g.add_argument(
             "--out", type=Path, default=None, help="write the results to this .mcap (on the recording's clock)"
         )
-        g.add_argument("--rerun", type=Path, default=None, help="write a Rerun recording (.rrd; the 'rerun' extra)")
+        g.add_argument(
+            "--rerun",
+            type=Path,
+            default=None,
+            metavar="OUT.rrd",
+            help="write a Rerun recording (.rrd; the 'rerun' extra)",
+        )
 
 
 def refuse_without_bag(args: argparse.Namespace) -> None:
