@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from thor.cli.common import load_library, log, read_image, recognizer_params, segment_params
 from thor.cli.options import add_command, add_recognition_options, add_segment_options
+from thor.cli.recording import RECORDING_KEYS, request_recording
 from thor.errors import CommandError, ThorError, UsageError
 
 __all__ = [
@@ -55,6 +56,7 @@ REQUEST_KEYS = frozenset(
         "instance_ids",
         "use_heuristics",
     }
+    | RECORDING_KEYS  # {"bag": ...}: thor.cli.recording
 )
 
 
@@ -258,6 +260,16 @@ class _Server:
         unknown = sorted(set(req) - REQUEST_KEYS)
         if unknown:
             raise CommandError(f"unknown request keys {unknown}; a request has {sorted(REQUEST_KEYS)}")
+        if req.get("bag") is not None:  # every frame of a robot recording, stamped
+            foreign = sorted(k for k in ("folder", "kind", "depth", "labels", "rgb", "instance_ids") if k in req)
+            if foreign:
+                raise CommandError(f'request keys {foreign} do not apply to a "bag": it names its topics')
+            for f in request_recording(
+                req, self.args.background if _ids(req, "background") is None else req["background"]
+            ):
+                labels = f.labels if f.has_labels else None
+                yield FrameJob(f.frame_id, f.depth, labels, f.color, f.intrinsics, f.depth_unit, f.background_ids)
+            return
         folder = _field(req, "folder", str, "a folder path")
         depth = _field(req, "depth", str, "a depth image path")
         labels = _field(req, "labels", str, "a label image path")
@@ -349,7 +361,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         {"id": <any JSON, echoed>,
          "depth": "d.png", "labels": "l.png", "rgb": "c.png"     -- one frame (no "labels":
                                                                   segmented first), or
-         "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder
+         "folder": "frames/", "kind": "auto"                      -- every frame of a dataset folder, or
+         "bag": "rec.mcap", "depth_topic": "/cam/depth/image_raw" -- every frame of a recording (and
+           "info_topic", "color_topic", "labels_topic", "start", "end", "every", "tolerance_ms":
+           thor recognize --bag's options; segmented without "labels_topic"; "frame" is the stamp)
          "intrinsics": "cam.json" or {"fx": ..., ...},           -- default: serve's --intrinsics
          "depth_unit": 0.001,                                     -- metres per raw unit
          "background": [0], "instance_ids": [3, 5], "use_heuristics": true}
