@@ -394,7 +394,8 @@ def test_trainset_config_round_trip_and_old_manifests() -> None:
     assert TrainsetConfig.from_dict(NOISY.to_dict()) == NOISY
     assert TrainsetConfig.from_dict(TrainsetConfig().to_dict()) == TrainsetConfig()
     old = PAPER_TRAINSET.to_dict()
-    for name in ("noise", "distance_range_m", "outlier_removal", "random_state", "occluded_copies", "visible_range"):
+    added = ("noise", "distance_range_m", "outlier_removal", "random_state", "occluded_copies", "visible_range")
+    for name in (*added, "component_filter"):
         del old[name]  # a manifest written before these fields existed: built the paper's way
     assert TrainsetConfig.from_dict(old) == PAPER_TRAINSET
     # and a cache stamp of then keeps its digest: the added fields count only when they differ
@@ -403,6 +404,12 @@ def test_trainset_config_round_trip_and_old_manifests() -> None:
     assert NOISY.digest() != replace(NOISY, noise=None).digest()
     assert NOISY.preprocess().outlier_radius is not None and PAPER_TRAINSET.preprocess().outlier_radius is None
     assert TrainsetConfig().noise is not None and TrainsetConfig().preprocess().outlier_radius is not None
+    # the main-pieces step: on by default (3 voxels), off the paper's way and in libraries built before it
+    assert TrainsetConfig().preprocess().component_radius == pytest.approx(3 * TrainsetConfig().voxel_size)
+    assert PAPER_TRAINSET.preprocess().component_radius is None
+    before = {k: v for k, v in TrainsetConfig().to_dict().items() if k != "component_filter"}
+    assert TrainsetConfig.from_dict(before) == replace(TrainsetConfig(), component_filter=False)
+    assert replace(TrainsetConfig(), component_filter=False).digest() != TrainsetConfig().digest()
 
 
 @pytest.mark.parametrize(
@@ -412,6 +419,7 @@ def test_trainset_config_round_trip_and_old_manifests() -> None:
         ({"distance_range_m": (0.0, 0.5)}, "distance_range_m"),
         ({"distance_range_m": "far"}, "distance_range_m"),
         ({"outlier_removal": "yes"}, "outlier_removal"),
+        ({"component_filter": 1}, "component_filter"),
         ({"random_state": -1}, "random_state"),
         ({"occluded_copies": -1}, "occluded_copies"),
         ({"occluded_copies": 17}, "occluded_copies"),

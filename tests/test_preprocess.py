@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import open3d as o3d
 import pytest
@@ -15,6 +17,7 @@ from thor.preprocess import (
     REFERENCE_REAL_SENSOR,
     SYNTHETIC,
     PreprocessParams,
+    main_components,
     preprocess_cloud,
     remove_radius_outliers,
     scale_aware_outlier_params,
@@ -201,3 +204,51 @@ def test_preprocess_cloud_bad_input() -> None:
         voxel_downsample(np.zeros((5, 3)), -1.0)
     with pytest.raises(InvalidParameterError, match="min_neighbours"):
         remove_radius_outliers(np.zeros((5, 3)), 0.1, 0)
+
+
+def _patch_and_strip(seed: int) -> tuple[NDArray[np.float64], int]:
+    """A voxelized patch at 0.8 m and, ~12 cm behind it, a dense strip of 'mask bleed' 4 voxels wide (returns the
+    cloud and the patch's point count)."""
+    patch, _, _ = voxel_downsample(surface_cloud(seed, 8000), 0.003)
+    gx, gy = np.meshgrid(0.1 + 0.003 * np.arange(4), -0.09 + 0.003 * np.arange(60))
+    strip = np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, 0.92 + 0.001 * (seed % 7))]  # dense: outliers stay
+    return np.vstack([patch, strip]), patch.shape[0]
+
+
+def test_main_components_drop_a_strip_behind_the_object() -> None:
+    cloud, n_patch = _patch_and_strip(7)
+    kept = main_components(cloud, 0.009, 0.2)
+    np.testing.assert_array_equal(kept, np.arange(n_patch))  # the patch, in order; the strip is gone
+    assert main_components(cloud, 0.009, 0.0).size == cloud.shape[0]  # fraction 0 keeps every piece
+    two = np.vstack([cloud[:n_patch], cloud[:n_patch] + [0.5, 0, 0]])  # two equal pieces: both kept
+    assert main_components(two, 0.009, 0.2).size == 2 * n_patch
+    with pytest.raises(InvalidParameterError, match="component radius"):
+        main_components(cloud, 0.0, 0.2)
+    with pytest.raises(InvalidParameterError, match="min_fraction"):
+        main_components(cloud, 0.009, 1.5)
+    with pytest.raises(InvalidParameterError, match="component_radius"):
+        PreprocessParams(0.003, None, 1, component_radius=-1.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.0, 1.0))
+def test_main_components_keep_the_largest_piece_whatever_the_order(seed: int, fraction: float) -> None:
+    rng = np.random.default_rng(seed)
+    cloud = np.vstack([rng.normal(c, 0.01, size=(int(rng.integers(1, 40)), 3)) for c in rng.uniform(-1, 1, (4, 3))])
+    kept = main_components(cloud, 0.02, fraction)
+    order = rng.permutation(cloud.shape[0])
+    again = order[main_components(cloud[order], 0.02, fraction)]
+    assert set(kept.tolist()) == set(again.tolist()) and kept.size >= 1
+    assert np.all(np.diff(kept) > 0)
+
+
+def test_preprocess_cloud_with_components_keeps_flags_of_the_kept_points() -> None:
+    cloud, n_patch = _patch_and_strip(8)
+    flags = np.zeros(cloud.shape[0], dtype=bool)
+    flags[:5] = True
+    out = preprocess_cloud(cloud, REAL_SENSOR, flags)
+    assert REAL_SENSOR.component_radius == pytest.approx(0.009)
+    assert out.points[:, 2].max() / REAL_SENSOR.sigma_s < 0.9  # the strip behind is gone
+    assert out.boundary.sum() == 5
+    off = preprocess_cloud(cloud, replace(REAL_SENSOR, component_radius=None), flags)
+    assert off.points[:, 2].max() / REAL_SENSOR.sigma_s >= 0.92  # the paper's steps keep it

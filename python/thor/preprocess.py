@@ -1,7 +1,9 @@
 """Cloud preprocessing that keeps per-point occlusion-boundary flags (paper Sec. VI-A4, IV-D3).
 
 Steps (:func:`preprocess_cloud`): voxel downsampling and radius outlier removal (paper
-Sec. VI-A4), then scaling by σs (Sec. IV-D; the paper does not state the order, the
+Sec. VI-A4), then (not in the paper, off unless ``component_radius`` is set) dropping small
+pieces disconnected from the object (:func:`main_components`: mask bleed onto the background,
+flying-pixel islands), then scaling by σs (Sec. IV-D; the paper does not state the order, the
 authors' reference code scales last).  Units: metres in, metres x σs out.
 
 Boundary flags (``bool`` per point) survive every step: a voxel's point is a boundary point
@@ -36,6 +38,7 @@ __all__ = [
     "preprocess_cloud",
     "remove_radius_outliers",
     "scale_aware_outlier_params",
+    "main_components",
     "voxel_downsample",
 ]
 
@@ -46,6 +49,9 @@ BoolArray = NDArray[np.bool_]
 #: objects intact in this project's measurements).
 _RADIUS_VOXELS = 5.0
 _DENSITY_FRACTION = 30.0 / (math.pi * _RADIUS_VOXELS**2)
+#: The link radius of :func:`main_components` in voxel sizes (9 mm at 3 mm voxels: wider than a
+#: voxelized surface's gaps, narrower than the step to a background a centimetre behind).
+COMPONENT_VOXELS = 3.0
 
 
 def scale_aware_outlier_params(voxel_size: float) -> tuple[float, int]:
@@ -71,12 +77,18 @@ class PreprocessParams:
     - ``outlier_radius`` (m) and ``outlier_min_neighbours`` (count of other points
       within the radius): radius outlier removal, or ``outlier_radius=None``.
     - ``sigma_s``: scale applied last (the paper's σs, 2.5, Sec. VI-A2); 1.0 keeps metres.
+    - ``component_radius`` (m) and ``min_component_fraction``: after outlier removal keep
+      only the pieces of the cloud (points linked within the radius) holding at least that
+      fraction of the largest piece's points (:func:`main_components`), or
+      ``component_radius=None`` (the paper's steps).
     """
 
     voxel_size: float | None
     outlier_radius: float | None
     outlier_min_neighbours: int
     sigma_s: float = 2.5
+    component_radius: float | None = None
+    min_component_fraction: float = 0.2
 
     def __post_init__(self) -> None:
         if self.voxel_size is not None:
@@ -99,15 +111,28 @@ class PreprocessParams:
                     "scale_aware_outlier_params(voxel_size)"
                 )
         check_number("PreprocessParams", "sigma_s", self.sigma_s, lo=0, lo_open=True)
+        if self.component_radius is not None:
+            check_number(
+                "PreprocessParams",
+                "component_radius",
+                self.component_radius,
+                lo=0,
+                lo_open=True,
+                unit="metres, or None",
+            )
+        check_number("PreprocessParams", "min_component_fraction", self.min_component_fraction, lo=0, hi=1)
 
 
 #: Real sensors (steps of paper Sec. VI-A4): 3 mm voxels (the authors' reference code's; the
-#: paper prints 0.03), scale-aware outlier removal (30 within 1.5 cm).
+#: paper prints 0.03), scale-aware outlier removal (30 within 1.5 cm), and the pieces linked
+#: within 9 mm that hold >= 20 % of the largest one's points (docs/decisions.md, "Mask bleed:
+#: keep the object's main pieces").
 REAL_SENSOR = PreprocessParams(
     voxel_size=0.003,
     outlier_radius=scale_aware_outlier_params(0.003)[0],
     outlier_min_neighbours=scale_aware_outlier_params(0.003)[1],
     sigma_s=2.5,
+    component_radius=COMPONENT_VOXELS * 0.003,
 )
 #: The authors' reference for UW-IS (3 mm voxels, 220 neighbours within 5 cm).
 REFERENCE_REAL_SENSOR = PreprocessParams(voxel_size=0.003, outlier_radius=0.05, outlier_min_neighbours=220, sigma_s=2.5)
@@ -222,6 +247,35 @@ def remove_radius_outliers(
     return _outliers(pts, radius, min_neighbours, flags, transfer_boundary, name)
 
 
+def main_components(points: ArrayLike, radius: float, min_fraction: float, *, name: str = "cloud") -> NDArray[np.intp]:
+    """Indices (increasing) of the points in the main pieces of a cloud.
+
+    Points closer than ``radius`` (same unit as ``points``) are linked; a piece (connected
+    component) is kept when it holds at least ``min_fraction`` of the largest piece's points,
+    so the largest always is.  What it drops: mask bleed onto a surface behind the object and
+    islands of flying pixels, each separated from the object by more than ``radius``.  Boundary
+    flags of dropped points are lost with them (no kept point is within ``radius``).  Raises
+    :class:`InvalidParameterError` for a radius that is not > 0 or a fraction outside [0, 1].
+    """
+    if not (math.isfinite(radius) and radius > 0):
+        raise InvalidParameterError(f"{name}: component radius={radius!r} must be > 0")
+    if not (0 <= min_fraction <= 1):
+        raise InvalidParameterError(f"{name}: min_fraction={min_fraction!r} must be in [0, 1]")
+    pts, _, _ = _check(points, None, None, name)
+    n = pts.shape[0]
+    if n < 2:
+        return np.arange(n, dtype=np.intp)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(pts).query_pairs(radius, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, piece = connected_components(graph, directed=False)
+    sizes = np.bincount(piece)
+    return np.flatnonzero(sizes[piece] >= min_fraction * sizes.max()).astype(np.intp)
+
+
 def preprocess_cloud(
     points: ArrayLike,
     params: PreprocessParams,
@@ -230,7 +284,8 @@ def preprocess_cloud(
     *,
     name: str = "cloud",
 ) -> PreprocessedCloud:
-    """Voxel downsampling, radius outlier removal, then scaling by σs (paper Sec. VI-A4, IV-D).
+    """Voxel downsampling, radius outlier removal, the main pieces (with ``component_radius``),
+    then scaling by σs (paper Sec. VI-A4, IV-D).
 
     ``points`` (n, 3) metres.  The scale is about the frame's origin, so a cloud in the
     camera frame keeps the camera at the origin.  Raises :class:`InvalidCloudError` for
@@ -253,6 +308,10 @@ def preprocess_cloud(
                 "is too small or sparse for these parameters (see scale_aware_outlier_params)"
             )
         pts = pts[kept]
+        cols = None if cols is None else cols[kept]
+    if params.component_radius is not None:
+        kept = main_components(pts, params.component_radius, params.min_component_fraction, name=name)
+        pts, flags = pts[kept], flags[kept]
         cols = None if cols is None else cols[kept]
     return PreprocessedCloud(
         points=pts * params.sigma_s,

@@ -21,7 +21,7 @@ from thor.camera import CameraIntrinsics
 from thor.errors import InvalidParameterError
 from thor.library.classifiers import ClassifierConfig
 from thor.params import TopsParams
-from thor.preprocess import PreprocessParams, scale_aware_outlier_params
+from thor.preprocess import COMPONENT_VOXELS, PreprocessParams, scale_aware_outlier_params
 from thor.synthetic.sensor import SensorFamily, SensorNoise
 from thor.synthetic.views import DEFAULT_INTRINSICS, ViewSphere, sphere_angles
 
@@ -64,6 +64,8 @@ class TrainsetConfig:
             Seeded by ``(random_state, v, 1 + copy)``.
         visible_range: (low, high) fraction of a view's pixels an occluded copy keeps
             (0 < low <= high <= 1; 0.4 .. 0.9).
+        component_filter: keep only the main pieces of every training cloud, as test-time
+            clouds are (:func:`thor.preprocess.main_components`, linked within 3 voxels).
     """
 
     view_step_deg: float = 5.0
@@ -93,6 +95,7 @@ class TrainsetConfig:
     # (84.4 +- 3.6), real YCB-Video frames 14/21 (16/21), and a build 1.1-1.8x as long.
     occluded_copies: int = 0
     visible_range: tuple[float, float] = (0.4, 0.9)
+    component_filter: bool = True
 
     def __post_init__(self) -> None:
         check_number("TrainsetConfig", "view_step_deg", self.view_step_deg, lo=0, hi=180, lo_open=True, unit="degrees")
@@ -101,8 +104,9 @@ class TrainsetConfig:
         if self.distance_range_m is not None:
             near_far = check_pair("TrainsetConfig", "distance_range_m", self.distance_range_m, lo=0.05, strict=False)
             object.__setattr__(self, "distance_range_m", near_far)
-        if not isinstance(self.outlier_removal, bool):
-            raise InvalidParameterError(f"TrainsetConfig.outlier_removal = {self.outlier_removal!r}: must be a bool")
+        for name in ("outlier_removal", "component_filter"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidParameterError(f"TrainsetConfig.{name} = {getattr(self, name)!r}: must be a bool")
         check_int("TrainsetConfig", "random_state", self.random_state, lo=0)
         check_int("TrainsetConfig", "occluded_copies", self.occluded_copies, lo=0, hi=16)
         visible = check_pair(
@@ -128,12 +132,14 @@ class TrainsetConfig:
 
     def preprocess(self) -> PreprocessParams:
         """Training-view preprocessing: voxel grid, radius outlier removal only with
-        ``outlier_removal``, scale by σs."""
-        if self.outlier_removal:
-            radius, neighbours = scale_aware_outlier_params(self.voxel_size)
-            return PreprocessParams(self.voxel_size, radius, neighbours, self.tops.sigma_s)
+        ``outlier_removal``, the main pieces only with ``component_filter``, scale by σs."""
+        radius, neighbours = scale_aware_outlier_params(self.voxel_size) if self.outlier_removal else (None, 1)
         return PreprocessParams(
-            voxel_size=self.voxel_size, outlier_radius=None, outlier_min_neighbours=1, sigma_s=self.tops.sigma_s
+            voxel_size=self.voxel_size,
+            outlier_radius=radius,
+            outlier_min_neighbours=neighbours,
+            sigma_s=self.tops.sigma_s,
+            component_radius=COMPONENT_VOXELS * self.voxel_size if self.component_filter else None,
         )
 
     def view_rng(self, view: int) -> np.random.Generator | None:
@@ -208,8 +214,8 @@ class _FamilyForm:
 
 #: Fields added to TrainsetConfig after libraries of format version 1 were first written,
 #: with the values every build had before them (ideal depth, the sphere's one distance, no
-#: outlier removal, no occluded copies): a manifest or cache stamp without them means these values, whatever
-#: the defaults are now.
+#: outlier removal, no occluded copies, no component filter): a manifest or cache stamp
+#: without them means these values, whatever the defaults are now.
 _BEFORE_ADDED: dict[str, Any] = {
     "noise": None,
     "distance_range_m": None,
@@ -217,6 +223,7 @@ _BEFORE_ADDED: dict[str, Any] = {
     "random_state": 0,
     "occluded_copies": 0,
     "visible_range": [0.4, 0.9],
+    "component_filter": False,
 }
 
 
@@ -275,7 +282,7 @@ class LibraryConfig:
 #: Training views as the paper makes them (Sec. VI-A1): ideal depth, one camera distance per
 #: object, 4 mm voxels, no outlier removal (``thor build-library --paper``).
 PAPER_TRAINSET = TrainsetConfig(
-    voxel_size=0.004, noise=None, distance_range_m=None, outlier_removal=False, random_state=0
+    voxel_size=0.004, noise=None, distance_range_m=None, outlier_removal=False, random_state=0, component_filter=False
 )
 
 #: The demo's settings: 20° views and a smaller MLP (256-128), for a build of the 12
