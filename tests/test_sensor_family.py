@@ -13,7 +13,7 @@ from thor.errors import InvalidParameterError
 from thor.library.config import DEMO_QUICK_CONFIG, TrainsetConfig
 from thor.library.trainset import object_samples
 from thor.synthetic.procedural import make_object
-from thor.synthetic.sensor import SensorFamily, SensorNoise, apply_sensor_noise
+from thor.synthetic.sensor import SensorFamily, SensorNoise, apply_sensor_noise, depth_sigma
 
 #: SensorNoise's JSON keys before flying pixels and disparity quantization were added.
 OLD_KEYS = [
@@ -27,6 +27,15 @@ OLD_KEYS = [
     "hole_size_px",
     "min_depth_m",
     "max_depth_m",
+]
+#: The ranged fields of a SensorFamily before noise correlation, in draw order.
+OLD_RANGED = [
+    "sigma_base_m",
+    "sigma_quad_per_m",
+    "edge_dropout",
+    "hole_fraction",
+    "flying_pixels",
+    "disparity_step_per_m",
 ]
 
 
@@ -107,3 +116,36 @@ def test_a_trainset_with_a_family_draws_a_sensor_per_view_and_round_trips() -> N
     assert a.n_samples > 0 and np.array_equal(a.images, b.images)
     fixed = object_samples(mesh, range(0, 6), DEMO_QUICK_CONFIG.trainset)
     assert not (fixed.images.shape == a.images.shape and np.array_equal(fixed.images, a.images))
+
+
+def test_correlated_noise_keeps_sigma_and_errs_together() -> None:
+    flat = np.full((120, 160), 1.0)
+    quiet = replace(SensorNoise(), hole_fraction=0.0, edge_dropout=0.0)
+    white = apply_sensor_noise(flat, np.random.default_rng(2), quiet) - 1.0
+    assert np.array_equal(white + 1.0, apply_sensor_noise(flat, np.random.default_rng(2), quiet))
+    corr = apply_sensor_noise(flat, np.random.default_rng(2), replace(quiet, correlation_px=2.0)) - 1.0
+    sigma = float(depth_sigma(np.array(1.0)))
+    assert white.std() == pytest.approx(sigma, rel=0.05) and corr.std() == pytest.approx(sigma, rel=0.15)
+
+    def lag1(r: np.ndarray) -> float:
+        return float(np.corrcoef(r[:, :-1].ravel(), r[:, 1:].ravel())[0, 1])
+
+    assert abs(lag1(white)) < 0.05 and lag1(corr) > 0.85
+    on = replace(quiet, correlation_px=1.5)
+    assert SensorNoise.from_dict(on.to_dict()) == on and "correlation_px" not in quiet.to_dict()
+    with pytest.raises(InvalidParameterError, match="correlation_px"):
+        SensorNoise(correlation_px=-1.0)
+
+
+def test_a_family_stored_before_correlation_draws_the_sensors_it_drew() -> None:
+    stored = {k: v for k, v in SensorFamily().to_dict().items() if k != "correlation_px_range"}
+    old = SensorFamily.from_dict(stored)
+    assert old.correlation_px_range == (0.0, 0.0)
+    rng = np.random.default_rng(9)
+    drawn = old.sample(rng)
+    replay = np.random.default_rng(9)
+    width = int(replay.integers(old.edge_width_px_range[0], old.edge_width_px_range[1] + 1))
+    uniforms = [replay.uniform(*getattr(old, f"{n}_range")) for n in OLD_RANGED]
+    assert drawn.edge_width_px == width and [getattr(drawn, n) for n in OLD_RANGED] == uniforms
+    assert drawn.correlation_px == 0.0 and rng.random() == replay.random()  # the stream goes on as before
+    assert 0.0 <= SensorFamily().sample(np.random.default_rng(1)).correlation_px <= 3.0

@@ -30,9 +30,10 @@ __all__ = ["SensorFamily", "SensorNoise", "apply_sensor_noise", "depth_sigma"]
 class SensorNoise:
     """Parameters of :func:`apply_sensor_noise` (metres, pixels, probabilities).
 
-    ``flying_pixels`` (a probability, 0 = off) and ``disparity_step_per_m`` (1/m, 0 = off)
-    were added after scenes and libraries were first written: :meth:`to_dict` leaves them
-    out while they are off and :meth:`from_dict` takes a dict without them as off.
+    ``flying_pixels`` (a probability, 0 = off), ``disparity_step_per_m`` (1/m, 0 = off) and
+    ``correlation_px`` (pixels, 0 = independent per pixel) were added after scenes and
+    libraries were first written: :meth:`to_dict` leaves them out while they are off and
+    :meth:`from_dict` takes a dict without them as off.
     """
 
     sigma_base_m: float = 0.0012
@@ -47,9 +48,10 @@ class SensorNoise:
     max_depth_m: float = 4.0
     flying_pixels: float = 0.0
     disparity_step_per_m: float = 0.0
+    correlation_px: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("sigma_base_m", "sigma_quad_per_m", "edge_threshold_m", "hole_size_px"):
+        for name in ("sigma_base_m", "sigma_quad_per_m", "edge_threshold_m", "hole_size_px", "correlation_px"):
             check_number("SensorNoise", name, getattr(self, name), lo=0)
         check_number("SensorNoise", "disparity_step_per_m", self.disparity_step_per_m, lo=0, unit="1/m")
         for name in ("edge_dropout", "hole_fraction", "flying_pixels"):
@@ -79,13 +81,33 @@ class SensorNoise:
 
 
 #: Fields added to SensorNoise after scenes and libraries were first written, with their "off" value.
-_ADDED_OFF: dict[str, Any] = {"flying_pixels": 0.0, "disparity_step_per_m": 0.0}
+_ADDED_OFF: dict[str, Any] = {
+    "flying_pixels": 0.0,
+    "disparity_step_per_m": 0.0,
+    "correlation_px": 0.0,
+}
 
 
 def depth_sigma(z_m: NDArray[np.floating], noise: SensorNoise = SensorNoise()) -> NDArray[np.float64]:
     """Axial noise standard deviation (metres) at depths ``z_m`` (metres)."""
     z = np.asarray(z_m, dtype=np.float64)
     return noise.sigma_base_m + noise.sigma_quad_per_m * (z - noise.sigma_ref_m) ** 2
+
+
+def _axial_field(shape: tuple[int, ...], rng: np.random.Generator, correlation_px: float) -> NDArray[np.float64]:
+    """Unit-variance Gaussian noise over the image: white, or (``correlation_px`` > 0) white
+    noise smoothed with a Gaussian of that standard deviation in pixels and rescaled to unit
+    variance, so that neighbouring pixels err together as in a structured-light or stereo
+    sensor, whose depth comes from a correlation window, not from one pixel."""
+    field = rng.standard_normal(shape)
+    if correlation_px <= 0:
+        return field
+    smooth = gaussian_filter(field, correlation_px, mode="reflect")
+    # the variance of white noise filtered by a unit-sum Gaussian of std s is ~1 / (4 pi s^2)
+    impulse = np.zeros((int(8 * correlation_px) | 1,) * 2)
+    impulse[impulse.shape[0] // 2, impulse.shape[1] // 2] = 1.0
+    gain = float(np.sqrt((gaussian_filter(impulse, correlation_px, mode="constant") ** 2).sum()))
+    return smooth / gain
 
 
 def _far_neighbour(depth: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -139,7 +161,9 @@ def apply_sensor_noise(
 
     1. **Axial Gaussian noise** with depth-dependent standard deviation
        σ(z) = ``sigma_base_m`` + ``sigma_quad_per_m`` · (z − ``sigma_ref_m``)² — the Kinect v1
-       fit of Nguyen, Izadi & Lovell (3DIMPVT 2012): 1.2 mm + 1.9 mm/m² · (z − 0.4 m)².
+       fit of Nguyen, Izadi & Lovell (3DIMPVT 2012): 1.2 mm + 1.9 mm/m² · (z − 0.4 m)²;
+       independent per pixel, or (``correlation_px`` > 0) spatially correlated over a
+       Gaussian window of that standard deviation in pixels, same σ per pixel.
     2. **Edge dropout**: pixels at a depth discontinuity (a 4-neighbour differs by more than
        ``edge_threshold_m``, or is invalid) are dropped with probability ``edge_dropout``,
        after dilating the edge band to ``edge_width_px`` pixels.
@@ -156,8 +180,11 @@ def apply_sensor_noise(
         raise InvalidParameterError(f"depth image must be 2-D (H, W), got shape {d.shape}")
     valid = np.isfinite(d) & (d > 0)
     out = np.where(valid, d, 0.0)
-    # 1. axial noise
-    out[valid] += rng.standard_normal(int(valid.sum())) * depth_sigma(out[valid], noise)
+    # 1. axial noise (the independent draw is the one scenes were made with before correlation_px)
+    if noise.correlation_px > 0:
+        out[valid] += _axial_field(d.shape, rng, noise.correlation_px)[valid] * depth_sigma(out[valid], noise)
+    else:
+        out[valid] += rng.standard_normal(int(valid.sum())) * depth_sigma(out[valid], noise)
     # 2. edge dropout (edges of the ideal image)
     edge = _edges(np.where(valid, d, 0.0), noise.edge_threshold_m)
     if noise.edge_width_px > 1:
@@ -194,7 +221,13 @@ _FAMILY_RANGED = (
     "hole_fraction",
     "flying_pixels",
     "disparity_step_per_m",
+    "correlation_px",
 )
+#: Ranges added to SensorFamily after families were first stored, with the range every
+#: family had before them (off): a stored family without one draws nothing for it.
+_FAMILY_ADDED_OFF: dict[str, tuple[float, float]] = {
+    "correlation_px_range": (0.0, 0.0),
+}
 
 
 @dataclass(frozen=True)
@@ -206,8 +239,9 @@ class SensorFamily:
     ``edge_width_px_range`` is an inclusive range of whole pixels.  The other fields
     (σ reference depth, edge threshold, hole size, depth range) are ``base``'s.  The default
     spans σ at 0.4 m of 0.6 .. 3 mm (5x; the Kinect v1 fit is 1.2 mm), edge dropout
-    0.2 .. 0.8, holes 0 .. 3 %, flying pixels 0 .. 40 % of edge pixels and disparity steps
-    0 .. 0.003 1/m (up to 3 mm at 1 m).
+    0.2 .. 0.8 over a band of 1 .. 6 px, holes 0 .. 8 %, flying pixels 0 .. 40 % of edge pixels and disparity steps
+    0 .. 0.003 1/m (up to 3 mm at 1 m), and noise correlated over 0 .. 3 px (0: independent
+    per pixel; an added range of (0, 0) draws nothing, as families stored before it did).
 
     Example: ``SensorFamily().sample(np.random.default_rng(0))`` is one seeded sensor.
     """
@@ -215,10 +249,11 @@ class SensorFamily:
     sigma_base_m_range: tuple[float, float] = (0.0006, 0.003)
     sigma_quad_per_m_range: tuple[float, float] = (0.001, 0.004)
     edge_dropout_range: tuple[float, float] = (0.2, 0.8)
-    edge_width_px_range: tuple[int, int] = (1, 2)
-    hole_fraction_range: tuple[float, float] = (0.0, 0.03)
+    edge_width_px_range: tuple[int, int] = (1, 6)
+    hole_fraction_range: tuple[float, float] = (0.0, 0.08)
     flying_pixels_range: tuple[float, float] = (0.0, 0.4)
     disparity_step_per_m_range: tuple[float, float] = (0.0, 0.003)
+    correlation_px_range: tuple[float, float] = (0.0, 3.0)
     base: SensorNoise = SensorNoise()
 
     def __post_init__(self) -> None:
@@ -244,7 +279,14 @@ class SensorFamily:
     def sample(self, rng: np.random.Generator) -> SensorNoise:
         """One sensor drawn from ``rng``: the edge width, then each range in field order."""
         width = int(rng.integers(self.edge_width_px_range[0], self.edge_width_px_range[1] + 1))
-        return self._noise({n: float(rng.uniform(*getattr(self, f"{n}_range"))) for n in _FAMILY_RANGED}, width)
+        values = {}
+        for n in _FAMILY_RANGED:
+            lo, hi = getattr(self, f"{n}_range")
+            if f"{n}_range" in _FAMILY_ADDED_OFF and hi == 0:
+                values[n] = 0.0  # no draw: the stream (and the sensor) of a family stored before it
+            else:
+                values[n] = float(rng.uniform(lo, hi))
+        return self._noise(values, width)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-JSON form: the ranges as lists, ``base`` as :meth:`SensorNoise.to_dict`."""
@@ -254,7 +296,8 @@ class SensorFamily:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SensorFamily:
-        """Inverse of :meth:`to_dict`; every field is required and unknown keys are an error."""
-        d = check_fields(cls, data)
+        """Inverse of :meth:`to_dict`; every field but the added ranges (missing: off) is
+        required and unknown keys are an error."""
+        d = {**_FAMILY_ADDED_OFF, **check_fields(cls, data, optional=_FAMILY_ADDED_OFF)}
         ranges = {k: tuple(v) for k, v in d.items() if k != "base"}
         return cls(base=SensorNoise.from_dict(d["base"]), **ranges)
