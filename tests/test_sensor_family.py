@@ -13,7 +13,14 @@ from thor.errors import InvalidParameterError
 from thor.library.config import DEMO_QUICK_CONFIG, TrainsetConfig
 from thor.library.trainset import object_samples
 from thor.synthetic.procedural import make_object
-from thor.synthetic.sensor import SensorFamily, SensorNoise, apply_sensor_noise, depth_sigma
+from thor.synthetic.sensor import (
+    _FAMILY_ADDED_OFF,
+    _FAMILY_RANGED,
+    SensorFamily,
+    SensorNoise,
+    apply_sensor_noise,
+    depth_sigma,
+)
 
 #: SensorNoise's JSON keys before flying pixels and disparity quantization were added.
 OLD_KEYS = [
@@ -29,14 +36,7 @@ OLD_KEYS = [
     "max_depth_m",
 ]
 #: The ranged fields of a SensorFamily before noise correlation, in draw order.
-OLD_RANGED = [
-    "sigma_base_m",
-    "sigma_quad_per_m",
-    "edge_dropout",
-    "hole_fraction",
-    "flying_pixels",
-    "disparity_step_per_m",
-]
+OLD_RANGED = [n for n in _FAMILY_RANGED if f"{n}_range" not in _FAMILY_ADDED_OFF]
 
 
 def _step_scene() -> np.ndarray:
@@ -147,5 +147,6 @@ def test_a_family_stored_before_correlation_draws_the_sensors_it_drew() -> None:
     width = int(replay.integers(old.edge_width_px_range[0], old.edge_width_px_range[1] + 1))
     uniforms = [replay.uniform(*getattr(old, f"{n}_range")) for n in OLD_RANGED]
     assert drawn.edge_width_px == width and [getattr(drawn, n) for n in OLD_RANGED] == uniforms
-    assert drawn.correlation_px == 0.0 and rng.random() == replay.random()  # the stream goes on as before
+    assert len(OLD_RANGED) == 6 and drawn.correlation_px == 0.0
+    assert rng.random() == replay.random()  # the stream goes on as before
     assert 0.0 <= SensorFamily().sample(np.random.default_rng(1)).correlation_px <= 3.0
