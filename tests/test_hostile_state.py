@@ -33,7 +33,8 @@ import skops.io
 from sklearn.exceptions import ConvergenceWarning
 
 from _processes import assert_workers_exit
-from thor._io import StagedOutput, check_output_path, recover_output
+from thor._io import StagedOutput, recover_output
+from thor._outputs import check_output_path
 from thor.camera import CameraIntrinsics
 from thor.errors import (
     IntrinsicsError,

@@ -9,7 +9,6 @@
 - :class:`StagedOutput` / :func:`recover_output`: folder outputs (libraries, scene folders)
   built in a locked staging sibling and published by a journaled swap that the next open or
   write finishes after a crash (see the notes above :func:`recover_output`).
-- :func:`check_output_path`: is an output path writable, checked before any work.
 """
 
 from __future__ import annotations
@@ -22,7 +21,6 @@ import os
 import re
 import secrets
 import shutil
-import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -32,7 +30,6 @@ __all__ = [
     "atomic_write",
     "atomic_write_bytes",
     "atomic_write_text",
-    "check_output_path",
     "fsync_dir",
     "fsync_tree",
     "recover_output",
@@ -352,41 +349,3 @@ def fsync_tree(root: Path) -> None:
             with open(p, "rb") as fh:
                 os.fsync(fh.fileno())
         fsync_dir(Path(dirpath))
-
-
-# --------------------------------------------------------------------------------------------
-# output paths checked before any work
-
-
-def check_output_path(
-    path: str | os.PathLike[str], what: str, *, kind: str = "dir", parent_must_exist: bool = False
-) -> Path:
-    """Raise :class:`~thor.errors.OutputPathError` now, before minutes of work, if ``path``
-    cannot be written: ``kind`` "dir" (a folder to create or fill) or "file"; the path, if
-    present, must be of that kind; the nearest existing ancestor must be a folder in which a
-    file can really be created (tried, so read-only mounts and permissions are both seen).
-    ``parent_must_exist``: the immediate parent must exist (nothing is created above it)."""
-    from thor.errors import OutputPathError
-
-    p = Path(path)
-    if p.exists():
-        if kind == "dir" and not p.is_dir():
-            raise OutputPathError(f"{what} {p}: exists and is not a folder")
-        if kind == "file" and p.is_dir():
-            raise OutputPathError(f"{what} {p}: is a folder, expected a file name")
-    parent = p.absolute().parent
-    if parent_must_exist and not parent.is_dir():
-        state = "is not a folder" if parent.exists() else "does not exist"
-        raise OutputPathError(f"{what} {p}: parent folder {parent} {state}; create it first")
-    probe = parent
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir():
-        raise OutputPathError(f"{what} {p}: {probe} is a file, not a folder, so {p} cannot be created")
-    try:
-        fd, name = tempfile.mkstemp(prefix=".thor-write-check.", dir=probe)
-    except OSError as exc:
-        raise OutputPathError(f"{what} {p}: cannot write in {probe} ({exc.strerror or exc})") from exc
-    os.close(fd)
-    os.unlink(name)
-    return p

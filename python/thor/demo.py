@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from thor._extras import check_extra
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor._validate import check_bool, check_int
 
 if TYPE_CHECKING:

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from thor._extras import check_extra
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.cli.common import load_library, print_json, read_cloud
 from thor.cli.options import add_command, figure_path, positive_float
 from thor.params import TopsParams

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from thor._extras import check_extra
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.cli.common import load_library, print_json, progress, segment_params
 from thor.cli.options import (
     DATASET_LAYOUTS,

@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from thor._extras import check_extra
-from thor._io import check_output_path, recover_output
+from thor._io import recover_output
+from thor._outputs import check_output_path
 from thor.cli.common import given, load_library, log, mesh_source, print_json, progress
 from thor.cli.options import (
     add_command,

@@ -9,7 +9,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.cli.common import load_library, log, recognizer_params, segment_params
 from thor.cli.options import DATASET_LAYOUTS, add_command, add_recognition_options, add_segment_options
 from thor.cli.serve import depth_job, file_job, folder_jobs, read_intrinsics, recognize_job, result_doc

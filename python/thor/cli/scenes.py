@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from thor._extras import check_extra
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.cli.common import mesh_source, print_json
 from thor.cli.options import add_command, add_mesh_source, positive_float, positive_int, seed
 

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from thor._io import atomic_write, check_output_path
+from thor._io import atomic_write
+from thor._outputs import check_output_path
 from thor.cli.common import print_json, segment_params
 from thor.cli.options import add_command, add_depth_unit, add_segment_options
 from thor.cli.serve import depth_job, read_intrinsics

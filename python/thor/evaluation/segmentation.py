@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.datasets import Dataset, DatasetFrame
 from thor.errors import FrameError, InvalidParameterError
 from thor.evaluation.records import InstanceRecord
