@@ -190,7 +190,7 @@ def test_a_swap_marker_its_writer_never_finished_is_removed(tmp_path: Path, mode
     """A writer killed inside atomic_write_text of the swap marker (before the swap was
     decided) leaves the marker's temporary; the next open removes it and keeps the library."""
     lib = write_library(tmp_path / "lib", _manifest("v1"), models)
-    (tmp_path / "..lib.swap.k1ll3d.tmp").write_text('{"tmp": ".lib.tmp-1-0123456789ab"')
+    (tmp_path / "..lib.swap.0badf00d.tmp").write_text('{"tmp": ".lib.tmp-1-0123456789ab"')
     notes = recover_output(lib)
     assert len(notes) == 1 and "never finished" in notes[0]
     assert _entries(tmp_path) == ["lib"] and _tag(lib) == "v1"

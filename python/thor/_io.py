@@ -21,9 +21,12 @@ import os
 import re
 import secrets
 import shutil
+import stat
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+from thor.errors import SwapJournalError
 
 __all__ = [
     "StagedOutput",
@@ -32,6 +35,7 @@ __all__ = [
     "atomic_write_text",
     "fsync_dir",
     "fsync_tree",
+    "read_regular_file",
     "recover_output",
     "write_new_file",
 ]
@@ -112,13 +116,17 @@ def write_new_file(path: Path, data: bytes) -> None:
 #
 # 1. the staging folder is complete and fsynced;
 # 2. the intent marker ``.<name>.swap`` (JSON: the staging and aside names) is written
-#    atomically -- from here on the swap is *decided*;
-# 3. target -> aside, staging -> target, fsync the parent;
+#    atomically;
+# 3. target -> aside (from here on the swap is *decided*), staging -> target, fsync the parent;
 # 4. the aside folder is deleted, then the marker.
 #
 # :func:`recover_output` -- run by every open and every write of such a folder -- finishes a
-# swap whose marker it finds (whatever step it stopped at; every step is idempotent) and
-# deletes staging folders of writers that are gone.  "Gone" is decided by a lock, not by a
+# swap whose marker it finds (whatever step it stopped at; every step is idempotent): rolls
+# it back if the target was never moved aside, completes it if it was; and deletes staging
+# folders of writers that are gone.  It trusts a marker only as far as the writer could have
+# written it: a small regular file (never followed through a symlink, never a FIFO or
+# device) naming the writer's own staging and aside names beside the target; anything else
+# is refused (:class:`~thor.errors.SwapJournalError`) and nothing is touched.  "Gone" is decided by a lock, not by a
 # pid: a writer holds an exclusive ``flock`` on its staging folder for as long as it lives
 # (the kernel drops it when the process dies, even by SIGKILL; a recycled pid cannot keep a
 # dead writer's folder alive, nor can a pid in another PID namespace make a live one look
@@ -129,16 +137,72 @@ def write_new_file(path: Path, data: bytes) -> None:
 _STAGE_RE = re.compile(r"\.(?P<name>.+)\.(?P<tag>tmp|old)-(?P<pid>[0-9]+)-[0-9a-f]{12}")
 _LEGACY_OLD_RE = re.compile(r"\.(?P<name>.+)\.old-[0-9a-f]{12}")  # thor <= 0.1: no pid, no marker
 
+#: Largest swap marker read (bytes); the writer's own is about 100.
+MAX_MARKER_BYTES = 4096
+
+_FILE_KINDS = {
+    stat.S_IFDIR: "a folder",
+    stat.S_IFIFO: "a FIFO",
+    stat.S_IFSOCK: "a socket",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFLNK: "a symbolic link",
+}
+
+
+def read_regular_file(path: Path, limit: int) -> bytes:
+    """The bytes of ``path`` if it is a regular file of at most ``limit`` bytes.
+
+    Never follows a symlink at ``path`` itself and never opens a FIFO, socket or device (so
+    it cannot block, or read forever): ``lstat`` first, then ``open`` with ``O_NOFOLLOW |
+    O_NONBLOCK``, ``fstat`` of what was opened, and at most ``limit + 1`` bytes read.
+    Raises ``FileNotFoundError`` if absent, else ``OSError`` whose ``strerror`` says why
+    (``ELOOP``: a symlink; ``EINVAL``: not a regular file; ``EFBIG``: over ``limit``).
+    """
+
+    def check(st: os.stat_result) -> None:
+        kind = stat.S_IFMT(st.st_mode)
+        if kind != stat.S_IFREG:
+            code = errno.ELOOP if kind == stat.S_IFLNK else errno.EINVAL
+            raise OSError(code, f"is {_FILE_KINDS.get(kind, 'not a regular file')}, not a regular file", str(path))
+        if st.st_size > limit:
+            raise OSError(errno.EFBIG, f"holds {st.st_size} bytes, more than the {limit} allowed", str(path))
+
+    check(os.lstat(path))
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    try:
+        check(os.fstat(fd))  # what was opened, not what was looked at
+        chunks, left = [], limit + 1
+        while left > 0 and (chunk := os.read(fd, left)):
+            chunks.append(chunk)
+            left -= len(chunk)
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > limit:  # grew after the fstat
+        raise OSError(errno.EFBIG, f"holds more than the {limit} bytes allowed", str(path))
+    return data
+
+
+def _entry_kind(path: Path) -> str:
+    """``"missing"``, ``"dir"`` (a real folder, not a symlink to one), ``"file"`` (a
+    regular file) or ``"other"``; never follows a symlink."""
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return "missing"
+    return "dir" if stat.S_ISDIR(mode) else "file" if stat.S_ISREG(mode) else "other"
+
 
 def _swap_marker(target: Path) -> Path:
     return target.parent / f".{target.name}.swap"
 
 
 @contextmanager
-def _locked(fd_path: Path, *, blocking: bool = True) -> Iterator[bool]:
+def _locked(fd_path: Path, *, blocking: bool = True, nofollow: bool = False) -> Iterator[bool]:
     """Hold an exclusive flock on the file or folder ``fd_path``; yields whether it was taken
-    (always True when ``blocking``)."""
-    fd = os.open(fd_path, os.O_RDONLY)
+    (always True when ``blocking``).  ``nofollow``: a symlink at ``fd_path`` is an error."""
+    fd = os.open(fd_path, os.O_RDONLY | (os.O_NOFOLLOW | os.O_DIRECTORY if nofollow else 0))
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
@@ -150,59 +214,120 @@ def _locked(fd_path: Path, *, blocking: bool = True) -> Iterator[bool]:
         os.close(fd)  # closing drops the lock
 
 
-def _rmtree(path: Path) -> None:
-    shutil.rmtree(path, ignore_errors=True)
+def _rmtree(path: Path) -> bool:
+    """Delete the real folder ``path`` (a symlink or a file is left alone); whether it is gone."""
+    if _entry_kind(path) == "dir":
+        shutil.rmtree(path, ignore_errors=True)  # never follows symlinks inside
+    return not os.path.lexists(path)
+
+
+def _removed(path: Path, why: str) -> str:
+    if _rmtree(path):
+        return f"removed {path}, {why}"
+    return f"could not remove {path} ({why}) completely; remove it by hand"
+
+
+def _bad_marker(marker: Path, target: Path, why: str) -> SwapJournalError:
+    return SwapJournalError(
+        f"{marker}: {why}, so thor's writer of {target.name} did not leave it; nothing was changed -- if no thor "
+        f"command is writing {target.name}, remove {marker}"
+    )
+
+
+def _read_marker(target: Path) -> tuple[Path, Path] | None:
+    """The (staging, aside) folders a swap marker names, or None without a marker.  Only
+    names the writer makes (``.<name>.tmp-<pid>-<hex>``, ``.<name>.old-<pid>-<hex>``, one
+    pid) pass; raises :class:`~thor.errors.SwapJournalError` for anything else."""
+    marker = _swap_marker(target)
+    try:
+        data = read_regular_file(marker, MAX_MARKER_BYTES)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise _bad_marker(marker, target, str(exc.strerror or exc)) from exc
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise _bad_marker(marker, target, "it is not the writer's JSON") from exc
+    if not isinstance(doc, dict) or not all(isinstance(doc.get(k), str) for k in ("tmp", "old")):
+        raise _bad_marker(marker, target, 'it is not a JSON object with the strings "tmp" and "old"')
+    pids = set()
+    for key in ("tmp", "old"):
+        m = _STAGE_RE.fullmatch(doc[key])
+        if m is None or m["name"] != target.name or m["tag"] != key:
+            shown = json.dumps(doc[key][:60])
+            raise _bad_marker(marker, target, f'its "{key}" {shown} is not a .{target.name}.{key}-<pid>-<hex> name')
+        pids.add(m["pid"])
+    if len(pids) != 1:
+        raise _bad_marker(marker, target, "its two names carry different writer pids")
+    return target.parent / doc["tmp"], target.parent / doc["old"]
 
 
 def _finish_swap(target: Path) -> str | None:
-    """With the parent locked: complete the swap recorded in ``target``'s marker, if any.
-    Returns what was done (for the log), or None when there was no marker."""
-    marker = _swap_marker(target)
-    try:
-        doc = json.loads(marker.read_text(encoding="utf-8"))
-        tmp, old = target.parent / str(doc["tmp"]), target.parent / str(doc["old"])
-        if tmp.parent != target.parent or old.parent != target.parent:
-            raise ValueError("names outside the folder")
-    except FileNotFoundError:
+    """With the parent locked: finish the swap recorded in ``target``'s marker -- complete it
+    once the old folder was moved aside, roll it back before that (the target was never
+    touched) -- and say what was done; None when there is no marker.  Only the marker's own
+    staging and aside folders are moved or deleted, only real folders, never a symlink;
+    raises :class:`~thor.errors.SwapJournalError` (nothing changed) for anything else."""
+    names = _read_marker(target)
+    if names is None:
         return None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        # A marker is written atomically, so an unreadable one was not written by thor.
-        raise OSError(f"{marker}: unreadable swap marker ({exc}); inspect and remove it by hand") from exc
-    done = "completed"
-    if tmp.is_dir():
-        if target.exists() or target.is_symlink():
-            if old.exists():
-                raise OSError(
-                    f"{target}: an interrupted replacement left both {old.name} and {tmp.name} while "
-                    f"{target.name} exists again; it was left as is -- inspect them and remove {marker.name}"
-                )
-            os.rename(target, old)
-        os.rename(tmp, target)
-    elif not (target.exists() or target.is_symlink()) and old.is_dir():
+    tmp, old = names
+    marker, parent = _swap_marker(target), target.parent
+    kinds = {p: _entry_kind(p) for p in (tmp, old)}
+    for p, kind in kinds.items():
+        if kind not in ("missing", "dir"):
+            raise _bad_marker(marker, target, f"{p.name} is not a folder")
+    present = _entry_kind(target) != "missing"
+    if kinds[tmp] == "dir":
+        with _locked(tmp, blocking=False, nofollow=True) as free:
+            if not free:
+                return f"left the replacement of {target} to its writer, which holds {tmp.name} and is running"
+        if present and kinds[old] == "dir":
+            raise SwapJournalError(
+                f"{target}: an interrupted replacement left both {old.name} and {tmp.name} while {target.name} "
+                f"exists again; nothing was changed -- inspect them, keep what you need, and remove {marker}"
+            )
+        if present:  # killed before the target was moved aside: it is intact, keep it
+            what = "rolled back an interrupted replacement of {}; " + _removed(tmp, "its unpublished new folder")
+        else:
+            os.rename(tmp, target)
+            what = f"completed an interrupted replacement of {{}} (moved {tmp.name} into place)"
+    elif not present and kinds[old] == "dir":
         os.rename(old, target)  # the new folder is gone: put the old one back
-        done = "rolled back"
-    fsync_dir(target.parent)
-    _rmtree(old)
+        what = f"rolled back an interrupted replacement of {{}} (restored {old.name})"
+    else:
+        what = "completed an interrupted replacement of {}"
+    fsync_dir(parent)
+    if _entry_kind(old) == "dir":
+        what += "; " + _removed(old, "the replaced folder")
     marker.unlink(missing_ok=True)
-    fsync_dir(target.parent)
-    return done
+    fsync_dir(parent)
+    return what.format(target)
 
 
 def recover_output(target: str | os.PathLike[str]) -> list[str]:
     """Finish or roll back an interrupted replacement of the folder ``target`` and delete the
-    staging folders of dead writers; return one note per action (empty if nothing was left).
+    staging folders of dead writers; return one note per action (empty if nothing was left),
+    each also logged as a warning.
 
-    Cheap when there is nothing to do (one listing of the parent, no lock, no write), and a
-    no-op where the parent cannot be written (a read-only copy is simply read as it is).
+    Only names the writer makes beside ``target`` are touched (its staging, aside and marker
+    names), only real folders and regular files, never through a symlink.  Cheap when there
+    is nothing to do (one listing of the parent, no lock, no write), and a no-op where the
+    parent cannot be written (a read-only copy is simply read as it is).
+
+    Raises:
+        SwapJournalError: a swap marker thor's writer cannot have left (see
+            :func:`_finish_swap`); nothing is changed.
     """
     target = Path(target).absolute()
     parent = target.parent
     prefix = f".{target.name}."
-    # The swap marker's own atomic-write temporary (``..<name>.swap.*.tmp``): a writer
+    # The swap marker's own atomic-write temporary (``..<name>.swap.<hex>.tmp``): a writer
     # killed while writing the marker, before the swap was decided, leaves it behind.
-    marker_tmp = f".{_swap_marker(target).name}."
+    marker_tmp = re.compile(re.escape(f".{_swap_marker(target).name}.") + r"[0-9a-f]{8}\.tmp")
     try:
-        leftovers = [e for e in os.listdir(parent) if e.startswith((prefix, marker_tmp))]
+        leftovers = [e for e in os.listdir(parent) if e.startswith((prefix, f".{prefix}"))]
     except OSError:
         return []
     if not leftovers or not os.access(parent, os.W_OK | os.X_OK):
@@ -211,23 +336,23 @@ def recover_output(target: str | os.PathLike[str]) -> list[str]:
     with _locked(parent):
         done = _finish_swap(target)
         if done:
-            notes.append(f"{done} an interrupted replacement of {target}")
+            notes.append(done)
+        journal_left = _entry_kind(_swap_marker(target)) != "missing"
         for entry in sorted(os.listdir(parent)):
             m = _STAGE_RE.fullmatch(entry)
             path = parent / entry
-            if m and m["name"] == target.name and m["tag"] == "tmp" and path.is_dir():
+            kind = _entry_kind(path)
+            if m and m["name"] == target.name and m["tag"] == "tmp" and kind == "dir":
                 try:
-                    with _locked(path, blocking=False) as free:
+                    with _locked(path, blocking=False, nofollow=True) as free:
                         if free:
-                            _rmtree(path)
-                            notes.append(f"removed {path}, left by a writer (pid {m['pid']}) that is gone")
+                            notes.append(_removed(path, f"left by a writer (pid {m['pid']}) that is gone"))
                 except FileNotFoundError:
                     pass
-            elif m and m["name"] == target.name and m["tag"] == "old" and path.is_dir():
+            elif m and m["name"] == target.name and m["tag"] == "old" and kind == "dir" and not journal_left:
                 # no marker (finished above), so this is a deleted old folder's remains
-                _rmtree(path)
-                notes.append(f"removed {path}, the remains of a replaced folder")
-            elif entry.startswith(marker_tmp) and entry.endswith(".tmp") and path.is_file():
+                notes.append(_removed(path, "the remains of a replaced folder"))
+            elif marker_tmp.fullmatch(entry) and kind == "file":
                 # markers are written under the parent's lock, which we hold: this one's
                 # writer is gone, and the swap it was about to decide never started
                 path.unlink(missing_ok=True)
@@ -235,7 +360,7 @@ def recover_output(target: str | os.PathLike[str]) -> list[str]:
         legacy = [
             parent / e for e in os.listdir(parent) if (m2 := _LEGACY_OLD_RE.fullmatch(e)) and m2["name"] == target.name
         ]
-        if not (target.exists() or target.is_symlink()) and len(legacy) == 1 and legacy[0].is_dir():
+        if _entry_kind(target) == "missing" and len(legacy) == 1 and _entry_kind(legacy[0]) == "dir":
             os.rename(legacy[0], target)  # an older thor died between its two renames
             notes.append(f"restored {target} from {legacy[0].name}, left by an interrupted replacement")
         fsync_dir(parent)
@@ -285,8 +410,9 @@ class StagedOutput:
         folder (or a file) is at the target.  ``replace=True``: an existing target is swapped
         out through the journal and deleted; ``replaceable(target)`` (under the lock) may veto
         it by returning a reason, raised as ``FileExistsError``.  A rename that fails leaves
-        the old folder in place (and the error raised); if the process dies once the swap is
-        decided (the marker written), the next :func:`recover_output` finishes it.
+        the old folder in place (and the error raised); if the process dies after the marker
+        is written, the next :func:`recover_output` completes the swap once the old folder was
+        moved aside, and rolls it back before that.
         """
         assert self.path is not None, "publish() outside the with block"
         tmp, target, parent = self.path, self.target, self.target.parent
@@ -320,7 +446,7 @@ class StagedOutput:
             except BaseException as exc:
                 # Still alive: the caller gets the error, so keep the old folder if the new
                 # one is not in place yet, and finish the swap if it is.  Only if that fails
-                # too is the journal left for the next open (which then completes the swap).
+                # too is the journal left for the next open (which then finishes the swap).
                 try:
                     if tmp.is_dir():
                         if not (target.exists() or target.is_symlink()) and old.is_dir():

@@ -42,6 +42,7 @@ __all__ = [
     "UsageError",
     "CommandError",
     "OutputPathError",
+    "SwapJournalError",
 ]
 
 
@@ -199,3 +200,11 @@ class CommandError(ThorError):
 class OutputPathError(ThorValueError):
     """An output path that cannot be written (missing or file-typed parent, read-only
     folder, a folder where a file is wanted); raised before any work is done."""
+
+
+class SwapJournalError(ThorError, OSError):
+    """A swap marker (``.<name>.swap``, the journal of a folder replacement) that thor's
+    writer cannot have left: not a small regular file (a symlink, a FIFO, a device, too
+    large), not the writer's JSON, or naming entries other than the writer's own staging and
+    aside folders.  Recovery refuses it and changes nothing; the message names the marker and
+    the fix (remove it).  An ``OSError`` too, as every other failure of the swap."""

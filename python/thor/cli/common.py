@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from thor._extras import requires
 from thor._files import check_mesh_header, read_npy, read_text
+from thor._io import recover_output
 from thor.errors import CommandError, InputFileError, UsageError
 
 __all__ = [
@@ -92,6 +93,7 @@ def load_library(path: Path) -> Any:
     """The :class:`~thor.library.Library` at ``path``; a missing folder says how to build one."""
     from thor.library import Library  # scikit-learn, skops
 
+    recover_output(path)  # a replacement interrupted between its renames leaves no folder at ``path``
     if not path.exists():
         raise CommandError(f"library {path}: no such folder; build one with `thor build-library MESHES -o {path}`")
     return Library.load(path)
