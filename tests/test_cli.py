@@ -740,7 +740,7 @@ def test_build_library_subprocess_then_inspect_json(cli: Inputs) -> None:
     # and leaves the library as it was.
     assert_user_error(again, "build-library", str(lib), "already exists", "--overwrite")
     assert Library.load(lib).classes_ == sorted(CLASSES)
-    assert_user_error(not_a_library, "build-library", str(cli.meshes), "not a thor library", "--overwrite")
+    assert_user_error(not_a_library, "build-library", str(cli.meshes), "is the command's input")  # issue 27
     assert sorted(p.name for p in cli.meshes.iterdir()) == ["bottle.ply", "cracker_box.ply", "soup_can.obj"]
 
 

@@ -10,7 +10,6 @@ are still finished (more of them in test_hostile_state.py).
 from __future__ import annotations
 
 import fnmatch
-import hashlib
 import json
 import logging
 import os
@@ -27,6 +26,7 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
+from _trees import tree_digest
 from thor._io import MAX_MARKER_BYTES, StagedOutput, read_regular_file, recover_output
 from thor.cli import main
 from thor.errors import SwapJournalError
@@ -34,24 +34,6 @@ from thor.library import Library
 
 TMP = ".lib.tmp-7-0123456789ab"  # names the writer of "lib" makes (pid 7)
 OLD = ".lib.old-7-0123456789ab"
-
-
-def _tree(root: Path) -> dict[str, Any]:
-    """Every entry under ``root``: a file's sha256, a symlink's target, "dir" (never followed)."""
-    out: dict[str, Any] = {}
-    for dirpath, dirnames, filenames in os.walk(root):
-        for name in dirnames + filenames:
-            p = Path(dirpath) / name
-            rel = str(p.relative_to(root))
-            if p.is_symlink():
-                out[rel] = ("link", os.readlink(p))
-            elif p.is_dir():
-                out[rel] = "dir"
-            elif p.is_file():
-                out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
-            else:
-                out[rel] = "special"
-    return out
 
 
 @contextmanager
@@ -118,10 +100,10 @@ def _marker(parent: Path, doc: object) -> Path:
 
 
 def _refused(parent: Path, match: str) -> SwapJournalError:
-    before = _tree(parent.parent)
+    before = tree_digest(parent.parent)
     with pytest.raises(SwapJournalError, match=match) as info:
         _recover(parent / "lib")
-    assert _tree(parent.parent) == before  # nothing was changed
+    assert tree_digest(parent.parent) == before  # nothing was changed
     message = str(info.value)
     assert "\n" not in message and str(parent / ".lib.swap") in message and "remove" in message
     return info.value
@@ -225,9 +207,9 @@ def test_writer_names_that_are_symlinks_are_never_followed(tmp_path: Path) -> No
     (parent / "..lib.swap.k1ll3d.tmp").write_text("{")  # not _new_temp_file's 8 hex digits
     os.mkfifo(parent / "..lib.swap.0badf00d.tmp")
     shutil.rmtree(parent / "lib")  # even with the target missing (legacy restore)
-    before = _tree(tmp_path)
+    before = tree_digest(tmp_path)
     assert _recover(parent / "lib") == []
-    assert _tree(tmp_path) == before
+    assert tree_digest(tmp_path) == before
 
 
 def test_a_marker_naming_a_live_writers_staging_folder_leaves_it(tmp_path: Path) -> None:
@@ -238,10 +220,10 @@ def test_a_marker_naming_a_live_writers_staging_folder_leaves_it(tmp_path: Path)
         (staged.path / "half").write_text("written")
         pid, token = staged.path.name.split("-")[1:]
         _marker(parent, {"tmp": staged.path.name, "old": f".lib.old-{pid}-{token}"})
-        before = _tree(tmp_path)
+        before = tree_digest(tmp_path)
         (note,) = _recover(parent / "lib")
         assert "its writer" in note and "is running" in note
-        assert _tree(tmp_path) == before  # neither published nor deleted
+        assert tree_digest(tmp_path) == before  # neither published nor deleted
         (parent / ".lib.swap").unlink()
 
 
@@ -372,16 +354,16 @@ def test_fuzz_a_marker_never_removes_what_the_writer_did_not_make(content: bytes
         for name in present - {"lib"}:
             _folder(parent / name, name)
         (parent / ".lib.swap").write_bytes(content)
-        before = _tree(Path(root))
+        before = tree_digest(Path(root))
         try:
             notes = _recover(parent / "lib")
         except SwapJournalError as exc:
             event("refused")
             assert "\n" not in str(exc) and str(parent / ".lib.swap") in str(exc) and "remove" in str(exc)
-            assert _tree(Path(root)) == before  # refused: nothing changed
+            assert tree_digest(Path(root)) == before  # refused: nothing changed
             return
         event("recovered")
-        after = _tree(Path(root))
+        after = tree_digest(Path(root))
         kept = {rel: v for rel, v in before.items() if not rel.startswith("p" + os.sep) or not _writer_name(rel[2:])}
         lost = {rel for rel, v in kept.items() if after.get(rel) != v}
         assert not lost, (content, present, notes, lost)

@@ -15,7 +15,7 @@ defaults are in ``docs/decisions.md`` ("Calibration and the open-set score").
 from __future__ import annotations
 
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -122,8 +122,14 @@ def calibrate_library_report(
     path: str | Path,
     meshes: Mapping[str, trimesh.Trimesh] | str | Path | None = None,
     params: CalibrationParams = CalibrationParams(),
+    *,
+    before_store: Callable[[CalibrationReport], object] | None = None,
 ) -> CalibrationReport:
-    """:func:`calibrate_library`, also returning the reliability bins before and after."""
+    """:func:`calibrate_library`, also returning the reliability bins before and after.
+
+    ``before_store(report)`` is called once the calibration is fitted and before the library
+    is rewritten (e.g. to draw the reliability diagram): an error it raises propagates and
+    leaves the library as it was."""
     lib = Library.load(path)
     rp = replace(
         params.recognizer or RecognizerParams(), max_workers=1, max_novelty=None, reject_below=None, novelty="support"
@@ -163,14 +169,17 @@ def calibrate_library_report(
         reference=reference,
         thresholds={k: float(np.quantile(v, params.coverage, method="higher")) for k, v in scores.items()},
     )
-    manifest = {k: v for k, v in lib.manifest.items() if k not in FORMAT_KEYS}
-    manifest["calibration"] = cal.to_dict()
-    write_library(path, manifest, lib.models_, overwrite=True, arrays=lib.arrays_)
-    return CalibrationReport(
+    report = CalibrationReport(
         calibration=cal,
         before=reliability_bins([p for p, _ in before], [c for _, c in before]),
         after=reliability_bins([p for p, _ in after], [c for _, c in after]),
     )
+    if before_store is not None:
+        before_store(report)
+    manifest = {k: v for k, v in lib.manifest.items() if k not in FORMAT_KEYS}
+    manifest["calibration"] = cal.to_dict()
+    write_library(path, manifest, lib.models_, overwrite=True, arrays=lib.arrays_)
+    return report
 
 
 def _scene_instances(

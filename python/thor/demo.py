@@ -23,10 +23,14 @@ from thor._validate import check_bool, check_int
 if TYPE_CHECKING:
     from thor.evaluation.summary import EvaluationSummary
 
-__all__ = ["FIRST_SEED", "DemoLibrary", "DemoParams", "DemoResult", "DemoScenes", "run"]
+__all__ = ["DEMO_FILES", "FIRST_SEED", "DemoLibrary", "DemoParams", "DemoResult", "DemoScenes", "run"]
 
 #: Scene seed ``k`` of a demo is ``FIRST_SEED + k``: seeds no training view or calibration uses.
 FIRST_SEED = 1000
+
+#: What a demo folder holds (see :class:`DemoParams`); a folder holding anything else is not
+#: written into.
+DEMO_FILES = ("library", "scenes", "report")
 
 #: The order of the occlusion levels in the report's breakdowns.
 _ORDER = {"occlusion": ["none", "low", "high"]}
@@ -143,7 +147,8 @@ def run(
 
     Raises:
         MissingExtraError: the ``train`` or ``report`` extra is not installed.
-        OutputPathError: ``params.output`` cannot be written.
+        OutputPathError: ``params.output`` cannot be written, or holds other files than
+            :data:`DEMO_FILES` (an earlier demo's are replaced).
     """
     params = DemoParams() if params is None else params
     check_extra("train", "thor.demo.run")
@@ -156,7 +161,7 @@ def run(
 
     t_all = time.perf_counter()
     out = params.output
-    check_output_path(out, "demo folder")
+    check_output_path(out, "demo folder", own=DEMO_FILES)
     out.mkdir(parents=True, exist_ok=True)
     notify = on_stage if on_stage is not None else (lambda stage: None)
     notify(params)

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import io
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from thor._extras import check_extra
+from thor._io import atomic_write_bytes
 from thor._outputs import check_output_path
 from thor.cli.common import load_library, print_json, read_cloud
 from thor.cli.options import add_command, figure_path, positive_float
@@ -25,9 +27,13 @@ def cmd_describe(args: argparse.Namespace) -> int:
     from thor.frames import InstanceResult, ObjectCloud, process_instance
 
     out = args.output if args.output is not None else Path(f"{args.cloud.stem}_tops.png")
-    check_output_path(out, "figure", kind="file")
-    if args.save_vector is not None:
-        check_output_path(args.save_vector, "descriptor file", kind="file")
+    vector = args.save_vector
+    if vector is not None and not str(vector).endswith(".npy"):
+        vector = Path(f"{vector}.npy")  # the name numpy.save writes
+    inputs = [args.cloud, args.library]
+    check_output_path(out, "figure", kind="file", inputs=inputs, others={"descriptor file": vector})
+    if vector is not None:
+        check_output_path(vector, "descriptor file", kind="file", inputs=inputs)
     params = load_library(args.library).params_ if args.library is not None else TopsParams()
     pts = read_cloud(args.cloud) * args.unit
     pre = PreprocessParams(
@@ -45,8 +51,10 @@ def cmd_describe(args: argparse.Namespace) -> int:
     dgms = diagrams(view.points, params)
     vec = tops_descriptor(view.points, params)
     save_describe_figure(view, out, params, title=f"TOPS of {args.cloud.name}", normalized=True)
-    if args.save_vector is not None:
-        np.save(args.save_vector, vec)
+    if vector is not None:
+        buf = io.BytesIO()
+        np.save(buf, vec)
+        atomic_write_bytes(vector, buf.getvalue())
     doc: dict[str, Any] = {
         "cloud": str(args.cloud),
         "n_points": int(pts.shape[0]),

@@ -80,7 +80,11 @@ def _check_options(args: argparse.Namespace) -> None:
     check_extra("report", "thor evaluate (the report's figures)")
     if args.scheduler is not None:
         check_extra("cluster", "thor evaluate --scheduler")
-    check_output_path(args.output, "report folder")
+    from thor.evaluation.report import REPORT_FILES
+
+    check_output_path(
+        args.output, "report folder", inputs=[args.library, args.dataset, args.class_map], own=REPORT_FILES
+    )
 
 
 def _open_dataset(args: argparse.Namespace, lib: Any) -> Any:

@@ -81,9 +81,9 @@ def cmd_build_library(args: argparse.Namespace) -> int:
     config = _library_config(args)
     out: Path = args.output
     # Everything about -o is checked before the build, not after minutes of rendering and training.
-    check_output_path(out, "library", parent_must_exist=True)
+    check_output_path(out, "library", parent_must_exist=True, inputs=[source])
     if args.cache is not None:
-        check_output_path(args.cache, "cache")
+        check_output_path(args.cache, "cache", inputs=[source], others={"library": out})
     recover_output(out)  # an interrupted --overwrite is finished (or rolled back) first
     if out.exists() or out.is_symlink():
         if not args.overwrite:
@@ -255,7 +255,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from thor.calibrate import CalibrationParams, calibrate_library_report  # Open3D, scikit-learn
     from thor.synthetic.scenes import SceneParams
 
-    lib = load_library(args.library)
     figure = args.figure
     if figure is None:
         figure = args.library.parent / f"{args.library.resolve().name}-reliability.png"
@@ -265,8 +264,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     except MissingExtraError as exc:
         no_figure = str(exc)
     draw = no_figure is None
-    if draw:
-        check_output_path(figure, "reliability diagram", kind="file")
+    # (a missing library's default figure would fail for want of a folder: the load says why)
+    if draw and (args.figure is not None or args.library.parent.is_dir()):
+        check_output_path(figure, "reliability diagram", kind="file", inputs=[args.library, args.meshes])
+    lib = load_library(args.library)
     meshes = _calibration_meshes(args, lib)
     k = len(meshes)
     scenes = SceneParams(n_objects=(min(4, k), min(6, k)), region_m=(0.9, 0.6))
@@ -274,18 +275,19 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     params = CalibrationParams(
         scenes=scenes, per_group=args.per_group, **given(seeds=seeds, n_scenes=args.scenes, coverage=args.coverage)
     )
-    t0 = time.perf_counter()
-    report = calibrate_library_report(args.library, meshes, params)
-    cal = report.calibration
-    written = None
-    if draw:
+    drawn: list[Path] = []
+
+    def draw_figure(report: Any) -> None:  # before the library is rewritten: a failure leaves it as it was
         from thor.figures.reliability import save_reliability_figure  # matplotlib
 
-        written = save_reliability_figure(
-            {"uncalibrated": report.before, "temperature-scaled": report.after},
-            figure,
-            title=f"{args.library}: calibration scenes (seeds {list(cal.seeds)})",
-        )
+        panels = {"uncalibrated": report.before, "temperature-scaled": report.after}
+        title = f"{args.library}: calibration scenes (seeds {list(report.calibration.seeds)})"
+        drawn.append(save_reliability_figure(panels, figure, title=title))
+
+    t0 = time.perf_counter()
+    report = calibrate_library_report(args.library, meshes, params, before_store=draw_figure if draw else None)
+    cal = report.calibration
+    written = drawn[0] if drawn else None
     if args.json:
         doc = cal.to_dict()
         doc.pop("reference", None)

@@ -66,7 +66,8 @@ def cmd_recognize(args: argparse.Namespace) -> int:
     from thor.recognize import Recognizer  # scikit-learn
 
     if args.overlay is not None:
-        check_output_path(args.overlay, "overlay", kind="file")
+        inputs = [args.library, args.folder, args.intrinsics, *args.depth, *args.labels, *args.rgb]
+        check_output_path(args.overlay, "overlay", kind="file", inputs=inputs)
     lib = load_library(args.library)
     jobs = _recognize_jobs(args, lib)
     if args.overlay is not None and len(jobs) != 1:

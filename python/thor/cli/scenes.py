@@ -20,7 +20,7 @@ def cmd_scenes(args: argparse.Namespace) -> int:
     from thor.synthetic.scenes import SceneParams, generate_scenes
 
     source = mesh_source(args)
-    check_output_path(args.output, "scene folder")
+    check_output_path(args.output, "scene folder", inputs=[source])
     # An explicit --objects is done as asked or refused; the default adapts to small mesh sets.
     region = tuple(args.region)
     SceneParams(region_m=region)  # a region off the table fails before the meshes load

@@ -23,9 +23,10 @@ def cmd_segment(args: argparse.Namespace) -> int:
 
     if args.output.suffix.lower() != ".png":
         raise UsageError(f"-o {args.output}: the label image is written as a 16-bit PNG; give a .png path")
-    check_output_path(args.output, "label image", kind="file")
+    inputs = [args.depth, args.intrinsics, args.rgb]
+    check_output_path(args.output, "label image", kind="file", inputs=inputs, others={"overlay": args.overlay})
     if args.overlay is not None:
-        check_output_path(args.overlay, "overlay", kind="file")
+        check_output_path(args.overlay, "overlay", kind="file", inputs=inputs)
     intr, stated = read_intrinsics(args.intrinsics)
     depth_unit = args.depth_unit if args.depth_unit is not None else (0.001 if stated is None else stated)
     job = depth_job(args.depth, args.rgb, intr, str(args.intrinsics), depth_unit)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from thor._extras import requires
+from thor._outputs import check_output_path
 from thor.errors import InvalidParameterError
 from thor.evaluation.records import InstanceRecord, check_records, write_instances_csv
 from thor.evaluation.summary import AttributeValueAccuracy, EvaluationSummary, FoldStat
@@ -26,10 +27,27 @@ if TYPE_CHECKING:
 
     from thor.library.calibration import Calibration
 
-__all__ = ["CONFUSION_PNG", "RELIABILITY_PNG", "calibration_summary", "format_table", "write_report"]
+__all__ = ["CONFUSION_PNG", "RELIABILITY_PNG", "REPORT_FILES", "calibration_summary", "format_table", "write_report"]
 
 CONFUSION_PNG = "confusion.png"
 RELIABILITY_PNG = "reliability.png"
+#: The names a report folder holds (glob patterns): :func:`write_report`'s, ``thor evaluate
+#: --open-set``'s ``openset.json``, ``--segment``'s ``segmentation.*``, ``thor demo``'s
+#: figures.  A folder holding anything else is not written into (:func:`check_output_path`).
+REPORT_FILES = (
+    "summary.md",
+    "summary.html",
+    "summary.json",
+    "instances.csv",
+    CONFUSION_PNG,
+    "accuracy_by_*.png",
+    RELIABILITY_PNG,
+    "openset.json",
+    "segmentation.csv",
+    "segmentation.json",
+    "overlay.png",
+    "describe.png",
+)
 
 # --------------------------------------------------------------------------- text
 
@@ -334,7 +352,9 @@ def write_report(
     (their count is checked).  ``figures``: caption -> file name of more images already in
     ``out_dir`` (e.g. a label overlay), shown at the end of the summaries; a name that is not
     a file there is an error.  ``calibration``: the library's, whose calibration-scene ECE
-    and thresholds the JSON repeats.
+    and thresholds the JSON repeats.  Raises :class:`~thor.errors.OutputPathError` if
+    ``out_dir`` holds other files than a report's (:data:`REPORT_FILES` and ``figures``) or
+    lies inside a thor library.
     """
     records = list(records)
     check_records(records)
@@ -346,8 +366,9 @@ def write_report(
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InvalidParameterError(f"report folder {out} exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
     extra = dict(figures or {})
+    check_output_path(out, "report folder", own=(*REPORT_FILES, *extra.values()))
+    out.mkdir(parents=True, exist_ok=True)
     for caption, name in extra.items():
         if Path(name).name != name or not (out / name).is_file():
             raise InvalidParameterError(

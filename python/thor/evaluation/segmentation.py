@@ -30,6 +30,7 @@ from thor._outputs import check_output_path
 from thor.datasets import Dataset, DatasetFrame
 from thor.errors import FrameError, InvalidParameterError
 from thor.evaluation.records import InstanceRecord
+from thor.evaluation.report import REPORT_FILES
 from thor.recognize import Recognizer
 from thor.segment import Segmentation, SegmentParams
 
@@ -398,7 +399,7 @@ def write_segmentation_report(
     """``segmentation.csv`` (one row per frame) and ``segmentation.json`` (the summary and
     every frame's matches) in ``folder``; returns the JSON's path."""
     folder = Path(folder)
-    check_output_path(folder, "report folder")
+    check_output_path(folder, "report folder", own=REPORT_FILES)
     folder.mkdir(parents=True, exist_ok=True)
     with open(folder / "segmentation.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
