@@ -477,7 +477,7 @@ def test_usage_errors(
     assert code == 2 and "--bag needs --labels-topic (instance masks) and --classes" in err
     (tmp_path / "file.txt").write_text("")
     code, out, err = _cli(capsys, "recognize", lib, *_bag_args(one_bag, "--out", tmp_path / "file.txt" / "r.mcap"))
-    assert code == 1 and out == "" and "results recording" in err and "is a file, not a folder" in err
+    assert code == 1 and out == "" and "--out file" in err and "file.txt is not a folder" in err
     folder = tmp_path / "plain"
     folder.mkdir()
     with pytest.raises(RecordingError, match="a folder without metadata.yaml is not a ROS 2 bag"):
@@ -526,6 +526,31 @@ def test_the_cli_names_a_missing_extra(
     assert r.returncode == 1 and r.stdout == "", r.stderr
     assert f"install the {extra!r} extra: pip install 'thor-tops[{extra}]'" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "v.rrd").exists()
+
+
+def test_outputs_never_land_on_the_inputs(
+    scenes: Scenes, small_library: Library, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import hashlib
+
+    rec = write_recording(tmp_path / "rec", scenes.frames[:1], kind="mcap")  # a ROS 2 bag folder
+    (bare,) = rec.glob("*.mcap")
+
+    def digest() -> list[tuple[str, str]]:
+        return [(p.name, hashlib.sha256(p.read_bytes()).hexdigest()) for p in sorted(rec.iterdir())]
+
+    before = digest()
+    lib = small_library.path
+    for extra, phrase in (
+        (["--out", bare], "input"),  # a file of the recording
+        (["--out", rec / "results.mcap"], "input"),  # inside the recording's folder
+        (["--out", lib / "r.mcap"], "library"),
+        (["--rerun", lib / "r.rrd"], "library"),
+    ):
+        code, out, err = _cli(capsys, "recognize", lib, *_bag_args(rec, *extra))
+        assert code == 1 and out == "" and len(err.strip().splitlines()) == 1 and phrase in err, err
+    assert digest() == before
+    assert not (lib / "r.mcap").exists() and not (lib / "r.rrd").exists()
 
 
 def test_outputs_are_not_left_half_written(one_bag: Path, small_library: Library, tmp_path: Path) -> None:

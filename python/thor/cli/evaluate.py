@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from thor._extras import check_extra
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.cli.common import load_library, print_json, progress, segment_params
 from thor.cli.options import (
     DATASET_LAYOUTS,
@@ -96,7 +96,11 @@ def _check_options(args: argparse.Namespace) -> None:
     check_extra("report", "thor evaluate (the report's figures)")
     if args.scheduler is not None:
         check_extra("cluster", "thor evaluate --scheduler")
-    check_output_path(args.output, "report folder")
+    from thor.evaluation.report import REPORT_FILES
+
+    check_output_path(
+        args.output, "report folder", inputs=[args.library, args.dataset, args.class_map], own=REPORT_FILES
+    )
 
 
 def _open_dataset(args: argparse.Namespace, lib: Any) -> Any:

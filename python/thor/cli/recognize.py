@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.cli.common import load_library, log, recognizer_params, segment_params
 from thor.cli.options import DATASET_LAYOUTS, add_command, add_recognition_options, add_segment_options
 from thor.cli.recording import add_recording_options, cmd_recognize_recording, refuse_without_bag
@@ -68,7 +68,8 @@ def cmd_recognize(args: argparse.Namespace) -> int:
         return cmd_recognize_recording(args)
     refuse_without_bag(args)
     if args.overlay is not None:
-        check_output_path(args.overlay, "overlay", kind="file")
+        inputs = [args.library, args.folder, args.intrinsics, *args.depth, *args.labels, *args.rgb]
+        check_output_path(args.overlay, "overlay", kind="file", inputs=inputs)
     lib = load_library(args.library)
     jobs = _recognize_jobs(args, lib)
     if args.overlay is not None and len(jobs) != 1:

@@ -21,6 +21,7 @@ from typing import Any
 
 from thor._extras import check_extra
 from thor._files import read_json
+from thor._outputs import check_output_path
 from thor.cli.common import load_library, log, progress, recognizer_params, segment_params
 from thor.cli.options import non_negative_float, positive_float, positive_int
 from thor.errors import CommandError, InputFileError, UsageError
@@ -218,6 +219,11 @@ def cmd_recognize_recording(args: argparse.Namespace) -> int:
     if args.depth or args.labels or args.rgb or args.folder is not None or args.overlay is not None:
         raise UsageError("--bag reads the frames of a recording; do not add --depth/--labels/--rgb/--folder/--overlay")
     check_recording_options(args, "recognize")
+    inputs = [args.bag, args.library, getattr(args, "intrinsics", None)]
+    for flag, path in (("--out", args.out), ("--rerun", args.rerun)):  # never onto an input or each other
+        if path is not None:
+            other = {"--rerun": args.rerun} if flag == "--out" else {"--out": args.out}
+            check_output_path(path, f"{flag} file", kind="file", inputs=inputs, others=other)
     results = ResultsWriter(args.out, source=str(args.bag)) if args.out is not None else None
     rerun = RerunWriter(args.rerun, name=args.bag.name) if args.rerun is not None else None
     lib = load_library(args.library)

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from thor._extras import check_extra
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.cli.common import mesh_source, print_json
 from thor.cli.options import add_command, add_mesh_source, positive_float, positive_int, seed
 
@@ -20,7 +20,7 @@ def cmd_scenes(args: argparse.Namespace) -> int:
     from thor.synthetic.scenes import SceneParams, generate_scenes
 
     source = mesh_source(args)
-    check_output_path(args.output, "scene folder")
+    check_output_path(args.output, "scene folder", inputs=[source])
     # An explicit --objects is done as asked or refused; the default adapts to small mesh sets.
     region = tuple(args.region)
     SceneParams(region_m=region)  # a region off the table fails before the meshes load

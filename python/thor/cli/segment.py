@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from thor._io import atomic_write, check_output_path
+from thor._io import atomic_write
+from thor._outputs import check_output_path
 from thor.cli.common import print_json, segment_params
 from thor.cli.options import add_command, add_depth_unit, add_segment_options
 from thor.cli.serve import depth_job, read_intrinsics
@@ -22,9 +23,10 @@ def cmd_segment(args: argparse.Namespace) -> int:
 
     if args.output.suffix.lower() != ".png":
         raise UsageError(f"-o {args.output}: the label image is written as a 16-bit PNG; give a .png path")
-    check_output_path(args.output, "label image", kind="file")
+    inputs = [args.depth, args.intrinsics, args.rgb]
+    check_output_path(args.output, "label image", kind="file", inputs=inputs, others={"overlay": args.overlay})
     if args.overlay is not None:
-        check_output_path(args.overlay, "overlay", kind="file")
+        check_output_path(args.overlay, "overlay", kind="file", inputs=inputs)
     intr, stated = read_intrinsics(args.intrinsics)
     depth_unit = args.depth_unit if args.depth_unit is not None else (0.001 if stated is None else stated)
     job = depth_job(args.depth, args.rgb, intr, str(args.intrinsics), depth_unit)

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from thor._extras import requires
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.outputs import publish_file
 
 if TYPE_CHECKING:

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from thor._extras import requires
-from thor._io import check_output_path
+from thor._outputs import check_output_path
 from thor.camera import CameraIntrinsics
 from thor.outputs import publish_file
 
