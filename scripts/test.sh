@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 source scripts/_python.sh
 trap 'echo "test.sh: total wall time $((SECONDS / 60)) min $((SECONDS % 60)) s" >&2' EXIT
 
-bash scripts/install.sh test
+bash scripts/install.sh test,rerun  # the Rerun writer's tests need rerun-sdk, which [all] leaves out
 bash scripts/lint.sh
 cargo test --quiet
 status=0
