@@ -198,9 +198,11 @@ def test_reading_holds_a_bounded_number_of_messages(tmp_path: Path) -> None:
 def test_pairing_is_the_nearest_stamp_within_the_tolerance(gaps: list[int], partner: list[Any], tol: int) -> None:
     primaries = list(np.cumsum(gaps))
     p_stamps = list(np.cumsum([g for g, _ in partner]))
-    stream = [(s, "d", s) for s in primaries] + [
-        (s + lag, "c", s) for s, (_, lag) in zip(p_stamps, partner, strict=True)
-    ]
+    # Log times jitter around the stamps (lag -3..3), but one topic's messages arrive in the
+    # order they were sent (one publisher, one connection): stamps increase along a topic in
+    # log order, which the streaming pairing relies on (thor.datasets.ros_pairing).
+    logs = list(np.maximum.accumulate([s + lag for s, (_, lag) in zip(p_stamps, partner, strict=True)]))
+    stream = [(s, "d", s) for s in primaries] + [(t, "c", s) for t, s in zip(logs, p_stamps, strict=True)]
     stream.sort(key=lambda e: (e[0], e[1]))  # log order
     pairing = NearestPairing(["c"], tolerance_ns=tol, lag_ns=10_000)
     out = []
