@@ -84,6 +84,7 @@ def test_cluster_build_equals_the_serial_build_file_by_file(
     assert all(t.seconds > 0 for t in report.tasks)
 
 
+@pytest.mark.slow  # 15 s at load 2; the bit-identical cluster build stays in the default suite
 def test_local_processes_and_a_resumed_build_give_the_same_files(
     serial: Path, meshes: dict[str, trimesh.Trimesh], tmp_path: Path
 ) -> None:
@@ -106,6 +107,7 @@ def test_local_scheduler_spec_starts_and_stops_its_own_cluster(
 
 
 # --------------------------------------------------------------------------- failures
+@pytest.mark.slow  # 27 s at load 2; the bit-identical cluster build stays in the default suite
 def test_a_killed_worker_is_retried_and_the_library_is_unchanged(
     serial: Path, meshes: dict[str, trimesh.Trimesh], tmp_path: Path
 ) -> None:
