@@ -36,6 +36,7 @@ __all__ = [
     "check_int",
     "check_number",
     "check_pair",
+    "finite_float",
 ]
 
 
@@ -48,6 +49,18 @@ def _fail(error: type[ThorValueError], owner: str, name: str, value: object, req
     if len(shown) > 60:  # never echo unbounded input
         shown = shown[:57] + "..."
     return error(f"{where} = {shown}: must be {requirement}")
+
+
+def finite_float(value: object) -> float | None:
+    """``value`` as a finite float, or ``None`` for anything else: a bool, a non-number, NaN,
+    infinity, or an integer too large for a double (``float(10**400)`` raises OverflowError)."""
+    if isinstance(value, bool) or not isinstance(value, Real):
+        return None
+    try:
+        v = float(value)
+    except (OverflowError, ValueError, TypeError):
+        return None
+    return v if math.isfinite(v) else None
 
 
 def _bounds(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
@@ -75,11 +88,9 @@ def check_number(
     """``value`` as a finite float within the bounds (``lo_open``: strictly above ``lo``),
     or ``error`` naming ``owner.name``, the value, the bounds and ``unit``."""
     requirement = "a finite number " + _bounds(lo, hi, lo_open, hi_open) + (f" ({unit})" if unit else "")
-    if isinstance(value, bool) or not isinstance(value, Real):
-        raise _fail(error, owner, name, value, requirement)
-    v = float(value)
+    v = finite_float(value)
     if (
-        not math.isfinite(v)
+        v is None
         or (lo is not None and (v <= lo if lo_open else v < lo))
         or (hi is not None and (v >= hi if hi_open else v > hi))
     ):
@@ -150,9 +161,10 @@ def check_pair(
         raise _fail(error, owner, name, value, requirement) from None
     pair = []
     for v in (a, b):
-        if isinstance(v, bool) or not isinstance(v, Real) or not math.isfinite(float(v)):
+        f = finite_float(v)
+        if f is None:
             raise _fail(error, owner, name, value, requirement)
-        pair.append(float(v))
+        pair.append(f)
     low, high = pair
     if (low >= high if strict else low > high) or (lo is not None and low < lo):
         raise _fail(error, owner, name, value, requirement)

@@ -11,7 +11,10 @@ import numpy as np
 from thor._validate import check_fields, check_number, check_pair
 from thor.errors import InvalidParameterError
 
-__all__ = ["TopsParams"]
+__all__ = ["MAX_PI_PIXELS", "TopsParams"]
+
+#: The most pixels along one axis of the persistence-image grid (the paper's has 32, Sec. VI-A2).
+MAX_PI_PIXELS = 1024
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,11 @@ class TopsParams:
             lo, hi = check_pair(owner, name, getattr(self, name), unit="scaled units")
             object.__setattr__(self, name, (lo, hi))
             n = (hi - lo) / self.pi_pixel_size
+            if not n <= MAX_PI_PIXELS:  # also catches an overflow to inf
+                raise InvalidParameterError(
+                    f"{name} = {(lo, hi)!r} spans {n:g} pixels of pi_pixel_size = {self.pi_pixel_size:g}, more "
+                    f"than the {MAX_PI_PIXELS} a persistence-image axis may have (the paper's grid has 32)"
+                )
             if abs(n - round(n)) > 1e-9 * max(1.0, n):
                 raise InvalidParameterError(
                     f"{name} = {(lo, hi)!r} spans {hi - lo:g}, not a whole number of pixels of "

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from thor._files import brief
-from thor._validate import check_int
+from thor._validate import check_int, finite_float
 from thor.errors import CalibrationError, InvalidParameterError, LibraryFormatError
 from thor.groups import GROUPS
 
@@ -242,7 +242,7 @@ def _mid_rank(reference: NDArray[np.float64], value: float) -> float:
 
 
 def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    return finite_float(v) is not None
 
 
 def _is_count(v: object) -> bool:

@@ -100,6 +100,8 @@ class TrainsetConfig:
     def __post_init__(self) -> None:
         check_number("TrainsetConfig", "view_step_deg", self.view_step_deg, lo=0, hi=180, lo_open=True, unit="degrees")
         check_number("TrainsetConfig", "voxel_size", self.voxel_size, lo=0, lo_open=True, unit="metres")
+        for name in ("polar_min_deg", "polar_max_deg"):  # the sphere checks their order
+            check_number("TrainsetConfig", name, getattr(self, name), lo=0, hi=180, unit="degrees")
         check_int("TrainsetConfig", "min_points", self.min_points, lo=4)
         if self.distance_range_m is not None:
             near_far = check_pair("TrainsetConfig", "distance_range_m", self.distance_range_m, lo=0.05, strict=False)

@@ -15,7 +15,6 @@ Measurements: docs/decisions.md ("Mahalanobis novelty: cost, AUROC, combination"
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,12 +24,14 @@ from numpy.typing import ArrayLike, NDArray
 from sklearn.pipeline import Pipeline
 
 from thor._files import brief
+from thor._validate import finite_float
 from thor.errors import InvalidParameterError, LibraryFormatError
 from thor.library.forward import compile_forward
 
 __all__ = [
     "NOVELTY_METHOD",
     "NOVELTY_VERSION",
+    "SCALE_RANGE",
     "MahalanobisStats",
     "fit_model_stats",
     "pack_stats",
@@ -46,6 +47,13 @@ _MODEL_KEYS = ("file", "classes", "dim", "scale", "n_train")
 _ARRAY_NAMES = ("means", "whitening")
 #: Floor of a squared distance (and of the training median) before the log.
 _TINY = 1e-12
+#: The stored ``scale`` (a median squared whitened distance) a library may hold: from the
+#: fitter's floor (:data:`_TINY`) to 1e12.  A subnormal or zero scale makes distances
+#: overflow to infinity; inside, the ratio stays finite (a squared distance of float32
+#: activations is below ~1e80, far from overflowing when divided by 1e-12).
+SCALE_RANGE: tuple[float, float] = (_TINY, 1e12)
+#: The most training views a model's statistics may claim (a library has ~10^3-10^5).
+MAX_TRAIN_VIEWS = 10**9
 _REBUILD = "rebuild the library (the Mahalanobis statistics are fitted at build time)"
 
 
@@ -232,21 +240,21 @@ def unpack_stats(
         forward = compile_forward(models[key])
         width = None if forward is None else int(forward.weights[-1].shape[0])
         classes = np.asarray(models[key].classes_)
-        dim, scale, n_train = entry["dim"], entry["scale"], entry["n_train"]
+        dim, scale, n_train = entry["dim"], finite_float(entry["scale"]), entry["n_train"]
         if (
             entry["file"] != stats_file_name(key)
             or not _is_int(dim)
             or dim != width
-            or not (isinstance(scale, (int, float)) and not isinstance(scale, bool) and math.isfinite(scale))
-            or scale <= 0
+            or scale is None
+            or not SCALE_RANGE[0] <= scale <= SCALE_RANGE[1]
             or not _is_int(n_train)
-            or n_train < 1
+            or not 1 <= n_train <= MAX_TRAIN_VIEWS
             or entry["classes"] != classes.tolist()
         ):
             raise LibraryFormatError(
                 f"{what} = {brief(entry)}: expected file {stats_file_name(key)!r}, dim = the model's last hidden "
-                f"width ({width}), a finite scale > 0, n_train >= 1 and classes = the model's "
-                f"{classes.tolist()[:20]}; {_REBUILD}"
+                f"width ({width}), a scale in [{SCALE_RANGE[0]:g}, {SCALE_RANGE[1]:g}], n_train in "
+                f"[1, {MAX_TRAIN_VIEWS}] and classes = the model's {classes.tolist()[:20]}; {_REBUILD}"
             )
         named = arrays.get(entry["file"])
         if named is None or set(named) != set(_ARRAY_NAMES):
