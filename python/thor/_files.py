@@ -16,6 +16,7 @@ and cloud files up to :data:`MAX_ELEMENTS` vertices or faces; zip archives (skop
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import re
@@ -50,6 +51,7 @@ __all__ = [
     "open_image",
     "read_json",
     "read_npy",
+    "read_npy_stream",
     "read_text",
     "read_yaml",
 ]
@@ -121,10 +123,13 @@ def _read_bytes(path: Path, what: str, error: ErrorType, limit: int) -> bytes:
     return data
 
 
-def read_text(path: str | os.PathLike[str], what: str, *, error: ErrorType = InputFileError) -> str:
-    """The UTF-8 text of ``path`` (at most :data:`MAX_TEXT_BYTES`); binary content is an error."""
+def read_text(
+    path: str | os.PathLike[str], what: str, *, error: ErrorType = InputFileError, limit: int = MAX_TEXT_BYTES
+) -> str:
+    """The UTF-8 text of ``path`` (at most ``limit`` bytes, checked before reading);
+    binary content is an error."""
     p = Path(path)
-    data = _read_bytes(p, what, error, MAX_TEXT_BYTES)
+    data = _read_bytes(p, what, error, limit)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -146,12 +151,17 @@ def _check_depth(doc: object, p: Path, what: str, error: ErrorType) -> None:
 
 
 def read_json(
-    path: str | os.PathLike[str], what: str, *, error: ErrorType = InputFileError, allow_nan: bool = True
+    path: str | os.PathLike[str],
+    what: str,
+    *,
+    error: ErrorType = InputFileError,
+    allow_nan: bool = True,
+    limit: int = MAX_TEXT_BYTES,
 ) -> Any:
-    """The parsed JSON document of ``path``: UTF-8, at most :data:`MAX_TEXT_BYTES` and
-    :data:`MAX_NESTING` levels deep (NaN/Infinity constants only with ``allow_nan``)."""
+    """The parsed JSON document of ``path``: UTF-8, at most ``limit`` bytes (checked before
+    reading) and :data:`MAX_NESTING` levels deep (NaN/Infinity constants only with ``allow_nan``)."""
     p = Path(path)
-    text = read_text(p, what, error=error)
+    text = read_text(p, what, error=error, limit=limit)
 
     def _reject_constant(name: str) -> None:
         raise ValueError(f"non-standard JSON constant {name}")
@@ -174,17 +184,18 @@ class _BoundedLoader(yaml.SafeLoader):
     """PyYAML's safe loader without aliases (the "billion laughs" expansion) and with
     bounded depth and node count, checked while the document is composed."""
 
-    def __init__(self, stream: str) -> None:
+    def __init__(self, stream: str, max_nodes: int = MAX_YAML_NODES) -> None:
         super().__init__(stream)
         self._depth = 0
         self._nodes = 0
+        self._max_nodes = max_nodes
 
     def compose_node(self, parent: Any, index: Any) -> Any:
         if self.check_event(yaml.AliasEvent):
             raise _RefusedYaml("uses YAML aliases (*name), which thor does not accept")
         self._nodes += 1
-        if self._nodes > MAX_YAML_NODES:
-            raise _RefusedYaml(f"has more than {MAX_YAML_NODES} nodes")
+        if self._nodes > self._max_nodes:
+            raise _RefusedYaml(f"has more than {self._max_nodes} nodes")
         self._depth += 1
         if self._depth > MAX_NESTING:
             raise _RefusedYaml(f"is nested more than {MAX_NESTING} levels deep")
@@ -195,16 +206,26 @@ class _BoundedLoader(yaml.SafeLoader):
 
 
 def read_yaml(
-    path: str | os.PathLike[str], what: str, *, error: ErrorType = InputFileError, trailing_separator: bool = False
+    path: str | os.PathLike[str],
+    what: str,
+    *,
+    error: ErrorType = InputFileError,
+    trailing_separator: bool = False,
+    limit: int = MAX_TEXT_BYTES,
+    max_nodes: int = MAX_YAML_NODES,
 ) -> Any:
-    """The parsed YAML document of ``path`` (safe types only, no aliases, bounded size,
-    depth and node count).  ``trailing_separator``: a final ``---`` line (what ``rostopic
-    echo`` writes after each message) ends the document instead of starting an empty one."""
+    """The parsed YAML document of ``path`` (safe types only, no aliases, at most ``limit``
+    bytes and ``max_nodes`` nodes, bounded depth).  ``trailing_separator``: a final ``---``
+    line (what ``rostopic echo`` writes after each message) ends the document instead of
+    starting an empty one."""
     p = Path(path)
-    text = read_text(p, what, error=error)
+    text = read_text(p, what, error=error, limit=limit)
     if trailing_separator:
         text = re.sub(r"(?:\A|\n)---[ \t]*\n?\Z", "\n", text)
-    loader = _BoundedLoader(text)
+    try:
+        loader = _BoundedLoader(text, max_nodes)  # its reader refuses control characters at once
+    except yaml.YAMLError as exc:
+        raise error(f"{p}: cannot read the {what}: not valid YAML ({_one_line(exc)})") from None
     try:
         return loader.get_single_data()
     except _RefusedYaml as exc:
@@ -255,46 +276,65 @@ def read_npy(path: str | os.PathLike[str], what: str, *, error: ErrorType = Inpu
     file_size = _size(p, what, error, 2**40)
     try:
         with open(p, "rb") as fh:
-            version = np.lib.format.read_magic(fh)
-            if version == (1, 0):
-                shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
-            elif version in ((2, 0), (3, 0)):
-                shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
-            else:
-                raise ValueError(f"unsupported .npy format version {version}")
-            offset = fh.tell()
-            if dtype.hasobject:
-                raise error(
-                    f"{p}: cannot read the {what}: holds Python objects (dtype {dtype}); only numeric arrays are read"
-                )
-            count = 1
-            for n in shape:
-                count *= int(n)
-            nbytes = count * dtype.itemsize
-            if nbytes > MAX_ARRAY_BYTES:
-                raise error(
-                    f"{p}: cannot read the {what}: header declares shape {brief(shape)} ({nbytes} bytes), "
-                    "more than the "
-                    f"limit of {MAX_ARRAY_BYTES} bytes"
-                )
-            if nbytes != file_size - offset:
-                raise error(
-                    f"{p}: cannot read the {what}: header declares shape {brief(shape)} of {dtype} "
-                    f"({nbytes} bytes) but the "
-                    f"file holds {file_size - offset} bytes of data (truncated or not a .npy file)"
-                )
-            return _read_npy_data(fh, shape, fortran, dtype)
-    except ThorError:
-        raise
-    except (OSError, ValueError, SyntaxError, TypeError, EOFError) as exc:
+            return read_npy_stream(fh, file_size, f"{p}: cannot read the {what}", error=error)
+    except OSError as exc:
         raise error(f"{p}: cannot read the {what}: not a readable .npy array ({_one_line(exc)})") from None
 
 
-def _read_npy_data(fh: IO[bytes], shape: tuple[int, ...], fortran: bool, dtype: np.dtype[Any]) -> NDArray[Any]:
-    count = 1
-    for n in shape:
-        count *= int(n)
-    data = np.fromfile(fh, dtype=dtype, count=count) if count else np.empty(0, dtype=dtype)
+def read_npy_stream(
+    fh: IO[bytes], size: int, where: str, *, error: ErrorType = InputFileError, limit: int = MAX_ARRAY_BYTES
+) -> NDArray[Any]:
+    """The ``.npy`` array of the ``size`` bytes ``fh`` holds (a file, or a zip member whose
+    declared size is ``size``), its header checked before any data is read: no object dtype,
+    ``shape x itemsize`` equal to the bytes after the header and at most ``limit``.
+    ``where`` starts every message."""
+    try:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version in ((2, 0), (3, 0)):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            raise ValueError(f"unsupported .npy format version {version}")
+        offset = fh.tell()
+        if dtype.hasobject:
+            raise error(f"{where}: holds Python objects (dtype {dtype}); only numeric arrays are read")
+        count = 1
+        for n in shape:
+            count *= int(n)
+        nbytes = count * dtype.itemsize
+        if nbytes > limit:
+            raise error(
+                f"{where}: header declares shape {brief(shape)} ({nbytes} bytes), more than the limit of {limit} bytes"
+            )
+        if nbytes != size - offset:
+            raise error(
+                f"{where}: header declares shape {brief(shape)} of {dtype} ({nbytes} bytes) but the "
+                f"file holds {size - offset} bytes of data (truncated or not a .npy file)"
+            )
+        return _read_npy_data(fh, shape, fortran, dtype, count)
+    except ThorError:
+        raise
+    except (OSError, ValueError, SyntaxError, TypeError, EOFError, zipfile.BadZipFile) as exc:
+        raise error(f"{where}: not a readable .npy array ({_one_line(exc)})") from None
+
+
+def _read_npy_data(
+    fh: IO[bytes], shape: tuple[int, ...], fortran: bool, dtype: np.dtype[Any], count: int
+) -> NDArray[Any]:
+    if not count:
+        data = np.empty(0, dtype=dtype)
+    elif isinstance(fh, io.BufferedReader):  # a real file: read in place
+        data = np.fromfile(fh, dtype=dtype, count=count)
+    else:  # a zip member: read into the array's own buffer (no second copy)
+        buf = bytearray(count * dtype.itemsize)
+        view, got = memoryview(buf), 0
+        while got < len(buf):
+            n = fh.readinto(view[got:])  # type: ignore[attr-defined]
+            if not n:
+                raise EOFError(f"the data ends after {got} of {len(buf)} bytes")
+            got += n
+        data = np.frombuffer(buf, dtype=dtype)
     if fortran:
         return data.reshape(shape[::-1]).transpose()
     return data.reshape(shape)

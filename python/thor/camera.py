@@ -26,10 +26,17 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from thor._camera_files import (
+    MAX_CAMERA_FILE_BYTES,
+    MAX_CAMERA_YAML_NODES,
+    camera_matrix,
+    check_pinhole,
+    read_camera_file,
+)
 from thor._extras import requires
-from thor._files import brief, read_json, read_yaml
+from thor._files import brief
 from thor._io import atomic_write_text
-from thor._validate import check_fields
+from thor._validate import check_fields, finite_float
 from thor.errors import FrameError, IntrinsicsError, InvalidParameterError
 
 if TYPE_CHECKING:  # Open3D is imported lazily: ``import thor.camera`` stays cheap.
@@ -38,6 +45,8 @@ if TYPE_CHECKING:  # Open3D is imported lazily: ``import thor.camera`` stays che
 __all__ = [
     "CameraIntrinsics",
     "FOCAL_RANGE_PX",
+    "MAX_CAMERA_FILE_BYTES",
+    "MAX_CAMERA_YAML_NODES",
     "MAX_IMAGE_SIDE_PX",
     "PRINCIPAL_MARGIN_PX",
     "backproject",
@@ -50,6 +59,7 @@ __all__ = [
     "raw_to_metres",
     "CAMERA_POSITION",
     "CAMERA_DIRECTION",
+    "DEPTH_UNIT_RANGE",
 ]
 
 #: Camera position in its own frame (metres): the optical centre.
@@ -87,11 +97,13 @@ class CameraIntrinsics:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
                 raise IntrinsicsError(f"intrinsics field {name}={brief(value)} is not a number; pass a float in pixels")
-            if not math.isfinite(float(value)):
+            number = finite_float(value)
+            if number is None:
                 raise IntrinsicsError(
-                    f"intrinsics field {name}={brief(value)} is not finite; pass a finite value in pixels"
+                    f"intrinsics field {name}={brief(value)} is not a finite number a double can hold; "
+                    "pass a finite value in pixels"
                 )
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, number)
         for name in ("fx", "fy"):
             value = getattr(self, name)
             if value <= 0.0:
@@ -149,7 +161,9 @@ class CameraIntrinsics:
         ``image_width``, ``image_height``).  ``.yaml`` / ``.yml`` files are read as YAML
         (a final ``---`` line, as ``rostopic echo`` ends a message, is allowed).
         Distortion (``D``) is not applied: thor back-projects through the pinhole model, so
-        give the rectified camera's ``K`` for a distorting lens.
+        give the rectified camera's ``K`` for a distorting lens.  A file of
+        :data:`MAX_CAMERA_FILE_BYTES` or more is refused unread; a K without the pinhole
+        zeros (:meth:`from_matrix`) is refused.
         """
         if isinstance(source, dict):
             data: Any = source
@@ -157,28 +171,13 @@ class CameraIntrinsics:
         else:
             path = Path(source)
             where = str(path)
-            if path.suffix.lower() in (".yaml", ".yml"):
-                data = read_yaml(path, "intrinsics file", error=IntrinsicsError, trailing_separator=True)
-            else:
-                data = read_json(path, "intrinsics file", error=IntrinsicsError)
+            data = read_camera_file(path)
         if not isinstance(data, dict):
             raise IntrinsicsError(f"{where}: expected a mapping of camera fields, got {type(data).__name__}")
-        ros = _ros_camera_info(data, where)
-        if ros is not None:
-            return cls.from_matrix(*ros)
-        if "intrinsic_matrix" in data:
-            raw = data["intrinsic_matrix"]
-            ok = isinstance(raw, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw)
-            matrix = np.asarray(raw if ok else [], dtype=float)
-            if not ok or matrix.shape != (9,):
-                raise IntrinsicsError(
-                    f"{where}: intrinsic_matrix must be a list of 9 numbers (column-major 3x3), got {brief(raw)}"
-                )
-            k = matrix.reshape(3, 3).T  # column-major -> K
-            missing = [key for key in ("width", "height") if key not in data]
-            if missing:
-                raise IntrinsicsError(f"{where}: missing key(s) {missing} next to intrinsic_matrix")
-            return cls.from_matrix(k, data["width"], data["height"])
+        found = camera_matrix(data, where)  # ROS CameraInfo or Open3D
+        if found is not None:
+            k, width, height, name = found
+            return cls.from_matrix(k, width, height, where=name)
         keys = ("fx", "fy", "cx", "cy", "width", "height")
         missing = [key for key in keys if key not in data]
         if missing:
@@ -189,12 +188,21 @@ class CameraIntrinsics:
         return cls(**{key: data[key] for key in keys})
 
     @classmethod
-    def from_matrix(cls, k: ArrayLike, width: Any, height: Any) -> CameraIntrinsics:
+    def from_matrix(cls, k: ArrayLike, width: Any, height: Any, *, where: str = "camera matrix") -> CameraIntrinsics:
         """From a 3x3 camera matrix K (pixels; the inverse of :attr:`matrix`) and the image
-        size; the values are validated as for any intrinsics."""
-        m = np.asarray(k, dtype=np.float64)
+        size; the values are validated as for any intrinsics.
+
+        K must have the pinhole model's zeros: ``K[0,1]`` (no skew), ``K[1,0]``, ``K[2,0]``,
+        ``K[2,1]`` zero and ``K[2,2]`` one, with ``fx, fy > 0``; anything else raises
+        :class:`IntrinsicsError` (a transposed K -- ``cx, cy`` in the bottom row -- says so).
+        ``where`` names the matrix in messages."""
+        try:
+            m = np.asarray(k, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            raise IntrinsicsError(f"{where}: {brief(k)} is not a 3x3 matrix of numbers") from None
         if m.shape != (3, 3):
-            raise IntrinsicsError(f"camera matrix has shape {m.shape}; expected 3x3")
+            raise IntrinsicsError(f"{where}: camera matrix has shape {m.shape}; expected 3x3")
+        check_pinhole(m, where)
         return cls(
             fx=float(m[0, 0]), fy=float(m[1, 1]), cx=float(m[0, 2]), cy=float(m[1, 2]), width=width, height=height
         )
@@ -280,13 +288,21 @@ def check_depth_range(depth_range: tuple[float, float] | None) -> tuple[float, f
     return (lo, hi)
 
 
-def check_depth_unit(depth_unit: float) -> float:
-    """Validate metres per raw depth unit (finite, > 0)."""
-    unit = float(depth_unit)
-    if not (math.isfinite(unit) and unit > 0.0):
+#: Physical metres per raw depth unit: 1 um (a micrometre-quantized industrial sensor) to
+#: 10 m (no depth format counts in coarser steps; 1.0 is float depth in metres).  A unit
+#: outside makes every depth fall outside any depth range, so every instance fails silently.
+DEPTH_UNIT_RANGE: tuple[float, float] = (1e-6, 10.0)
+
+
+def check_depth_unit(depth_unit: object) -> float:
+    """Validate metres per raw depth unit: a finite number in :data:`DEPTH_UNIT_RANGE`
+    (:class:`InvalidParameterError` otherwise, a 400-digit integer included)."""
+    lo, hi = DEPTH_UNIT_RANGE
+    unit = finite_float(depth_unit)
+    if unit is None or not lo <= unit <= hi:
         raise InvalidParameterError(
-            f"depth_unit={depth_unit!r} must be a finite number of metres per raw unit > 0 "
-            "(1e-3 for millimetre PNGs, 1/depth_scale in general, 1.0 for metres)"
+            f"depth_unit={brief(depth_unit, 40)} must be a number of metres per raw depth unit in "
+            f"[{lo:g}, {hi:g}] (1e-3 for millimetre PNGs, 1/depth_scale in general, 1.0 for metres)"
         )
     return unit
 
@@ -300,8 +316,11 @@ def depth_unit_from_scale(scale: object, where: str, key: str = "depth_scale") -
     e.g. 1000 for millimetre PNGs, 10000 for YCB-Video), or :class:`IntrinsicsError`
     naming ``where`` for a value that is not a number in :data:`DEPTH_SCALE_RANGE`."""
     lo, hi = DEPTH_SCALE_RANGE
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale):
-        raise IntrinsicsError(f"{where}: {key} {scale!r:.40} is not a number; expected raw units per metre")
+    if finite_float(scale) is None:
+        raise IntrinsicsError(
+            f"{where}: {key} {brief(scale, 40)} is not a number a double can hold; expected raw units per metre"
+        )
+    assert isinstance(scale, (int, float))
     if not lo <= float(scale) <= hi:
         raise IntrinsicsError(
             f"{where}: {key} {scale:g} raw units per metre is outside [{lo:g}, {hi:g}] "
@@ -310,51 +329,13 @@ def depth_unit_from_scale(scale: object, where: str, key: str = "depth_scale") -
     return 1.0 / float(scale)
 
 
-def _ros_camera_info(data: dict[str, Any], where: str) -> tuple[NDArray[np.float64], Any, Any] | None:
-    """``(K, width, height)`` of a ROS CameraInfo mapping (message or calibration file), or
-    ``None`` when ``data`` is not one."""
-    raw: Any
-    if "camera_matrix" in data:  # camera_calibration / camera_info_manager file
-        block = data["camera_matrix"]
-        raw = block.get("data") if isinstance(block, dict) else None
-        size_keys = ("image_width", "image_height")
-        name = "camera_matrix.data"
-    else:
-        key = "K" if "K" in data else "k" if "k" in data else None
-        if key is None:
-            return None
-        raw = data[key]
-        size_keys = ("width", "height")
-        name = key
-    ok = isinstance(raw, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in raw)
-    if not ok or len(raw) != 9:
-        raise IntrinsicsError(
-            f"{where}: ROS camera info {name} must be a list of 9 numbers (row-major 3x3), got {brief(raw)}"
-        )
-    missing = [k for k in size_keys if k not in data]
-    if missing:
-        raise IntrinsicsError(f"{where}: missing key(s) {missing} next to the ROS camera info {name}")
-    k = np.asarray(raw, dtype=np.float64).reshape(3, 3)
-    if k[0, 1] != 0 or k[1, 0] != 0 or k[2].tolist() != [0.0, 0.0, 1.0]:
-        raise IntrinsicsError(
-            f"{where}: ROS camera info {name} = {brief(raw)} is not a pinhole matrix "
-            "[fx, 0, cx, 0, fy, cy, 0, 0, 1] (skewed or not normalized)"
-        )
-    return k, data[size_keys[0]], data[size_keys[1]]
-
-
 def read_depth_unit(path: str | PathLike[str]) -> float | None:
     """The depth unit (metres per raw unit) a camera JSON states through ``depth_scale``,
     or ``None`` when it states none (a ROS CameraInfo YAML never does: a ROS depth image's
     encoding says it -- 16UC1 millimetres, 32FC1 metres).  Read errors are
     :class:`IntrinsicsError`."""
     p = Path(path)
-    if p.suffix.lower() in (".yaml", ".yml"):
-        doc = read_yaml(p, "intrinsics file", error=IntrinsicsError, trailing_separator=True)
-        if not isinstance(doc, dict) or "depth_scale" not in doc:
-            return None
-        return depth_unit_from_scale(doc["depth_scale"], str(p))
-    doc = read_json(p, "intrinsics file", error=IntrinsicsError)
+    doc = read_camera_file(p)
     if not isinstance(doc, dict) or "depth_scale" not in doc:
         return None
     return depth_unit_from_scale(doc["depth_scale"], str(p))

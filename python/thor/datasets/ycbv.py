@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from thor._files import read_json
-from thor.camera import CameraIntrinsics, depth_unit_from_scale
+from thor.camera import MAX_CAMERA_FILE_BYTES, CameraIntrinsics, depth_unit_from_scale
 from thor.datasets.base import (
     Dataset,
     DatasetFrame,
@@ -193,7 +193,7 @@ class YcbvDataset(Dataset):
             path = self.root / "camera.json"
             if not path.is_file():
                 raise DatasetError(f"{path} is missing: give fx, fy, cx, cy, width, height and depth_scale")
-            doc = read_json(path, "camera file", error=DatasetError)
+            doc = read_json(path, "camera file", error=DatasetError, limit=MAX_CAMERA_FILE_BYTES - 1)
             if not isinstance(doc, dict) or "depth_scale" not in doc:
                 raise DatasetError(f"{path}: needs depth_scale (raw depth units per metre) next to fx, fy, cx, cy")
             try:
