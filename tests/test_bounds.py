@@ -1,4 +1,4 @@
-"""Bounded reads (issue 27, part 3): camera files.
+"""Bounded reads (issue 27, part 3): camera files and a library's array files.
 
 Each bound is tried at 10x (refused before the data is read or inflated, with the memory that
 costs measured by :mod:`tracemalloc`) and at its edge; a hypothesis fuzz target feeds the
@@ -8,9 +8,13 @@ typed thor error.
 
 from __future__ import annotations
 
+import io
 import json
 import math
+import shutil
 import tempfile
+import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +22,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from _forge import peak_mib
+from _forge import copy_library, forge_declared_size, peak_mib, rehash, write_manifest
 from thor.camera import MAX_CAMERA_FILE_BYTES, MAX_CAMERA_YAML_NODES, CameraIntrinsics, read_depth_unit
-from thor.errors import IntrinsicsError, ThorError
+from thor.errors import IntrinsicsError, LibraryIntegrityError, ThorError
+from thor.library import Library
+from thor.library.format import arrays as arrays_module
+from thor.library.format.arrays import MAX_ARRAY_FILE_BYTES, MAX_LIBRARY_ARRAY_BYTES
 
 # --------------------------------------------------------------------------- camera files
 #: Hostile camera documents of about ``n`` bytes (the memory bombs of issue 27).
@@ -117,3 +124,111 @@ def test_fuzz_camera_readers_with_arbitrary_bytes(data: bytes, suffix: str) -> N
         path.write_bytes(data)
         _valid_or_typed(lambda: CameraIntrinsics.read(path))
         _valid_or_typed(lambda: read_depth_unit(path))
+
+
+# --------------------------------------------------------------------------- library array files
+@pytest.fixture()
+def lib_copy(small_library: Library, tmp_path: Path) -> Path:
+    return copy_library(small_library.path, tmp_path / "lib")
+
+
+def _first_array_file(lib: Path) -> str:
+    m = json.loads((lib / "manifest.json").read_text())
+    return next(rel for rel in sorted(m["files"]) if rel.endswith(".npz"))
+
+
+def _npy(shape: tuple[int, ...], data: bytes, descr: str = "<f4") -> bytes:
+    buf = io.BytesIO()
+    header = repr({"descr": descr, "fortran_order": False, "shape": shape}).encode()
+    header += b" " * (63 - (10 + len(header)) % 64) + b"\n"
+    buf.write(b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header + data)
+    return buf.getvalue()
+
+
+def _npz(members: list[tuple[str, bytes]], compression: int = zipfile.ZIP_STORED) -> bytes:
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", compression) as z, warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "Duplicate name": the forgery of one case
+        for name, data in members:
+            z.writestr(name, data)
+    return out.getvalue()
+
+
+def _load(lib: Path) -> tuple[Any, float]:
+    return peak_mib(lambda: Library.load(lib))
+
+
+def _array_cases() -> dict[str, tuple[Any, str]]:
+    """Forged array files: (the file's bytes from the original's, the phrase of the error)."""
+    ten = 10 * MAX_ARRAY_FILE_BYTES
+    return {
+        # a member whose zip entry declares 10x the per-file bound (inflating would stop there)
+        "member declares 10x": (
+            lambda orig: forge_declared_size(
+                _npz([("means.npy", b"x" * 4096)], zipfile.ZIP_DEFLATED), "means.npy", ten
+            ),
+            "declare",
+        ),
+        # a .npy header claiming 10x the bound, in a small stored member
+        "npy header declares 10x": (
+            lambda orig: _npz([("means.npy", _npy((ten // 4,), b"\0" * 64))]),
+            "header declares",
+        ),
+        # a header that disagrees with the member's size
+        "npy header disagrees": (lambda orig: _npz([("means.npy", _npy((1000,), b"\0" * 64))]), "holds 64 bytes"),
+        "object dtype": (lambda orig: _npz([("means.npy", _npy((2,), b"\0" * 16, "|O"))]), "Python objects"),
+        "member not an array": (lambda orig: _npz([("evil.pkl", b"\x80\x04N.")]), "not a distinct"),
+        "duplicate member": (lambda orig: _npz([("means.npy", orig), ("means.npy", orig)]), "not a distinct"),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_array_cases()))
+def test_forged_array_files_are_refused_before_inflating(lib_copy: Path, case: str) -> None:
+    make, phrase = _array_cases()[case]
+    rel = _first_array_file(lib_copy)
+    with zipfile.ZipFile(lib_copy / rel) as z:
+        orig = z.read("means.npy")
+    (lib_copy / rel).write_bytes(make(orig))
+    rehash(lib_copy)
+    outcome, peak = _load(lib_copy)
+    assert isinstance(outcome, LibraryIntegrityError), outcome
+    assert phrase in str(outcome) and rel in str(outcome)
+    assert peak < 200.0, f"{peak:.0f} MiB to refuse {case}"  # the library itself: ~20 MiB
+
+
+@pytest.mark.parametrize(
+    ("listed", "phrase"),
+    [
+        ({"novelty/huge.npz": 10 * MAX_ARRAY_FILE_BYTES}, "such a file may have"),
+        ({f"novelty/x{k:02d}.npz": MAX_ARRAY_FILE_BYTES for k in range(80)}, "in all"),  # 10x the total
+        ({"models/extra.npz": 10 * MAX_ARRAY_FILE_BYTES}, "such a file may have"),
+    ],
+)
+def test_listed_sizes_beyond_the_bounds_are_refused_before_any_file_is_read(
+    lib_copy: Path, listed: dict[str, int], phrase: str
+) -> None:
+    m = json.loads((lib_copy / "manifest.json").read_text())
+    for rel, size in listed.items():  # the files need not exist: nothing is read
+        m["files"][rel], m["sizes"][rel] = "0" * 64, size
+    write_manifest(lib_copy, m)
+    outcome, peak = _load(lib_copy)
+    assert isinstance(outcome, LibraryIntegrityError), outcome
+    assert phrase in str(outcome) and peak < 20.0
+
+
+def test_the_declared_total_of_all_array_files_is_bounded(lib_copy: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # 18 files of 17 KiB: a total bound of 40 KiB is passed at the third file, before it is read
+    monkeypatch.setattr(arrays_module, "MAX_LIBRARY_ARRAY_BYTES", 40_000)
+    outcome, _ = _load(lib_copy)
+    assert isinstance(outcome, LibraryIntegrityError) and "40000 in all" in str(outcome), outcome
+    monkeypatch.undo()
+    assert Library.load(lib_copy).novelty_  # the real bounds hold the real library
+    assert MAX_LIBRARY_ARRAY_BYTES >= 8 * MAX_ARRAY_FILE_BYTES
+
+
+def test_the_bounds_fit_real_libraries(small_library: Library, tmp_path: Path) -> None:
+    shutil.copytree(small_library.path, tmp_path / "lib")
+    sizes = json.loads((tmp_path / "lib" / "manifest.json").read_text())["sizes"]
+    arrays = [s for rel, s in sizes.items() if rel.endswith(".npz")]
+    assert arrays and max(arrays) * 1000 < MAX_ARRAY_FILE_BYTES  # 17 KiB files, 64 MiB bound
+    assert isinstance(Library.load(tmp_path / "lib"), Library)

@@ -28,10 +28,11 @@ import numpy as np
 import sklearn
 import skops
 
-from thor._files import brief
+from thor._files import MAX_ZIP_BYTES, brief
 from thor._io import recover_output, write_new_file
 from thor.errors import LibraryFormatError, LibraryIntegrityError, LibraryParamsError
 from thor.groups import GROUPS
+from thor.library.format.arrays import MAX_ARRAY_FILE_BYTES, MAX_LIBRARY_ARRAY_BYTES
 from thor.library.format.files import MANIFEST_HASH_NAME, MANIFEST_NAME, REBUILD, check_file, safe_relpath, sha256
 from thor.library.format.models import ModelKey, key_str, model_file_name
 
@@ -206,6 +207,7 @@ def _validate_manifest(manifest: object, where: str) -> dict[str, Any]:
         raise LibraryFormatError(
             f"{where}: 'sizes' must give a non-negative byte count for exactly the files in 'files'; {REBUILD}"
         )
+    _check_listed_sizes(sizes, {e.get("file") for e in manifest["models"].values() if isinstance(e, dict)}, where)
     expected = {key_str(k): model_file_name(k) for k in expected_keys(manifest)}
     models: dict[str, Any] = manifest["models"]
     if set(models) != set(expected):
@@ -229,6 +231,25 @@ def _validate_manifest(manifest: object, where: str) -> dict[str, Any]:
                 f"{where}: models[{key_s!r}] sha256 disagrees with files[{entry['file']!r}]; {REBUILD}"
             )
     return manifest
+
+
+def _check_listed_sizes(sizes: Mapping[str, int], model_files: set[Any], where: str) -> None:
+    """Refuse listed sizes beyond what loading reads (before any file is read): a model file
+    over :data:`~thor._files.MAX_ZIP_BYTES`, an array file over ``MAX_ARRAY_FILE_BYTES``, or
+    array files over ``MAX_LIBRARY_ARRAY_BYTES`` in all (:mod:`thor.library.format.arrays`)."""
+    arrays = 0
+    for rel, size in sizes.items():
+        limit = MAX_ZIP_BYTES if rel in model_files else MAX_ARRAY_FILE_BYTES
+        arrays += 0 if rel in model_files else size
+        if size > limit:
+            raise LibraryIntegrityError(
+                f"{where}: lists {rel!r} with {size} bytes, more than the {limit} such a file may have; {REBUILD}"
+            )
+    if arrays > MAX_LIBRARY_ARRAY_BYTES:
+        raise LibraryIntegrityError(
+            f"{where}: lists {arrays} bytes of array files, more than the {MAX_LIBRARY_ARRAY_BYTES} a library's "
+            f"array files may hold in all; {REBUILD}"
+        )
 
 
 # --------------------------------------------------------------------------------------------
