@@ -1,4 +1,5 @@
-"""Bounded reads (issue 27, part 3): camera files and a library's array files.
+"""Bounded reads (issue 27, part 3): camera files, a library's array files, the segmentation
+pixel budget, and the support-plane sampling of a patterned depth image.
 
 Each bound is tried at 10x (refused before the data is read or inflated, with the memory that
 costs measured by :mod:`tracemalloc`) and at its edge; a hypothesis fuzz target feeds the
@@ -18,16 +19,19 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from _forge import copy_library, forge_declared_size, peak_mib, rehash, write_manifest
 from thor.camera import MAX_CAMERA_FILE_BYTES, MAX_CAMERA_YAML_NODES, CameraIntrinsics, read_depth_unit
-from thor.errors import IntrinsicsError, LibraryIntegrityError, ThorError
+from thor.errors import IntrinsicsError, LibraryIntegrityError, SegmentationError, ThorError
 from thor.library import Library
 from thor.library.format import arrays as arrays_module
 from thor.library.format.arrays import MAX_ARRAY_FILE_BYTES, MAX_LIBRARY_ARRAY_BYTES
+from thor.segment import MAX_SEGMENT_PIXELS, SegmentParams, segment_depth
+from thor.segment.plane import sample_grid
 
 # --------------------------------------------------------------------------- camera files
 #: Hostile camera documents of about ``n`` bytes (the memory bombs of issue 27).
@@ -224,6 +228,64 @@ def test_the_declared_total_of_all_array_files_is_bounded(lib_copy: Path, monkey
     monkeypatch.undo()
     assert Library.load(lib_copy).novelty_  # the real bounds hold the real library
     assert MAX_LIBRARY_ARRAY_BYTES >= 8 * MAX_ARRAY_FILE_BYTES
+
+
+# --------------------------------------------------------------------------- segmentation budget
+@pytest.mark.parametrize("factor", [10.0, 1.0 + 1e-6])
+def test_a_frame_over_the_segmentation_budget_is_refused_up_front(factor: float) -> None:
+    side = math.ceil(math.sqrt(MAX_SEGMENT_PIXELS * factor))
+    intr = CameraIntrinsics(fx=side, fy=side, cx=side / 2, cy=side / 2, width=side, height=side)
+    depth = np.broadcast_to(np.uint16(800), (side, side))  # a constant 10x frame in no memory
+    outcome, peak = peak_mib(lambda: segment_depth(depth, intr))
+    assert isinstance(outcome, SegmentationError), outcome
+    assert f"larger than the {MAX_SEGMENT_PIXELS}" in str(outcome) and "pass the labels" in str(outcome)
+    assert peak < 1.0
+
+
+# --------------------------------------------------------------------------- patterned depth
+CAM = CameraIntrinsics(fx=300.0, fy=300.0, cx=79.5, cy=59.5, width=160, height=120)
+
+
+def _table(depth_m: float = 0.8) -> np.ndarray:
+    """A table seen from above at ``depth_m``, tilted 20 degrees (mm)."""
+    rows = (np.arange(CAM.height) - CAM.cy) / CAM.fy
+    z = depth_m / (1.0 - math.tan(math.radians(20)) * rows)  # plane y tan20 + z = d
+    return np.repeat((z * 1000)[:, None], CAM.width, axis=1).astype(np.uint16)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    cell=st.integers(1, 8),
+    phase=st.integers(0, 1),
+    stride=st.integers(1, 8),
+    seed=st.integers(0, 2**32),
+)
+def test_a_checkerboard_of_missing_depth_still_has_a_support_plane(
+    cell: int, phase: int, stride: int, seed: int
+) -> None:
+    depth = _table()
+    r, c = np.indices(depth.shape)
+    depth[((r // cell + c // cell) % 2) == phase] = 0  # half the pixels without depth, in squares
+    params = SegmentParams(plane_stride=stride, random_state=seed)
+    seg = segment_depth(depth, CAM, params)
+    assert seg.plane.inliers >= 10
+    assert abs(seg.plane.offset - 0.8 * math.cos(math.radians(20))) < 0.01
+    rows, cols = sample_grid(depth.shape, params)
+    assert rows.max() < depth.shape[0] and cols.max() < depth.shape[1]
+    assert np.array_equal(sample_grid(depth.shape, params)[0], rows)  # fixed by the seed
+
+
+def test_sample_grid_covers_each_stride_cell_once() -> None:
+    params = SegmentParams(plane_stride=4)
+    rows, cols = sample_grid((10, 13), params)
+    assert rows.shape == cols.shape == (3, 4)
+    assert (rows // 4 == np.arange(3)[:, None]).all() and (cols // 4 == np.arange(4)[None, :]).all()
+    assert len({(int(a) % 4, int(b) % 4) for a, b in zip(rows.ravel(), cols.ravel(), strict=True)}) > 1
+
+
+def test_no_depth_at_all_is_still_refused_with_the_count() -> None:
+    with pytest.raises(SegmentationError, match="only 0 sampled pixels"):
+        segment_depth(np.zeros((CAM.height, CAM.width), np.uint16), CAM)
 
 
 def test_the_bounds_fit_real_libraries(small_library: Library, tmp_path: Path) -> None:

@@ -16,8 +16,8 @@ Measurements: docs/decisions.md ("Depth segmentation: creases, merges, speed").
 
 from __future__ import annotations
 
-from thor.segment.core import Merge, Segmentation, segment_depth
+from thor.segment.core import MAX_SEGMENT_PIXELS, Merge, Segmentation, segment_depth
 from thor.segment.params import SegmentParams
 from thor.segment.plane import Plane, fit_plane
 
-__all__ = ["Merge", "Plane", "SegmentParams", "Segmentation", "fit_plane", "segment_depth"]
+__all__ = ["MAX_SEGMENT_PIXELS", "Merge", "Plane", "SegmentParams", "Segmentation", "fit_plane", "segment_depth"]

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from thor.camera import CameraIntrinsics
-from thor.errors import FrameError
+from thor.errors import FrameError, SegmentationError
 from thor.segment.merge import (
     FOUR,
     Merge,
@@ -27,7 +27,12 @@ from thor.segment.merge import (
 from thor.segment.params import SegmentParams
 from thor.segment.plane import Plane, fit_plane, height_map
 
-__all__ = ["Merge", "Segmentation", "merge_candidates", "segment_depth"]
+__all__ = ["MAX_SEGMENT_PIXELS", "Merge", "Segmentation", "merge_candidates", "segment_depth"]
+
+#: The largest depth frame :func:`segment_depth` segments (pixels: 4096 x 4096, beyond any
+#: depth camera's native resolution); a larger one is refused before any work.  Peak memory
+#: is ~25 bytes per pixel (measured: 0.4 GiB above the input at this size).
+MAX_SEGMENT_PIXELS = 4096 * 4096
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,7 +230,8 @@ def segment_depth(
     is not over the convex hull of the visible plane (``on_support``).
 
     Raises :class:`~thor.errors.FrameError` for a malformed depth image and
-    :class:`~thor.errors.SegmentationError` when no support plane is found.
+    :class:`~thor.errors.SegmentationError` for a frame over :data:`MAX_SEGMENT_PIXELS`
+    (before any work) or when no support plane is found.
     """
     params = SegmentParams() if params is None else params
     timings: dict[str, float] = {}
@@ -238,6 +244,12 @@ def segment_depth(
         t = now
 
     depth = np.asarray(depth)
+    if depth.size > MAX_SEGMENT_PIXELS:  # before any work: segmenting costs ~25 bytes per pixel
+        raise SegmentationError(
+            f"depth frame of {depth.shape} = {depth.size} pixels is larger than the {MAX_SEGMENT_PIXELS} "
+            "(4096 x 4096) that segmentation works on; downscale the frame (with CameraIntrinsics.scaled) "
+            "or pass the labels"
+        )
     z = _metres(depth, intrinsics, params)
     lap("depth")
     if plane is None:
@@ -269,7 +281,7 @@ def segment_depth(
     lap("cluster")
     labels = _drop_by_size(labels, n, zc, hc, params, dropped)
     if params.on_support is not None and labels.max() > 0:
-        hull = support_hull(z, heights, intrinsics, plane, params.plane_stride, params.plane_threshold_m)
+        hull = support_hull(z, heights, intrinsics, plane, params)
         if hull is not None:
             off = off_support(labels, zc, crop, plane, hull, params.on_support)
             dropped["off_support"] = int(np.count_nonzero(off))

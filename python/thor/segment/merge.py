@@ -14,7 +14,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from thor.camera import CameraIntrinsics
 from thor.segment.params import SegmentParams
-from thor.segment.plane import Plane
+from thor.segment.plane import Plane, sample_grid
 
 #: 4-connectivity, as the occlusion boundary of :mod:`thor.frames` (paper Sec. IV-D3).
 FOUR = ndimage.generate_binary_structure(2, 1)
@@ -71,14 +71,20 @@ def plane_basis(plane: Plane) -> NDArray[np.float64]:
 
 
 def support_hull(
-    z: NDArray[np.float32], heights: NDArray[np.float32], intrinsics: CameraIntrinsics, plane: Plane, s: int, thr: float
+    z: NDArray[np.float32],
+    heights: NDArray[np.float32],
+    intrinsics: CameraIntrinsics,
+    plane: Plane,
+    params: SegmentParams,
 ) -> NDArray[np.float64] | None:
     """The (k, 3) half-plane equations (``a . x + b <= 0`` inside) of the convex hull of the
-    plane's visible pixels in plane coordinates (:func:`plane_basis`), or ``None`` if degenerate."""
+    plane's visible pixels (those of :func:`~thor.segment.plane.sample_grid` within
+    ``plane_threshold_m`` of it) in plane coordinates (:func:`plane_basis`), or ``None`` if
+    degenerate."""
+    rows, cols = sample_grid(heights.shape, params)
     with np.errstate(invalid="ignore"):
-        on = np.abs(heights[::s, ::s]) < np.float32(thr)
-    rows, cols = np.nonzero(on)
-    pix = (rows * s) * intrinsics.width + cols * s
+        on = np.abs(heights[rows, cols]) < np.float32(params.plane_threshold_m)
+    pix = rows[on] * intrinsics.width + cols[on]
     if pix.size < 3:
         return None
     try:

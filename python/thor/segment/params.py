@@ -20,7 +20,8 @@ class SegmentParams:
         depth_range: valid depths ``(min, max)``, metres, inclusive.
 
     Support plane (RANSAC over the back-projected cloud, paper Sec. VI-A4's tabletop setting):
-        plane_stride: take every ``plane_stride``-th pixel in each direction before sampling (pixels).
+        plane_stride: sample one pixel per ``plane_stride`` x ``plane_stride`` cell, at a place in
+            the cell drawn from ``random_state`` (pixels; :func:`~thor.segment.plane.sample_grid`).
         plane_points: at most this many of those points enter RANSAC (points).
         plane_iterations: RANSAC hypotheses (each 3 points).
         plane_threshold_m: inlier distance to a plane (metres).

@@ -23,7 +23,7 @@ from thor.camera import CameraIntrinsics
 from thor.errors import InvalidParameterError, SegmentationError
 from thor.segment.params import SegmentParams
 
-__all__ = ["Plane", "fit_plane", "height_map"]
+__all__ = ["Plane", "fit_plane", "height_map", "sample_grid"]
 
 
 @dataclass(frozen=True)
@@ -68,17 +68,30 @@ class Plane:
         return [*self.normal, self.offset]
 
 
+def sample_grid(shape: tuple[int, ...], params: SegmentParams) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The sampled pixels ``(rows, cols)``, each (gh, gw): one pixel per ``plane_stride`` x
+    ``plane_stride`` cell of the image, at a random place in its cell (a fixed seed from
+    ``random_state``: the same pixels every time).  A plain stride samples one phase of the
+    image only, so a pattern of that period -- a checkerboard of invalid depth -- could leave
+    no sampled pixel with a depth; a jittered grid keeps the grid's spread and locality."""
+    s = params.plane_stride
+    h, w = shape
+    rng = np.random.default_rng([params.random_state, 1])  # a stream of its own: RANSAC's is unchanged
+    gh, gw = -(-h // s), -(-w // s)
+    rows = np.minimum(np.arange(gh)[:, None] * s + rng.integers(0, s, size=(gh, gw)), h - 1)
+    cols = np.minimum(np.arange(gw)[None, :] * s + rng.integers(0, s, size=(gh, gw)), w - 1)
+    return rows.astype(np.intp), cols.astype(np.intp)
+
+
 def _sample_cloud(
     z: NDArray[np.float32], intrinsics: CameraIntrinsics, params: SegmentParams
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The strided pixel grid's points (gh, gw, 3), NaN where the depth is invalid, and the
-    valid ones (n, 3) thinned evenly to at most ``plane_points``."""
-    s = params.plane_stride
-    zs = z[::s, ::s].astype(np.float64)
-    rows = np.arange(0, z.shape[0], s, dtype=np.float64)
-    cols = np.arange(0, z.shape[1], s, dtype=np.float64)
-    xs = ((cols - intrinsics.cx) / intrinsics.fx)[None, :] * zs
-    ys = ((rows - intrinsics.cy) / intrinsics.fy)[:, None] * zs
+    """The sampled pixel grid's points (gh, gw, 3) (:func:`sample_grid`), NaN where the depth
+    is invalid, and the valid ones (n, 3) thinned evenly to at most ``plane_points``."""
+    rows, cols = sample_grid(z.shape, params)
+    zs = z[rows, cols].astype(np.float64)
+    xs = (cols - intrinsics.cx) / intrinsics.fx * zs
+    ys = (rows - intrinsics.cy) / intrinsics.fy * zs
     grid = np.stack([xs, ys, zs], axis=-1)
     pts = grid[np.isfinite(zs)]
     if pts.shape[0] > params.plane_points:  # an even thinning keeps the grid's spread
