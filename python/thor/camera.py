@@ -235,7 +235,7 @@ class CameraIntrinsics:
 
     def to_json(self) -> str:
         """:meth:`to_dict` as a JSON string (what :meth:`save` writes and :meth:`read` reads)."""
-        return json.dumps(self.to_dict(), indent=2)
+        return json.dumps(self.to_dict(), indent=2, allow_nan=False)
 
     def save(self, path: str | PathLike[str]) -> Path:
         """Write :meth:`to_json` to ``path`` atomically; returns the path."""

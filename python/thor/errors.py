@@ -32,6 +32,7 @@ __all__ = [
     "LibraryIntegrityError",
     "LibraryParamsError",
     "UntrustedModelError",
+    "LibraryChangedError",
     "CalibrationError",
     "NotCalibratedError",
     "DatasetError",
@@ -148,6 +149,13 @@ class LibraryParamsError(LibraryError):
 
 class UntrustedModelError(LibraryError):
     """A model file holding types outside the explicit trusted list (it is not loaded)."""
+
+
+class LibraryChangedError(LibraryError):
+    """The library folder a running recognizer loaded was changed, replaced or removed since:
+    its worker processes are not restarted on another library (the recognizer would answer
+    from two).  Load the library again: a new :class:`~thor.recognize.Recognizer`, or restart
+    ``thor serve``."""
 
 
 class CalibrationError(ThorValueError):

@@ -7,6 +7,7 @@ import argparse
 import io
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from thor.errors import CommandError, InputFileError, UsageError
 
 __all__ = [
     "given",
+    "json_text",
     "load_library",
     "log",
     "mesh_source",
@@ -113,10 +115,39 @@ def recognizer_params(args: argparse.Namespace) -> Any:
     )
 
 
+def json_text(doc: Any, indent: int | None = None) -> str:
+    """``doc`` as strict JSON (RFC 8259: no NaN or Infinity, which strict parsers in Go, Rust
+    or C++ reject; NumPy scalars as numbers, paths and other objects as their ``str``), or
+    :class:`CommandError` naming where the first non-finite number is -- nothing is written then."""
+    try:
+        return json.dumps(doc, indent=indent, default=_plain, allow_nan=False)
+    except ValueError:
+        raise CommandError(
+            f"the answer holds a non-finite number at {_non_finite(doc, 'answer')}, which JSON cannot carry; "
+            "this is a bug or a damaged library: report it with the input"
+        ) from None
+
+
+def _plain(obj: Any) -> Any:
+    return obj.item() if isinstance(obj, np.generic) else str(obj)
+
+
+def _non_finite(doc: Any, where: str) -> str:
+    """The place of the first NaN or infinity in ``doc`` (e.g. ``answer.instances[2].distance``)."""
+    if isinstance(doc, float) and not math.isfinite(doc):
+        return where
+    items = doc.items() if isinstance(doc, dict) else enumerate(doc) if isinstance(doc, (list, tuple)) else ()
+    for key, value in items:
+        found = _non_finite(value, f"{where}.{key}" if isinstance(key, str) else f"{where}[{key}]")
+        if found:
+            return found
+    return ""
+
+
 def print_json(doc: Any) -> None:
-    """``doc`` as indented JSON on stdout (paths and other objects as their ``str``)."""
-    json.dump(doc, sys.stdout, indent=1, default=str)
-    sys.stdout.write("\n")
+    """``doc`` as indented strict JSON on stdout (:func:`json_text`)."""
+    text = json_text(doc, indent=1)
+    sys.stdout.write(text + "\n")
 
 
 def progress() -> bool:

@@ -4,7 +4,6 @@ calibrating a classifier library (:mod:`thor.library`)."""
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -104,7 +103,7 @@ def cmd_build_library(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
     )
     if args.json:
-        sys.stdout.write(report.to_json() + "\n")
+        print_json(report.to_dict())
         return 0
     accs = [m["heldout_accuracy"] for m in report.metrics.values() if m.get("heldout_accuracy") is not None]
     print(

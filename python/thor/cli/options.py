@@ -29,6 +29,7 @@ __all__ = [
     "add_segment_options",
     "config_default",
     "coverage",
+    "depth_unit",
     "figure_path",
     "layer_sizes",
     "non_negative_float",
@@ -67,6 +68,22 @@ seed = _checked(int, lambda v: 0 <= v < 2**63, "a seed in [0, 2^63)")
 non_negative_int = _checked(int, lambda v: v >= 0, ">= 0")
 non_negative_float = _checked(float, lambda v: bool(np.isfinite(v) and v >= 0), "a number >= 0")
 coverage = _checked(float, lambda v: 0 < v <= 1, "a fraction in (0, 1]")
+
+
+def depth_unit(text: str) -> float:
+    """``--depth-unit``: metres per raw depth unit within :data:`thor.camera.DEPTH_UNIT_RANGE`."""
+    from thor.camera import DEPTH_UNIT_RANGE  # only when the option is given
+
+    lo, hi = DEPTH_UNIT_RANGE
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text[:40]!r} is not a number of metres per raw depth unit") from None
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(
+            f"{text[:40]} must be in [{lo:g}, {hi:g}] metres per raw depth unit (0.001: millimetres, 1: metres)"
+        )
+    return v
 
 
 def novelty_threshold(text: str) -> float | str:
@@ -199,9 +216,9 @@ def add_depth_unit(p: argparse.ArgumentParser) -> None:
     """``--depth-unit``: metres per raw depth unit, ``None`` when not given (the camera file's)."""
     p.add_argument(
         "--depth-unit",
-        type=positive_float,
+        type=depth_unit,
         default=None,
-        help="metres per raw depth unit (default: 1/depth_scale of the intrinsics JSON, else 0.001: mm)",
+        help="metres per raw depth unit, 1e-6 to 10 (default: 1/depth_scale of the intrinsics JSON, else 0.001: mm)",
     )
 
 

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
 from thor._outputs import check_output_path
-from thor.cli.common import load_library, log, recognizer_params, segment_params
+from thor.cli.common import json_text, load_library, log, recognizer_params, segment_params
 from thor.cli.options import DATASET_LAYOUTS, add_command, add_recognition_options, add_segment_options
 from thor.cli.recording import add_recording_options, cmd_recognize_recording, refuse_without_bag
 from thor.cli.serve import (
@@ -85,9 +84,9 @@ def cmd_recognize(args: argparse.Namespace) -> int:
                 doc = result_doc(result, job.frame)
             if len(jobs) == 1:  # one frame: one JSON document, as before
                 doc.pop("frame", None)
-                sys.stdout.write(json.dumps(doc, indent=1) + "\n")
+                sys.stdout.write(json_text(doc, indent=1) + "\n")
             else:  # several: JSON Lines, one frame per line, as soon as each is done
-                sys.stdout.write(json.dumps({"frame": job.frame, **doc}) + "\n")
+                sys.stdout.write(json_text({"frame": job.frame, **doc}) + "\n")
                 sys.stdout.flush()
     if args.overlay is not None:
         from thor.figures import depth_to_rgb, save_overlay  # thor.recognize: scikit-learn

@@ -20,10 +20,11 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from thor.cli.common import load_library, log, read_image, recognizer_params, segment_params
-from thor.cli.options import add_command, add_recognition_options, add_segment_options
+from thor._files import brief
+from thor.cli.common import json_text, load_library, log, read_image, recognizer_params, segment_params
+from thor.cli.options import DATASET_LAYOUTS, add_command, add_recognition_options, add_segment_options
 from thor.cli.recording import RECORDING_KEYS, request_recording
-from thor.errors import CommandError, ThorError, UsageError
+from thor.errors import CommandError, LibraryChangedError, ThorError, UsageError
 
 __all__ = [
     "FrameJob",
@@ -34,6 +35,7 @@ __all__ = [
     "folder_jobs",
     "read_intrinsics",
     "recognize_job",
+    "recover_id",
     "register",
     "result_doc",
 ]
@@ -207,7 +209,7 @@ def result_doc(result: Any, frame: str, request_id: Any = None, with_id: bool = 
 def _field(req: dict[str, Any], key: str, kind: type | tuple[type, ...], what: str) -> Any:
     value = req.get(key)
     if value is not None and (not isinstance(value, kind) or isinstance(value, bool) and kind is not bool):
-        raise CommandError(f"request key {key!r}: expected {what}, got {json.dumps(value)[:80]}")
+        raise CommandError(f"request key {key!r}: expected {what}, got {brief(value)}")
     return value
 
 
@@ -216,7 +218,7 @@ def _ids(req: dict[str, Any], key: str) -> list[int] | None:
     if value is None:
         return None
     if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-        raise CommandError(f"request key {key!r}: expected a list of integer label ids, got {json.dumps(value)[:80]}")
+        raise CommandError(f"request key {key!r}: expected a list of integer label ids, got {brief(value)}")
     return [int(v) for v in value]
 
 
@@ -257,9 +259,7 @@ class _Server:
     def jobs(self, req: dict[str, Any]) -> Iterator[FrameJob]:
         from thor.camera import CameraIntrinsics, check_depth_unit
 
-        unknown = sorted(set(req) - REQUEST_KEYS)
-        if unknown:
-            raise CommandError(f"unknown request keys {unknown}; a request has {sorted(REQUEST_KEYS)}")
+        _check_keys(req)
         if req.get("bag") is not None:  # every frame of a robot recording, stamped
             foreign = sorted(k for k in ("folder", "kind", "depth", "labels", "rgb", "instance_ids") if k in req)
             if foreign:
@@ -303,7 +303,7 @@ class _Server:
             raise CommandError('request key "intrinsics": expected a camera file path or an object of fx, fy, cx, ...')
         unit = _field(req, "depth_unit", (int, float), "metres per raw depth unit")
         if unit is not None:
-            check_depth_unit(float(unit))
+            unit = check_depth_unit(unit)  # 1e-6..10 m per unit; a 400-digit number included
         else:
             unit = self.args.depth_unit if self.args.depth_unit is not None else stated
         background = _ids(req, "background")
@@ -330,7 +330,7 @@ class _Server:
             req = _parse_request(line)
             if not isinstance(req, dict):
                 raise CommandError(f"request is a JSON {type(req).__name__}; expected an object")
-            request_id = req.get("id")
+            request_id = _request_id(req)
             heur = _field(req, "use_heuristics", bool, "true or false")
             for job in self.jobs(req):
                 if job.labels is None:
@@ -338,8 +338,11 @@ class _Server:
                     doc = {"id": request_id, "frame": job.frame, **done["doc"]}
                 else:
                     doc = result_doc(recognize_job(self.rec, job, heur), job.frame, request_id, with_id=True)
-                out.write(json.dumps(doc) + "\n")
+                out.write(json_text(doc) + "\n")
                 out.flush()
+        except LibraryChangedError as exc:  # answered, then the server stops: it answers from one library
+            self.error(out, request_id, exc)
+            raise
         except (ThorError, OSError) as exc:
             self.error(out, request_id, exc)
         except Exception as exc:  # a bug or an input no check caught: still one line, and the server goes on
@@ -350,8 +353,64 @@ class _Server:
     def error(out: IO[str], request_id: Any, exc: BaseException, prefix: str = "") -> None:
         message = prefix + " ".join(str(exc).split())
         doc = {"id": request_id, "error": message[:2000], "error_type": type(exc).__name__}
-        out.write(json.dumps(doc) + "\n")
+        out.write(json_text(doc) + "\n")
         out.flush()
+
+
+def _check_keys(req: dict[str, Any]) -> None:
+    """Refuse a request key that is not one of :data:`REQUEST_KEYS`, and a ``kind`` that is not
+    a dataset layout or comes without a ``folder`` (a one-frame request has no layout)."""
+    unknown = sorted(set(req) - REQUEST_KEYS)
+    if unknown:
+        raise CommandError(f"unknown request keys {unknown}; a request has {sorted(REQUEST_KEYS)}")
+    kind = req.get("kind")
+    if kind is not None and ("folder" not in req or kind not in DATASET_LAYOUTS):
+        raise CommandError(
+            f'request key "kind" = {brief(kind)}: a dataset layout of a "folder" request, one of '
+            f"{list(DATASET_LAYOUTS)}; a one-frame request (depth, labels) has none"
+        )
+
+
+def _request_id(req: dict[str, Any]) -> Any:
+    """The request's ``id``, to be echoed; refused (:class:`CommandError`, answered with id
+    ``null``) when it is not strict JSON -- NaN, Infinity, or a number beyond a double
+    (``1e400`` parses as Infinity) -- which strict parsers reject in the answer."""
+    rid = req.get("id")
+    try:
+        json_text(rid)
+    except CommandError:
+        raise CommandError(
+            f'request "id" {brief(rid)} is not standard JSON (NaN, Infinity or a number beyond a double): '
+            "give a string or a finite number"
+        ) from None
+    return rid
+
+
+def recover_id(head: bytes) -> tuple[bool, Any]:
+    """``(True, id)`` when the first bytes ``head`` of an over-long request line open a JSON
+    object whose top-level ``"id"`` member is complete (and strict JSON) before any member
+    that is cut off; ``(False, None)`` otherwise."""
+    text = head.decode("utf-8", errors="ignore")  # the cut may split a character
+    decoder = json.JSONDecoder()
+
+    def skip(i: int, expected: str = "") -> int:  # past blanks (and then the one ``expected`` char)
+        while i < len(text) and text[i] in " \t\n\r":
+            i += 1
+        if expected and not text.startswith(expected, i):
+            raise ValueError(f"expected {expected!r}")
+        return i + len(expected)
+
+    try:
+        i = skip(0, "{")
+        while True:
+            key, i = decoder.raw_decode(text, skip(i))
+            value, i = decoder.raw_decode(text, skip(skip(i, ":")))
+            if key == "id":  # complete only if a delimiter follows: "id": 12 may be cut from 1234
+                end = skip(i)
+                return (True, _request_id({"id": value})) if text[end : end + 1] in (",", "}") else (False, None)
+            i = skip(i, ",")
+    except (ValueError, CommandError):  # a member cut off, not JSON, or an id that is not strict
+        return False, None
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -373,9 +432,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     with ``"id"`` and ``"frame"`` (the depth path, or the dataset's frame id) added.  A request
     that cannot be served -- bad JSON, an unknown key, a missing file, mismatched images --
     gets one line ``{"id": ..., "error": "<one line>", "error_type": "<class>"}`` and the
-    server reads on.  A frame without ``"labels"`` is segmented from its depth first (serve's
-    segmentation options, as ``thor recognize``) and its line adds ``"segmentation"``.
-    Requests are answered in order.  Depth units follow ``thor recognize``:
+    server reads on; an over-long request is answered with its ``id`` when that comes first,
+    and an ``id`` that is not strict JSON (NaN, Infinity) is refused (``"id": null``).  Every
+    line is strict JSON.  A frame without ``"labels"`` is segmented from its depth first
+    (serve's segmentation options, as ``thor recognize``) and its line adds ``"segmentation"``.
+    The server answers from the library it loaded: when a worker must be restarted and the
+    library's folder no longer holds that library, the request gets a ``LibraryChangedError``
+    line and the server stops (exit 1); restart it on the new library.  Requests are answered
+    in order.  Depth units follow ``thor recognize``:
     the request's ``depth_unit``, else serve's ``--depth-unit``, else the camera file's
     ``depth_scale``, else 0.001 (millimetres).
     """
@@ -393,13 +457,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
             if not line:
                 return 0
             if len(line) > MAX_REQUEST_BYTES:
+                found, request_id = recover_id(line[:MAX_REQUEST_BYTES])
                 while line and not line.endswith(b"\n"):  # drop the rest of the over-long line
                     line = stdin.readline(MAX_REQUEST_BYTES)
-                server.error(
-                    sys.stdout,
-                    None,
-                    CommandError(f"request longer than {MAX_REQUEST_BYTES} bytes; a request names files"),
-                )
+                lost = "" if found else '; its "id" is not in its first bytes (put "id" first to have it echoed)'
+                message = f"request longer than {MAX_REQUEST_BYTES} bytes; a request names files{lost}"
+                server.error(sys.stdout, request_id, CommandError(message))
                 continue
             if line.strip():
                 server.answer(line, sys.stdout)

@@ -124,11 +124,15 @@ def read_label_image(path: Path) -> NDArray[np.integer[Any]]:
 
 
 def read_color_image(path: Path) -> NDArray[np.uint8]:
-    """Colour image -> (H, W, 3) uint8."""
+    """Colour image -> (H, W, 3) uint8; a grey (one-channel) image is refused: it is not the
+    colour the recognizer's face rules read (omit the colour image instead)."""
     with _open_image(path, "colour") as im:
-        if im.mode not in ("RGB", "RGBA", "P", "L"):
+        if im.mode not in ("RGB", "RGBA", "P"):
+            grey = im.mode in ("L", "LA", "I", "I;16", "F", "1")
             raise DatasetError(
-                f"{path}: colour image has mode {im.mode}; expected an 8-bit RGB(A), palette or grey PNG"
+                f"{path}: colour image has mode {im.mode}"
+                + (" (grey: one channel)" if grey else "")
+                + "; expected an 8-bit RGB(A) or palette PNG -- give the colour image, or none"
             )
         return np.asarray(im.convert("RGB"))
 

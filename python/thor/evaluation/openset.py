@@ -141,4 +141,4 @@ def format_open_set(s: OpenSetSummary) -> str:
 def write_open_set(s: OpenSetSummary, out_dir: str | Path) -> Path:
     """Write ``openset.json`` into ``out_dir`` (atomically); return its path."""
     path = Path(out_dir) / "openset.json"
-    return atomic_write_text(path, json.dumps(s.to_dict(), indent=1) + "\n")
+    return atomic_write_text(path, json.dumps(s.to_dict(), indent=1, allow_nan=False) + "\n")

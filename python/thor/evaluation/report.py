@@ -392,7 +392,7 @@ def write_report(
     write_instances_csv(records, out / "instances.csv")
     doc = json.loads(summary.to_json())
     doc["calibration"] = cal_doc
-    (out / "summary.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n", encoding="utf-8")
     (out / "summary.html").write_text(_html(summary, title, images, extra), encoding="utf-8")
     md = out / "summary.md"
     md.write_text(_markdown(summary, title, images, extra), encoding="utf-8")

@@ -420,5 +420,5 @@ def write_segmentation_report(
         ],
     }
     path = folder / "segmentation.json"
-    path.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    path.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n", encoding="utf-8")
     return path

@@ -97,7 +97,7 @@ class BuildReport:
 
     def to_json(self) -> str:
         """The report as a JSON string (for logs and benchmarks)."""
-        return json.dumps(self.to_dict(), indent=1, default=float)
+        return json.dumps(self.to_dict(), indent=1, default=float, allow_nan=False)
 
 
 #: Rates measured on this project's 2-core reference machine (benches/bench_library.py):

@@ -204,7 +204,7 @@ class TrainsetConfig:
         for name, before in _BEFORE_ADDED.items():
             if d[name] == before:
                 del d[name]
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+        return hashlib.sha256(json.dumps(d, sort_keys=True, allow_nan=False).encode()).hexdigest()
 
 
 @dataclass(frozen=True)

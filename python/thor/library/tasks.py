@@ -234,7 +234,7 @@ def all_samples(
 def training_dir(cdir: Path, objects: Mapping[str, trimesh.Trimesh], config: LibraryConfig) -> Path:
     """The build's private folder of training matrices in the cache (named by what they hold)."""
     key = {"classes": {n: mesh_digest(objects[n]) for n in sorted(objects)}, "config": config.to_dict()}
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, allow_nan=False).encode()).hexdigest()[:16]
     return cdir / f".train-{digest}"
 
 

@@ -263,7 +263,9 @@ def save_samples(path: Path, samples: ObjectSamples, meta: dict[str, Any]) -> No
             np.savez_compressed(
                 f,
                 **{k: getattr(samples, k) for k in _PER_SAMPLE},
-                meta=np.frombuffer(json.dumps({**meta, "skipped": samples.skipped}).encode(), dtype=np.uint8),
+                meta=np.frombuffer(
+                    json.dumps({**meta, "skipped": samples.skipped}, allow_nan=False).encode(), dtype=np.uint8
+                ),
             )
 
     atomic_write(path, write)
@@ -353,7 +355,7 @@ def check_cache_dir(cache_dir: Path, config: TrainsetConfig) -> None:
                 f"(differing: {diff}); use another cache folder or delete {cache_dir}"
             )
     else:
-        atomic_write_text(stamp, json.dumps(want, indent=1, sort_keys=True))
+        atomic_write_text(stamp, json.dumps(want, indent=1, sort_keys=True, allow_nan=False))
 
 
 def require_views(name: str, samples: ObjectSamples) -> None:

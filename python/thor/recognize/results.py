@@ -71,7 +71,7 @@ class FrameRecognition:
 
     def to_json(self) -> str:
         """The results as a JSON document."""
-        return json.dumps(asdict(self), indent=1)
+        return json.dumps(asdict(self), indent=1, allow_nan=False)
 
 
 @dataclass(frozen=True, eq=False)

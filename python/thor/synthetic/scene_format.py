@@ -155,7 +155,7 @@ def write_frame(frame: SceneFrame, out_dir: str | Path) -> Path:
         "instances": [frame.instances[k].to_dict() for k in sorted(frame.instances)],
     }
     path = out / f"{sid}.json"
-    return atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
+    return atomic_write_text(path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
 
 
 def read_frame(path: str | Path) -> SceneFrame:
