@@ -209,18 +209,23 @@ def _has_fileno(stream: Any) -> bool:
 
 
 def _serve(task: Callable[..., Any], stdin: IO[bytes], stdout: IO[bytes]) -> int:
-    """A worker's loop: one answer per task until its input closes."""
-    _send(stdout, ("ready", None))
-    while True:
-        ok, args = _receive(stdin)
-        if not ok or args is None:
-            return 0
-        try:
-            result = task(*args)
-        except Exception as exc:  # the task function turns instance failures into results; this is a bug
-            _send(stdout, ("error", f"{type(exc).__name__}: {' '.join(str(exc).split())}"))
-            return 1
-        _send(stdout, ("ok", result))
+    """A worker's loop: one answer per task until its input closes.  An owner that closed
+    the pool while this worker was busy (a sibling died) ends it quietly: nobody reads the
+    answer, and a ``BrokenPipeError`` traceback would only land on the owner's stderr."""
+    try:
+        _send(stdout, ("ready", None))
+        while True:
+            ok, args = _receive(stdin)
+            if not ok or args is None:
+                return 0
+            try:
+                result = task(*args)
+            except Exception as exc:  # the task function turns instance failures into results; this is a bug
+                _send(stdout, ("error", f"{type(exc).__name__}: {' '.join(str(exc).split())}"))
+                return 1
+            _send(stdout, ("ok", result))
+    except BrokenPipeError:
+        return 0
 
 
 def _zygote(fds: Sequence[int]) -> int:
@@ -240,7 +245,10 @@ def _zygote(fds: Sequence[int]) -> int:
             func = getattr(func, part)
         task = func(*args)
     except Exception as exc:  # sent to the owner, which raises it as a WorkerError
-        _send(pairs[0][1], ("error", f"{type(exc).__name__}: {' '.join(str(exc).split())}"))
+        try:
+            _send(pairs[0][1], ("error", f"{type(exc).__name__}: {' '.join(str(exc).split())}"))
+        except BrokenPipeError:  # the owner is gone: nobody to tell
+            pass
         return 1
     signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # the forked workers are reaped by the kernel
     mine = 0
