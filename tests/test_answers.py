@@ -1,9 +1,10 @@
 """Answers that are what they say (issue 27, part 4): strict JSON on stdout, request ids,
 over-long requests, physical depth units, colour and camera matrices, a library's novelty
-scale.
+scale, and ``thor serve`` answering from the one library it loaded.
 
 Most requests go to ``thor serve`` in this process (``--workers 1``, stdin replaced), every
-output line parsed by a strict JSON parser.
+output line parsed by a strict JSON parser; the library pinning runs a real server with two
+worker processes, kills one, and replaces the library folder under it.
 """
 
 from __future__ import annotations
@@ -12,7 +13,12 @@ import ast
 import io
 import json
 import math
+import os
+import shutil
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -308,3 +314,59 @@ def test_a_novelty_scale_at_its_floor_loads_and_gives_finite_distances(small_lib
     stats = next(iter(loaded.novelty_.values()))
     for hidden in (np.zeros((1, stats.dim)), np.full((1, stats.dim), 1e6)):
         assert np.isfinite(stats.distance(hidden)).all()
+
+
+# --------------------------------------------------------------------------- one library per server
+def _children(pid: int) -> list[int]:
+    text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    return [int(p) for p in text.split()]
+
+
+def _ask(proc: subprocess.Popen[str], request: dict[str, Any]) -> Any:
+    assert proc.stdin is not None and proc.stdout is not None
+    proc.stdin.write(json.dumps(request) + "\n")
+    proc.stdin.flush()
+    return strict(proc.stdout.readline())
+
+
+@pytest.mark.parametrize("change", ["replaced", "removed"])
+def test_serve_stops_rather_than_restart_workers_on_another_library(
+    frames: Frames, small_library: Library, tmp_path: Path, change: str
+) -> None:
+    d0, l0, c0, _ = frames.frames[0]
+    lib = copy_library(small_library.path, tmp_path / "lib")
+    one = {"depth": str(d0), "labels": str(l0), "intrinsics": str(c0)}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO / "python"), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "thor", "serve", str(lib), "--workers", "2"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        first = _ask(proc, {"id": 1, **one})
+        assert len(first["instances"]) == 3, first
+        if change == "replaced":  # the same models, another library: its manifest differs
+            rehash(lib, lambda m: m.update(created="2000-01-01T00:00:00+00:00"))
+        else:
+            shutil.rmtree(lib)
+        zygote = _children(proc.pid)
+        assert zygote, "no worker process"
+        os.kill(zygote[0], signal.SIGKILL)
+        time.sleep(0.5)
+        second = _ask(proc, {"id": 2, **one})  # the pool finds its worker dead
+        assert second["error_type"] == "WorkerError", second
+        third = _ask(proc, {"id": 3, **one})  # a new pool would load the folder's library: refused
+        assert third["id"] == 3 and third["error_type"] == "LibraryChangedError", third
+        assert ("changed or replaced" if change == "replaced" else "can no longer be read") in third["error"]
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("thor serve: error: library"), err
+    assert "Traceback" not in err

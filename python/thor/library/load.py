@@ -31,7 +31,7 @@ from thor.errors import InvalidParameterError, LibraryFormatError, ThorValueErro
 from thor.groups import GROUPS
 from thor.library.calibration import Calibration
 from thor.library.config import LibraryConfig
-from thor.library.format import MANIFEST_NAME, load_arrays, load_library
+from thor.library.format import MANIFEST_NAME, load_arrays, load_library, manifest_fingerprint
 from thor.library.forward import MlpForward, compile_forward
 from thor.library.novelty import MahalanobisStats, unpack_stats
 from thor.params import TopsParams
@@ -58,6 +58,9 @@ class Library:
         #: the library's array files (relative path -> named arrays; :func:`~thor.library.format.load_arrays`)
         self.arrays_: dict[str, dict[str, NDArray[Any]]] = {k: dict(v) for k, v in (arrays or {}).items()}
         where = f"library {path / MANIFEST_NAME}"
+        #: the sha256 naming this library's content (:func:`~thor.library.format.manifest_fingerprint`):
+        #: a recognizer's workers load the library again and must find this one
+        self.fingerprint: str = manifest_fingerprint(manifest)
         self.classes_: list[str] = list(manifest["classes"])
         self.n_slices_: int = int(manifest["n_slices"])
         try:  # a manifest edited (and rehashed) by hand

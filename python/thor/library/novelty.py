@@ -49,8 +49,7 @@ _ARRAY_NAMES = ("means", "whitening")
 _TINY = 1e-12
 #: The stored ``scale`` (a median squared whitened distance) a library may hold: from the
 #: fitter's floor (:data:`_TINY`) to 1e12.  A subnormal or zero scale makes distances
-#: overflow to infinity; inside, the ratio stays finite (a squared distance of float32
-#: activations is below ~1e80, far from overflowing when divided by 1e-12).
+#: overflow to infinity; inside, every finite squared distance up to 1e296 gives a finite one.
 SCALE_RANGE: tuple[float, float] = (_TINY, 1e12)
 #: The most training views a model's statistics may claim (a library has ~10^3-10^5).
 MAX_TRAIN_VIEWS = 10**9

@@ -5,7 +5,9 @@ pool of processes (started once per recognizer, each loading the library itself 
 to ``blas_threads``; the per-instance work is mostly Python under the GIL, so threads do not
 scale).  The workers import only thor's runtime and never re-run the caller's script, so a
 script without an ``if __name__ == "__main__":`` guard starts them safely.  Use the
-recognizer as a context manager (or call :meth:`Recognizer.close`) to stop them.
+recognizer as a context manager (or call :meth:`Recognizer.close`) to stop them.  A pool is
+never (re)started on a folder that no longer holds the library the recognizer loaded (its
+:attr:`~thor.library.Library.fingerprint`): :class:`~thor.errors.LibraryChangedError`.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from threadpoolctl import ThreadpoolController, threadpool_limits
 from thor.camera import CameraIntrinsics
 from thor.curvature import surface_flows
 from thor.descriptor import diagrams, stack_diagrams
-from thor.errors import FrameError, InvalidParameterError, WorkerError
+from thor.errors import FrameError, InvalidParameterError, LibraryChangedError, ThorError, WorkerError
 from thor.faces import analyze_faces, model_sets
 from thor.frames import FrameParams, InstanceResult, extract_instances, process_instance
 from thor.groups import GROUPS
@@ -65,13 +67,20 @@ def _blas() -> ThreadpoolController:
     return _BLAS
 
 
-def _start_worker(library_path: str, params: RecognizerParams) -> Callable[[InstanceResult, bool], InstanceRecognition]:
+def _start_worker(
+    library_path: str, params: RecognizerParams, fingerprint: str | None = None
+) -> Callable[[InstanceResult, bool], InstanceRecognition]:
     """Worker set-up (:class:`thor.parallel.pool.WorkerPool`, which also ends each worker with its
-    owner): load the library once per worker, pin BLAS threads; returns the task function."""
+    owner): load the library once per worker, pin BLAS threads; returns the task function.
+    ``fingerprint``: the owner's library (:attr:`Library.fingerprint`); another library now at
+    ``library_path`` is a :class:`~thor.errors.LibraryChangedError`."""
     global _WORKER
     if params.blas_threads is not None:
         threadpool_limits(params.blas_threads)  # this worker process only
-    _WORKER = Recognizer(Library.load(library_path), replace(params, max_workers=1))
+    library = Library.load(library_path)
+    if fingerprint is not None and library.fingerprint != fingerprint:
+        raise LibraryChangedError(f"library {library_path} is not the one its recognizer loaded")
+    _WORKER = Recognizer(library, replace(params, max_workers=1))
     return _work
 
 
@@ -126,14 +135,38 @@ class Recognizer:
         return self
 
     def _start(self, pool: WorkerPool) -> None:
+        if not self._running:  # the workers load the library from its folder: it must be ours
+            self._check_pinned()
         t = time.perf_counter()
         try:
             pool.start()
         except WorkerError as exc:
+            self._check_pinned()  # replaced between that check and the workers' load
             raise self._broken(exc) from exc
         if not self._running:
             self._running = True
             self.startup_ms_ = (time.perf_counter() - t) * 1e3
+
+    def _check_pinned(self) -> None:
+        """Raise :class:`~thor.errors.LibraryChangedError` unless the library's folder still
+        holds the library this recognizer loaded (:attr:`Library.fingerprint`): workers
+        (re)started on another library would answer some instances from it."""
+        from thor.library.format import manifest_fingerprint, read_manifest
+
+        path = self.library.path
+        try:
+            now = manifest_fingerprint(read_manifest(path))
+        except ThorError as exc:
+            raise LibraryChangedError(
+                f"library {path} can no longer be read ({exc}); this recognizer loaded it and does not start "
+                "workers without it: load the library again (restart thor serve)"
+            ) from None
+        if now != self.library.fingerprint:
+            raise LibraryChangedError(
+                f"library {path} was changed or replaced since this recognizer loaded it (manifest sha256 "
+                f"{self.library.fingerprint[:12]}... is now {now[:12]}...); its workers are not started on "
+                "another library: load the library again (restart thor serve)"
+            )
 
     def _broken(self, exc: WorkerError) -> WorkerError:
         """Forget a broken pool (the next frame starts a new one) and say what happened."""
@@ -161,7 +194,8 @@ class Recognizer:
                 # The pool watches for the owner's death in each worker itself (after its fork);
                 # BLAS is pinned through the environment so that no BLAS thread exists at the fork.
                 blas = {} if p.blas_threads is None else {v: str(p.blas_threads) for v in _BLAS_THREAD_VARS}
-                self._pool = WorkerPool(p.max_workers, _start_worker, (str(self.library.path), p), env=blas)
+                args = (str(self.library.path), p, self.library.fingerprint)
+                self._pool = WorkerPool(p.max_workers, _start_worker, args, env=blas)
         return self._pool
 
     def _check(self) -> None:

@@ -22,6 +22,7 @@ from thor.library.format.manifest import (
     FORMAT_NAME,
     FORMAT_VERSION,
     is_thor_library,
+    manifest_fingerprint,
     read_manifest,
     verify_library,
 )
@@ -40,6 +41,7 @@ __all__ = [
     "canonical_dump",
     "write_library",
     "read_manifest",
+    "manifest_fingerprint",
     "verify_library",
     "load_library",
     "load_arrays",

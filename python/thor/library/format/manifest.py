@@ -49,6 +49,7 @@ __all__ = [
     "write_manifest",
     "is_thor_library",
     "read_manifest",
+    "manifest_fingerprint",
     "verify_library",
     "check_params",
 ]
@@ -112,6 +113,12 @@ def _json_problem(obj: object, where: str) -> str | None:
 
 def _manifest_bytes(manifest: Mapping[str, Any]) -> bytes:
     return (json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n").encode("utf-8")
+
+
+def manifest_fingerprint(manifest: Mapping[str, Any]) -> str:
+    """The sha256 of a parsed manifest's canonical bytes: it names the library's content (the
+    manifest lists the sha256 of every file), whatever the manifest file's formatting."""
+    return sha256(_manifest_bytes(manifest))
 
 
 # --------------------------------------------------------------------------------------------
