@@ -4,14 +4,24 @@ the machine, a bounded instance count per frame, and ``calibrate --meshes FILE``
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from thor.errors import WorkerError
+from _forge import copy_library, rehash
+from thor.camera import CameraIntrinsics
+from thor.cli import main
+from thor.errors import ThorError, WorkerError
+from thor.library import Library
 from thor.parallel.pool import WorkerPool
 
 TESTS = Path(__file__).resolve().parent
@@ -34,3 +44,66 @@ def test_a_busy_worker_whose_sibling_died_ends_without_a_traceback(
         time.sleep(busy + 0.5)
     err = capfd.readouterr().err
     assert "Traceback" not in err and "BrokenPipeError" not in err, err
+
+
+# --------------------------------------------------------------------------- huge numbers: typed errors
+def _numeric_leaves(doc: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    if isinstance(doc, dict):
+        return [p for k, v in doc.items() for p in _numeric_leaves(v, (*path, k))]
+    if isinstance(doc, list):
+        return [p for k, v in enumerate(doc[:2]) for p in _numeric_leaves(v, (*path, k))]
+    return [path] if isinstance(doc, (int, float)) and not isinstance(doc, bool) else []
+
+
+@pytest.fixture(scope="module")
+def manifest_leaves(small_library: Library) -> list[tuple[Any, ...]]:
+    leaves = _numeric_leaves(json.loads((small_library.path / "manifest.json").read_text()))
+    return [p for p in leaves if p[0] not in ("files", "sizes")]  # those are the checksums' business
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data(), value=st.sampled_from([10**400, -(10**400), 5e-324, 1e308, -1e308]))
+def test_a_huge_number_in_any_manifest_field_loads_or_is_a_typed_error(
+    small_library: Library, manifest_leaves: list[tuple[Any, ...]], tmp_path_factory: pytest.TempPathFactory,
+    data: st.DataObject, value: float,
+) -> None:  # fmt: skip
+    leaf = data.draw(st.sampled_from(manifest_leaves))
+    lib = copy_library(small_library.path, tmp_path_factory.mktemp("forged") / "lib")
+
+    def edit(m: dict[str, Any]) -> None:
+        node = m
+        for key in leaf[:-1]:
+            node = node[key]
+        node[leaf[-1]] = value
+
+    rehash(lib, edit)
+    try:
+        Library.load(lib)
+    except ThorError as exc:
+        assert "\n" not in str(exc)
+    shutil.rmtree(lib.parent)
+
+
+@pytest.mark.parametrize(
+    ("camera", "phrase"),
+    [
+        ({"fx": 10**400}, "fx="),
+        ({"cy": -(10**400)}, "cy="),
+        ({"width": 10**400}, "width="),
+        ({"depth_scale": 10**400}, "depth_scale"),
+        ({"intrinsic_matrix": [10**400] * 9}, "intrinsic_matrix"),
+    ],
+)
+def test_huge_numbers_in_a_camera_file_are_one_typed_line(
+    small_library: Library, tmp_path: Path, capsys: pytest.CaptureFixture[str], camera: dict[str, Any], phrase: str
+) -> None:
+    intr = CameraIntrinsics(fx=100.0, fy=100.0, cx=3.5, cy=2.5, width=8, height=6)
+    np.save(tmp_path / "d.npy", np.full((6, 8), 800, np.uint16))
+    np.save(tmp_path / "l.npy", np.ones((6, 8), np.uint8))
+    (tmp_path / "cam.json").write_text(json.dumps({**intr.to_dict(), **camera}))
+    argv = ["recognize", str(small_library.path), "--depth", str(tmp_path / "d.npy"), "--labels"]
+    with pytest.raises(SystemExit) as exc:
+        main([*argv, str(tmp_path / "l.npy"), "--intrinsics", str(tmp_path / "cam.json")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 1 and len(err.splitlines()) == 1, err
+    assert err.startswith("thor recognize: error: ") and phrase in err and "unexpected" not in err, err
