@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import sys
 import time
@@ -20,8 +21,9 @@ from hypothesis import strategies as st
 from _forge import copy_library, rehash
 from thor.camera import CameraIntrinsics
 from thor.cli import main
-from thor.errors import ThorError, WorkerError
+from thor.errors import ClusterError, ThorError, WorkerError
 from thor.library import Library
+from thor.parallel.cluster import connect, parse_scheduler
 from thor.parallel.pool import WorkerPool
 
 TESTS = Path(__file__).resolve().parent
@@ -107,3 +109,56 @@ def test_huge_numbers_in_a_camera_file_are_one_typed_line(
     err = capsys.readouterr().err
     assert exc.value.code == 1 and len(err.splitlines()) == 1, err
     assert err.startswith("thor recognize: error: ") and phrase in err and "unexpected" not in err, err
+
+
+# --------------------------------------------------------------------------- scheduler addresses
+@pytest.mark.parametrize(
+    ("spec", "phrase"),
+    [
+        ("tcp://localhost:abc", "port 'abc' is not a number in 1..65535"),
+        ("ws://localhost:99999", "port '99999'"),
+        ("tcp://h:0", "port '0'"),
+        ("inproc://x", "inside the same process only"),
+        ("ucx://h:1", "ucx-py"),
+        ("http://h:80", "not a Dask transport"),
+        ("tcp://" + "a" * 5000 + ":8786", "is not a host name"),
+        ("tcp://" + "a" * 64 + ".org:8786", "is not a host name"),  # a DNS label is at most 63
+        ("tcp://a..b:1", "is not a host name"),
+        ("tcp://[::1:8786", "is not a host name"),
+        ("tcp://[::g]:8786", "not an IPv6 address"),
+        ("tcp://", "neither local:N"),
+    ],
+)
+def test_malformed_scheduler_addresses_are_cluster_errors(
+    spec: str, phrase: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(ClusterError, match=re.escape(phrase)):
+        parse_scheduler(spec)
+    with pytest.raises(SystemExit) as exc:
+        main(["build-library", "--procedural", "-o", str(tmp_path / "lib"), "--scheduler", spec])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and phrase in err and len(err) < 1000 and "Traceback" not in err
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    spec=st.one_of(
+        st.text(max_size=60),
+        st.builds("{}://{}".format, st.sampled_from(["tcp", "tls", "ws", "inproc", "x"]), st.text(max_size=40)),
+    )
+)
+def test_any_scheduler_text_parses_or_is_a_cluster_error(spec: str) -> None:
+    try:
+        kind, value = parse_scheduler(spec)
+    except ClusterError as exc:
+        assert "\n" not in str(exc) and len(str(exc)) < 600
+        return
+    assert kind in ("local", "address")
+
+
+def test_a_tls_address_without_certificates_is_a_cluster_error() -> None:
+    pytest.importorskip("distributed")
+    assert parse_scheduler("tls://host:8786") == ("address", "tls://host:8786")
+    with pytest.raises(ClusterError, match=r"tls:// address needs Dask's TLS configuration"):
+        with connect("tls://localhost:8786", timeout_s=1.0):
+            pass

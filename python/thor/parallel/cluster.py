@@ -16,6 +16,7 @@ bit-identity claim and the local workers' settings: docs/decisions.md.
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import os
 import re
@@ -54,7 +55,15 @@ log = logging.getLogger(__name__)
 
 #: ``local:N`` (a LocalCluster of N worker processes) or a scheduler URL.
 _LOCAL = re.compile(r"local:(\d+)")
-_URL = re.compile(r"(tcp|tls|inproc|ucx|ws|wss)://\S+")
+_URL = re.compile(r"([a-z][a-z0-9+.-]*)://(\S+)")
+#: The transports a scheduler address may name: TCP, TLS (with Dask's certificates
+#: configured) and websockets.  ``inproc://`` reaches a scheduler inside the same process only,
+#: ``ucx://`` needs the optional ucx-py transport.
+SCHEMES = ("tcp", "tls", "ws", "wss")
+#: A host name (DNS: labels of 1-63 letters, digits or hyphens, at most 253 characters).
+_HOSTNAME = re.compile(
+    r"(?=.{1,253}$)[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*\.?"
+)
 
 
 @dataclass(frozen=True)
@@ -287,12 +296,41 @@ def parse_scheduler(spec: str) -> tuple[str, int | str]:
         if not 1 <= n <= 1024:
             raise ClusterError(f"scheduler {spec!r}: local:N needs 1 <= N <= 1024 worker processes")
         return "local", n
-    if _URL.fullmatch(text):
+    m = _URL.fullmatch(text)
+    if m:
+        _check_address(spec, m.group(1), m.group(2))
         return "address", text
     raise ClusterError(
         f"scheduler {spec!r} is neither local:N (a LocalCluster of N worker processes) nor a scheduler "
         "address such as tcp://HOST:8786"
     )
+
+
+def _check_address(spec: str, scheme: str, rest: str) -> None:
+    """Raise :class:`ClusterError` unless ``scheme://rest`` is ``HOST[:PORT]`` over one of
+    :data:`SCHEMES`, HOST a DNS name, an IPv4 address or a bracketed IPv6 one, PORT 1-65535."""
+    shown = f"scheduler {spec[:80]!r}"
+    if scheme not in SCHEMES:
+        why = {
+            "inproc": "reaches a scheduler inside the same process only",
+            "ucx": "needs the optional ucx-py transport",
+        }.get(scheme, "is not a Dask transport")
+        raise ClusterError(f"{shown}: {scheme}:// {why}; give tcp://HOST:8786 (or tls://, ws://, wss://)")
+    host, sep, port = rest.rpartition(":") if not rest.endswith("]") else (rest, "", "")
+    if not sep:
+        host = rest
+    elif not (port.isdigit() and 1 <= int(port) <= 65535):
+        raise ClusterError(f"{shown}: port {port[:20]!r} is not a number in 1..65535; e.g. {scheme}://HOST:8786")
+    if host.startswith("[") and host.endswith("]"):
+        try:
+            ipaddress.IPv6Address(host[1:-1])
+        except ValueError:
+            raise ClusterError(f"{shown}: {host[:60]!r} is not an IPv6 address in brackets, e.g. [::1]") from None
+    elif not _HOSTNAME.fullmatch(host):
+        raise ClusterError(
+            f"{shown}: host {host[:60]!r}{'...' if len(host) > 60 else ''} is not a host name (letters, digits, "
+            "hyphens and dots; labels of at most 63, 253 in all), an IPv4 address or a bracketed IPv6 one"
+        )
 
 
 #: Worker settings of the LocalCluster that ``local:N`` starts: no ``MALLOC_TRIM_THRESHOLD_``
@@ -316,6 +354,20 @@ def _without_env(name: str) -> Iterator[None]:
     finally:
         if old is not None:
             os.environ[name] = old
+
+
+def _check_tls(address: str) -> None:
+    """Raise :class:`ClusterError` unless Dask's configuration names the TLS files a
+    ``tls://`` client needs (``distributed.comm.tls.ca-file``, ``.client.cert``)."""
+    import dask
+
+    missing = [k for k in ("ca-file", "client.cert") if not dask.config.get(f"distributed.comm.tls.{k}", None)]
+    if missing:
+        raise ClusterError(
+            f"scheduler {address[:80]!r}: a tls:// address needs Dask's TLS configuration "
+            f"({', '.join('distributed.comm.tls.' + k for k in missing)} unset): set them in ~/.config/dask "
+            "or DASK_DISTRIBUTED__COMM__TLS__* variables, or use tcp://"
+        )
 
 
 @contextmanager
@@ -346,6 +398,8 @@ def connect(scheduler: str | Client, *, progress: bool = True, timeout_s: float 
                 )
             client = Client(cluster)
         else:
+            if str(value).startswith("tls://"):
+                _check_tls(str(value))
             try:
                 client = Client(str(value), timeout=timeout_s)
             except (OSError, TimeoutError) as exc:
