@@ -4,6 +4,7 @@ the machine, a bounded instance count per frame, and ``calibrate --meshes FILE``
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
@@ -25,6 +26,7 @@ from thor.errors import ClusterError, ThorError, WorkerError
 from thor.library import Library
 from thor.parallel.cluster import connect, parse_scheduler
 from thor.parallel.pool import WorkerPool
+from thor.parallel.workers import fd_workers, max_workers, usable_cpus
 
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
@@ -162,3 +164,39 @@ def test_a_tls_address_without_certificates_is_a_cluster_error() -> None:
     with pytest.raises(ClusterError, match=r"tls:// address needs Dask's TLS configuration"):
         with connect("tls://localhost:8786", timeout_s=1.0):
             pass
+
+
+# --------------------------------------------------------------------------- worker counts
+def test_worker_counts_are_bounded_by_the_machine(
+    small_library: Library, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    most = max_workers()
+    assert most >= 2 and most <= max(2, usable_cpus())
+    for argv in (
+        ["serve", str(small_library.path), "--workers", str(most + 1)],
+        ["recognize", str(small_library.path), "--workers", "100000"],
+        ["evaluate", str(small_library.path), str(tmp_path), "--workers", str(most + 1)],
+        ["build-library", "--procedural", "-o", str(tmp_path / "lib"), "--jobs", str(most + 1)],
+        ["demo", "--quick", "--workers", str(most + 1)],
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and f"at most {most} (" in err and "usable CPUs" in err, (argv, err)
+    helps = [_help(cmd) for cmd in ("serve", "recognize", "evaluate", "build-library", "demo")]
+    assert all("at most the CPUs" in " ".join(h.split()) for h in helps)
+
+
+def _help(command: str) -> str:
+    from thor.cli.parser import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[command].format_help()
+
+
+def test_a_pool_beyond_the_open_file_limit_is_refused_before_any_process_starts() -> None:
+    pool = WorkerPool(fd_workers() + 1, _pool_tasks.setup, ("ok",))
+    with pytest.raises(WorkerError, match="open files"):
+        pool.start()
+    assert pool._zygote is None

@@ -11,7 +11,7 @@ import numpy as np
 
 from thor._extras import check_extra
 from thor.cli.common import given, progress
-from thor.cli.options import add_command, config_default, positive_int
+from thor.cli.options import add_command, config_default, positive_int, worker_count
 from thor.demo import DemoLibrary, DemoParams, DemoScenes, Stage, run
 
 __all__ = ["cmd_demo", "register"]
@@ -97,7 +97,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         lambda: f"{DemoParams().scenes_per_seed}; --quick {DemoParams(quick=True).scenes_per_seed}",
     )
     config_default(
-        p.add_argument("--workers", type=positive_int, help="worker processes (library build and recognition)"),
+        p.add_argument(
+            "--workers", type=worker_count, help="worker processes (library build and recognition; at most the CPUs)"
+        ),
         lambda: DemoParams().workers,
     )
     p.set_defaults(handler=cmd_demo)

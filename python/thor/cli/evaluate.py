@@ -20,6 +20,7 @@ from thor.cli.options import (
     novelty_threshold,
     positive_int,
     probability,
+    worker_count,
 )
 from thor.cli.recording import (
     add_recording_options,
@@ -305,7 +306,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="with --open-set: answer 'unknown' below this probability (0-1)",
     )
     p.add_argument("--limit", type=positive_int, default=None, help="only the first N frames")
-    p.add_argument("--workers", type=positive_int, default=2, help="worker processes over instances")
+    p.add_argument("--workers", type=worker_count, default=2, help="worker processes over instances (at most the CPUs)")
     add_scheduler(p, "the frames (the records are the same as a local run's)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_recording_options(p, evaluate=True)

@@ -27,6 +27,7 @@ from thor.cli.options import (
     positive_float,
     positive_int,
     seed,
+    worker_count,
 )
 from thor.errors import CommandError, MissingExtraError
 
@@ -367,7 +368,10 @@ def _register_build_library(sub: argparse._SubParsersAction[argparse.ArgumentPar
         p.add_argument("--epochs", type=positive_int, help="MLP maximum epochs"), lambda: _classifier().max_epochs
     )
     config_default(
-        p.add_argument("--jobs", type=positive_int, help="local worker processes for rendering and training"), _jobs
+        p.add_argument(
+            "--jobs", type=worker_count, help="local worker processes for rendering and training (at most the CPUs)"
+        ),
+        _jobs,
     )
     p.add_argument(
         "--cache",

@@ -37,6 +37,7 @@ __all__ = [
     "novelty_threshold",
     "positive_float",
     "positive_int",
+    "worker_count",
     "probability",
     "scheduler",
     "seed",
@@ -62,6 +63,22 @@ def _checked(convert: Callable[[str], Any], ok: Callable[[Any], bool], what: str
 
 
 positive_int = _checked(int, lambda v: v >= 1, ">= 1")
+
+
+def worker_count(text: str) -> int:
+    """``--workers`` / ``--jobs``: 1 to :func:`thor.parallel.workers.max_workers` processes
+    (this machine's CPUs, at least 2, within the open-file limit)."""
+    from thor.parallel.workers import max_workers, usable_cpus
+
+    v = positive_int(text)
+    if v > max_workers():
+        raise argparse.ArgumentTypeError(
+            f"{v} worker processes is more than this machine runs at once: at most {max_workers()} "
+            f"({usable_cpus()} usable CPUs, at least 2, within the open-file limit)"
+        )
+    return int(v)
+
+
 positive_float = _checked(float, lambda v: bool(np.isfinite(v) and v > 0), "a positive number")
 probability = _checked(float, lambda v: 0 <= v <= 1, "a probability in [0, 1]")
 seed = _checked(int, lambda v: 0 <= v < 2**63, "a seed in [0, 2^63)")
@@ -249,7 +266,9 @@ def add_recognition_options(p: argparse.ArgumentParser, workers: int | None) -> 
         p.add_argument("--top-k", type=positive_int, default=None, help="(class, probability) pairs per instance"),
         lambda: _recognizer().top_k,
     )
-    a = p.add_argument("--workers", type=positive_int, default=workers, help="worker processes over instances")
+    a = p.add_argument(
+        "--workers", type=worker_count, default=workers, help="worker processes over instances (at most the CPUs)"
+    )
     if workers is None:
         config_default(a, lambda: _recognizer().max_workers)
 

@@ -28,6 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import IO, Any
 
 from thor.errors import WorkerError
+from thor.parallel.workers import fd_workers
 
 __all__ = ["WorkerPool"]
 
@@ -108,6 +109,11 @@ class WorkerPool:
         """Start the workers (if not running) and wait until every one is ready."""
         if self._zygote is not None:
             return self
+        if self.n > fd_workers():  # each worker's pipes: fail here, not with EMFILE half-way
+            raise WorkerError(
+                f"{self.n} worker processes need more open files than this process may have "
+                f"(at most {fd_workers()} workers under RLIMIT_NOFILE); use fewer workers"
+            )
         env = {**os.environ, **self._env}
         # The worker imports this very thor, also when it was found through sys.path alone.
         here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

@@ -14,7 +14,12 @@ import resource
 import threading
 import time
 
-__all__ = ["exit_with_parent", "peak_rss_mib"]
+__all__ = ["FDS_PER_WORKER", "exit_with_parent", "max_workers", "peak_rss_mib", "usable_cpus"]
+
+#: Open files the owner of a pool spends per worker process (two pipes while it starts).
+FDS_PER_WORKER = 4
+#: Open files the owner keeps for itself (its stdio, the library's files, imports).
+_FDS_RESERVED = 64
 
 _WATCHING: int | None = None  # the owner pid this process watches, once started
 
@@ -63,3 +68,27 @@ def peak_rss_mib(children: bool = False) -> float:
     if children:
         peak = max(peak, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
     return peak / 1024.0
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask; ``os.cpu_count`` where there is none)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def max_workers() -> int:
+    """The most worker processes a command starts on this machine: ``max(2, usable_cpus())``
+    (a process per CPU; more only add memory and contention -- 2 keeps a two-worker default
+    valid on one CPU), and never more than the open-file limit (``RLIMIT_NOFILE``) leaves for
+    :data:`FDS_PER_WORKER` each."""
+    return max(1, min(max(2, usable_cpus()), fd_workers()))
+
+
+def fd_workers() -> int:
+    """The most workers whose pipes fit the soft open-file limit (``RLIMIT_NOFILE``)."""
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft == resource.RLIM_INFINITY:
+        return 1 << 20
+    return max(1, (int(soft) - _FDS_RESERVED) // FDS_PER_WORKER)
