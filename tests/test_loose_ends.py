@@ -22,7 +22,8 @@ from hypothesis import strategies as st
 from _forge import copy_library, rehash
 from thor.camera import CameraIntrinsics
 from thor.cli import main
-from thor.errors import ClusterError, ThorError, WorkerError
+from thor.errors import ClusterError, FrameError, ThorError, WorkerError
+from thor.frames import MAX_INSTANCES_PER_FRAME, extract_instances
 from thor.library import Library
 from thor.parallel.cluster import connect, parse_scheduler
 from thor.parallel.pool import WorkerPool
@@ -200,3 +201,20 @@ def test_a_pool_beyond_the_open_file_limit_is_refused_before_any_process_starts(
     with pytest.raises(WorkerError, match="open files"):
         pool.start()
     assert pool._zygote is None
+
+
+# --------------------------------------------------------------------------- instances per frame
+def test_a_label_map_of_thousands_of_ids_is_refused_quickly() -> None:
+    intr = CameraIntrinsics(fx=500.0, fy=500.0, cx=320.0, cy=240.0, width=640, height=480)
+    depth = np.full((480, 640), 800, np.uint16)
+    for n in (MAX_INSTANCES_PER_FRAME + 1, 65535):
+        labels = (np.arange(640 * 480) % n + 1).reshape(480, 640).astype(np.uint16)
+        t = time.perf_counter()
+        with pytest.raises(FrameError, match=f"the frame has {n} instances.*more than the {MAX_INSTANCES_PER_FRAME}"):
+            extract_instances(depth, labels, intr)
+        assert time.perf_counter() - t < 5.0
+    labels = (np.arange(640 * 480) % MAX_INSTANCES_PER_FRAME + 1).reshape(480, 640).astype(np.uint16)
+    assert len(extract_instances(depth, labels, intr)) == MAX_INSTANCES_PER_FRAME
+    with pytest.raises(FrameError, match="pass instance_ids"):
+        extract_instances(depth, labels, intr, instance_ids=range(1, MAX_INSTANCES_PER_FRAME + 2))
+    assert len(extract_instances(depth, labels, intr, instance_ids=[1, 2])) == 2

@@ -35,6 +35,7 @@ from thor.preprocess import REAL_SENSOR, PreprocessedCloud, PreprocessParams, pr
 
 __all__ = [
     "FrameParams",
+    "MAX_INSTANCES_PER_FRAME",
     "ObjectCloud",
     "InstanceResult",
     "extract_instances",
@@ -169,11 +170,27 @@ def frame_arrays(
     return depth, labels, color
 
 
+#: The most instances one frame may hold (a cluttered table has tens; a label map of
+#: thousands is a depth or colour image given as labels, or noise, and took a server 18-48 s).
+MAX_INSTANCES_PER_FRAME = 256
+
+
+def _check_instance_count(n: int, present: list[int]) -> None:
+    if n > MAX_INSTANCES_PER_FRAME:
+        raise FrameError(
+            f"the frame has {n} instances to recognize (label ids {present[:3]} ... {present[-2:]} present), more "
+            f"than the {MAX_INSTANCES_PER_FRAME} a frame may hold; check that the label image is a label map "
+            "(or raise the segmentation's min_pixels), or pass instance_ids to pick the instances"
+        )
+
+
 def requested_instances(instance_ids: Iterable[int] | None, params: FrameParams) -> list[int] | None:
-    """Sorted unique ``instance_ids`` (None stays None); raises InvalidParameterError on a background id."""
+    """Sorted unique ``instance_ids`` (None stays None); raises InvalidParameterError on a
+    background id and :class:`FrameError` for more than :data:`MAX_INSTANCES_PER_FRAME`."""
     if instance_ids is None:
         return None
     wanted = sorted({int(i) for i in instance_ids})
+    _check_instance_count(len(wanted), wanted)
     bad = [i for i in wanted if i in params.background_ids]
     if bad:
         raise InvalidParameterError(
@@ -271,6 +288,7 @@ def extract_instances(
     ``instance_ids``: the ids to return (default: every non-background id present, in
     increasing order); a requested id without pixels or without valid depth gets an
     :class:`InvalidCloudError` result.  Returns ``{id: InstanceResult}`` in id order.
+    More than :data:`MAX_INSTANCES_PER_FRAME` instances are a :class:`FrameError`.
     """
     depth, labels, color = frame_arrays(depth, labels, intrinsics, color)
     wanted = requested_instances(instance_ids, params)
@@ -297,6 +315,7 @@ def extract_instances(
     id_list = [int(i) for i in ids.tolist()]
     if wanted is None:
         wanted = id_list
+    _check_instance_count(len(wanted), id_list)
     where = {inst: k for k, inst in enumerate(id_list)}
 
     results: dict[int, InstanceResult] = {}
