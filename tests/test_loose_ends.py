@@ -218,3 +218,23 @@ def test_a_label_map_of_thousands_of_ids_is_refused_quickly() -> None:
     with pytest.raises(FrameError, match="pass instance_ids"):
         extract_instances(depth, labels, intr, instance_ids=range(1, MAX_INSTANCES_PER_FRAME + 2))
     assert len(extract_instances(depth, labels, intr, instance_ids=[1, 2])) == 2
+
+
+# --------------------------------------------------------------------------- calibrate --meshes FILE
+def test_a_mesh_file_is_one_class_everywhere_meshes_are_read(
+    small_library: Library, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from thor.synthetic.meshes import load_mesh_set
+    from thor.synthetic.procedural import make_object
+
+    path = tmp_path / "soup_can.ply"
+    make_object("soup_can").export(path)
+    assert list(load_mesh_set(path)) == ["soup_can"]
+    lib = copy_library(small_library.path, tmp_path / "lib")
+    before = {p: p.read_bytes() for p in lib.rglob("*") if p.is_file()}
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", str(lib), "--meshes", str(path), "--figure", str(tmp_path / "r.png")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 1 and "not a folder" not in err and "a mesh file holds one class" in err, err
+    assert {p: p.read_bytes() for p in lib.rglob("*") if p.is_file()} == before
+    assert "a mesh file is one class" in " ".join(_help("calibrate").split())

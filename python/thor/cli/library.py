@@ -241,9 +241,11 @@ def _calibration_meshes(args: argparse.Namespace, lib: Any) -> dict[str, Any]:
     meshes = {c: m for c, m in found.items() if c in lib.classes_}
     missing = sorted(set(lib.classes_) - set(meshes))
     if len(meshes) < 2:
+        fix = "the meshes the library was built from"
+        fix = f"a mesh file holds one class: give a folder of {fix}" if args.meshes.is_file() else f"give {fix}"
         raise CommandError(
             f"meshes {args.meshes}: {len(meshes)} of the library's {len(lib.classes_)} classes found "
-            f"(missing e.g. {missing[:5]}); give the meshes the library was built from"
+            f"(missing e.g. {missing[:5]}); calibrating needs at least two: {fix}"
         )
     if missing:
         log.warning("calibrating without scenes of %d classes the meshes lack: %s", len(missing), missing[:10])
@@ -408,7 +410,8 @@ def _register_calibrate(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         "--meshes",
         type=Path,
         default=None,
-        help="mesh folder or file of the library's classes [the embedded procedural objects]",
+        help="mesh folder of the library's classes, at least two (a mesh file is one class) "
+        "[the embedded procedural objects]",
     )
     config_default(
         p.add_argument("--scenes", type=positive_int, help="scenes per seed (each seen by both cameras)"),

@@ -204,7 +204,8 @@ def load_mesh_set(
     strip_numeric_prefix: bool = True,
     limits: MeshScaleLimits | None = MeshScaleLimits(),
 ) -> dict[str, trimesh.Trimesh]:
-    """Class name -> mesh in metres, from a folder, a list of files, or a ready mapping.
+    """Class name -> mesh in metres, from a folder (:func:`find_meshes`), one mesh file (its
+    class named by :func:`class_name`), a list of files, or a ready mapping.
 
     ``names`` keeps only those classes (a missing name raises :class:`MeshError`).
     """
@@ -214,7 +215,10 @@ def load_mesh_set(
             if not isinstance(v, trimesh.Trimesh) or len(v.faces) == 0:
                 raise MeshError(f"mesh for class {k!r} is not a non-empty trimesh.Trimesh")
     else:
-        if isinstance(source, (str, Path)):
+        if isinstance(source, (str, Path)) and Path(source).is_file():  # one mesh file: one class
+            p = Path(source)
+            entries = [MeshEntry(class_name(p, strip_numeric_prefix=strip_numeric_prefix), p)]
+        elif isinstance(source, (str, Path)):
             entries = find_meshes(source, strip_numeric_prefix=strip_numeric_prefix)
         else:
             entries = []
