@@ -109,15 +109,17 @@ def test_serve_answers_are_strict_json_and_ids_are_echoed_or_refused(
         json.dumps({"id": 7, "depth": big}).encode(),  # over-long, id first: recovered
         json.dumps({"depth": big, "id": 8}).encode(),  # over-long, id after the cut: said so
         b"[" + big.encode() + b"]",
+        b'{"id": ' + b"9" * 5000 + b"}",  # beyond Python's 4300-digit int limit
     ]
     code, docs, err = serve_in_process(small_library.path, requests, monkeypatch, capsys)
     assert code == 0 and err == "", err
-    assert [d["id"] for d in docs] == ["ok", None, None, None, None, 10**40, 7, None, None]
+    assert [d["id"] for d in docs] == ["ok", None, None, None, None, 10**40, 7, None, None, None]
+    assert docs[-1]["error_type"] == "CommandError" and "4300 digits" in docs[-1]["error"]
     assert len(docs[0]["instances"]) == 3 and len(docs[5]["instances"]) == 3
     for d in docs[1:5]:
         assert d["error_type"] == "CommandError" and 'request "id"' in d["error"] and "not standard JSON" in d["error"]
     assert "longer than" in docs[6]["error"] and "put" not in docs[6]["error"]
-    for d in docs[7:]:
+    for d in docs[7:9]:
         assert "longer than" in d["error"] and 'its "id" is not in its first bytes' in d["error"]
 
 

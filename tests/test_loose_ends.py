@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from _forge import copy_library, rehash
 from thor.camera import CameraIntrinsics
 from thor.cli import main
-from thor.errors import ClusterError, FrameError, ThorError, WorkerError
+from thor.errors import ClusterError, CommandError, FrameError, ThorError, WorkerError
 from thor.frames import MAX_INSTANCES_PER_FRAME, extract_instances
 from thor.library import Library
 from thor.parallel.cluster import connect, parse_scheduler
@@ -112,6 +112,18 @@ def test_huge_numbers_in_a_camera_file_are_one_typed_line(
     err = capsys.readouterr().err
     assert exc.value.code == 1 and len(err.splitlines()) == 1, err
     assert err.startswith("thor recognize: error: ") and phrase in err and "unexpected" not in err, err
+
+
+@pytest.mark.parametrize("key", ["depth_unit", "tolerance_ms", "start", "end", "every"])
+@pytest.mark.parametrize("value", [10**400, 1e400, float("nan")])
+def test_huge_numbers_in_a_bag_request_are_command_errors(key: str, value: float) -> None:
+    pytest.importorskip("rosbags")
+    from thor.cli.recording import request_recording
+
+    if key == "every" and not isinstance(value, int):
+        value = 10**400  # every is an integer
+    with pytest.raises(CommandError, match=f"request key '{key}': expected a finite number"):
+        request_recording({"bag": "rec.mcap", "depth_topic": "/depth", key: value}, (0,))
 
 
 # --------------------------------------------------------------------------- scheduler addresses

@@ -13,16 +13,16 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import sys
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from thor._extras import check_extra
-from thor._files import read_json
+from thor._files import brief, read_json
 from thor._outputs import check_output_path
-from thor.cli.common import load_library, log, progress, recognizer_params, segment_params
+from thor._validate import finite_float
+from thor.cli.common import json_text, load_library, log, progress, recognizer_params, segment_params
 from thor.cli.options import non_negative_float, positive_float, positive_int
 from thor.errors import CommandError, InputFileError, UsageError
 
@@ -161,8 +161,7 @@ def read_class_map(path: Path) -> dict[int, str | None]:
             continue
         if not key.strip().isdigit() or not (value is None or isinstance(value, str)):
             raise InputFileError(
-                f"{path}: entry {key[:40]!r}: {json.dumps(value)[:40]}; expected a label id mapped to a class "
-                "name or null"
+                f"{path}: entry {key[:40]!r}: {brief(value, 40)}; expected a label id mapped to a class name or null"
             )
         out[int(key)] = value
     return out
@@ -237,7 +236,7 @@ def cmd_recognize_recording(args: argparse.Namespace) -> int:
         for frame in ds:
             labels, result, fp, doc = _recognize(rec, frame, args)
             head = {"frame": frame.frame_id, "stamp_ns": frame.stamp_ns, "camera_frame": frame.camera_frame}
-            sys.stdout.write(json.dumps({**head, **doc}) + "\n")
+            sys.stdout.write(json_text({**head, **doc}) + "\n")
             sys.stdout.flush()
             if results is not None or rerun is not None:
                 geometry = frame_geometry(frame.depth, labels, frame.intrinsics, result, fp, rec.params.preprocess)
@@ -267,15 +266,15 @@ def cmd_recognize_recording(args: argparse.Namespace) -> int:
 def _text(req: dict[str, Any], key: str) -> Any:
     value = req.get(key)
     if value is not None and not isinstance(value, str):
-        raise CommandError(f"request key {key!r}: expected a string, got {json.dumps(value)[:80]}")
+        raise CommandError(f"request key {key!r}: expected a string, got {brief(value)}")
     return value
 
 
 def _number(req: dict[str, Any], key: str, integer: bool = False) -> Any:
     value = req.get(key)
     kinds = (int,) if integer else (int, float)
-    if value is not None and (isinstance(value, bool) or not isinstance(value, kinds)):
-        raise CommandError(f"request key {key!r}: expected a number, got {json.dumps(value)[:80]}")
+    if value is not None and (isinstance(value, bool) or not isinstance(value, kinds) or finite_float(value) is None):
+        raise CommandError(f"request key {key!r}: expected a finite number, got {brief(value)}")
     return value
 
 
@@ -301,7 +300,7 @@ def request_recording(req: dict[str, Any], background: Any) -> Any:
         color_topic=_text(req, "color_topic"),
         labels_topic=_text(req, "labels_topic"),
         intrinsics=None if intr_doc is None else CameraIntrinsics.read(intr_doc),
-        depth_unit=None if unit is None else check_depth_unit(float(unit)),
+        depth_unit=None if unit is None else check_depth_unit(unit),
         background_ids=background,
         start=_number(req, "start"),
         end=_number(req, "end"),

@@ -240,6 +240,8 @@ def _parse_request(line: bytes) -> Any:
             f"request is not JSON: {exc.msg.lower()} {where} (near {near!r}); "
             'send one JSON object per line, e.g. {"depth": "d.png", "labels": "l.png"}'
         ) from None
+    except ValueError as exc:  # an integer of more than 4300 digits (Python's int-to-str limit)
+        raise CommandError(f"request is not JSON thor can read ({' '.join(str(exc).split())[:120]})") from None
 
 
 def _unit(unit: float | None) -> float:

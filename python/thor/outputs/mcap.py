@@ -185,6 +185,6 @@ class ResultsWriter:
             "instances": [_instance_doc(r, geometry.get(r.instance_id)) for r in result.instances],
             **(extra or {}),
         }
-        text = self.ts.types["std_msgs/msg/String"](data=json.dumps(doc))
+        text = self.ts.types["std_msgs/msg/String"](data=json.dumps(doc, allow_nan=False))
         self._writer.write(self._json, stamp_ns, self.ts.serialize_cdr(text, "std_msgs/msg/String"))
         self.frames += 1
