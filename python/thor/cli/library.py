@@ -4,7 +4,6 @@ calibrating a classifier library (:mod:`thor.library`)."""
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -28,6 +27,7 @@ from thor.cli.options import (
     positive_float,
     positive_int,
     seed,
+    worker_count,
 )
 from thor.errors import CommandError, MissingExtraError
 
@@ -104,7 +104,7 @@ def cmd_build_library(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
     )
     if args.json:
-        sys.stdout.write(report.to_json() + "\n")
+        print_json(report.to_dict())
         return 0
     accs = [m["heldout_accuracy"] for m in report.metrics.values() if m.get("heldout_accuracy") is not None]
     print(
@@ -241,9 +241,11 @@ def _calibration_meshes(args: argparse.Namespace, lib: Any) -> dict[str, Any]:
     meshes = {c: m for c, m in found.items() if c in lib.classes_}
     missing = sorted(set(lib.classes_) - set(meshes))
     if len(meshes) < 2:
+        fix = "the meshes the library was built from"
+        fix = f"a mesh file holds one class: give a folder of {fix}" if args.meshes.is_file() else f"give {fix}"
         raise CommandError(
             f"meshes {args.meshes}: {len(meshes)} of the library's {len(lib.classes_)} classes found "
-            f"(missing e.g. {missing[:5]}); give the meshes the library was built from"
+            f"(missing e.g. {missing[:5]}); calibrating needs at least two: {fix}"
         )
     if missing:
         log.warning("calibrating without scenes of %d classes the meshes lack: %s", len(missing), missing[:10])
@@ -368,7 +370,10 @@ def _register_build_library(sub: argparse._SubParsersAction[argparse.ArgumentPar
         p.add_argument("--epochs", type=positive_int, help="MLP maximum epochs"), lambda: _classifier().max_epochs
     )
     config_default(
-        p.add_argument("--jobs", type=positive_int, help="local worker processes for rendering and training"), _jobs
+        p.add_argument(
+            "--jobs", type=worker_count, help="local worker processes for rendering and training (at most the CPUs)"
+        ),
+        _jobs,
     )
     p.add_argument(
         "--cache",
@@ -405,7 +410,8 @@ def _register_calibrate(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         "--meshes",
         type=Path,
         default=None,
-        help="mesh folder or file of the library's classes [the embedded procedural objects]",
+        help="mesh folder of the library's classes, at least two (a mesh file is one class) "
+        "[the embedded procedural objects]",
     )
     config_default(
         p.add_argument("--scenes", type=positive_int, help="scenes per seed (each seen by both cameras)"),

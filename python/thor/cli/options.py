@@ -29,6 +29,7 @@ __all__ = [
     "add_segment_options",
     "config_default",
     "coverage",
+    "depth_unit",
     "figure_path",
     "layer_sizes",
     "non_negative_float",
@@ -36,6 +37,7 @@ __all__ = [
     "novelty_threshold",
     "positive_float",
     "positive_int",
+    "worker_count",
     "probability",
     "scheduler",
     "seed",
@@ -61,12 +63,44 @@ def _checked(convert: Callable[[str], Any], ok: Callable[[Any], bool], what: str
 
 
 positive_int = _checked(int, lambda v: v >= 1, ">= 1")
+
+
+def worker_count(text: str) -> int:
+    """``--workers`` / ``--jobs``: 1 to :func:`thor.parallel.workers.max_workers` processes
+    (this machine's CPUs, at least 2, within the open-file limit)."""
+    from thor.parallel.workers import max_workers, usable_cpus
+
+    v = positive_int(text)
+    if v > max_workers():
+        raise argparse.ArgumentTypeError(
+            f"{v} worker processes is more than this machine runs at once: at most {max_workers()} "
+            f"({usable_cpus()} usable CPUs, at least 2, within the open-file limit)"
+        )
+    return int(v)
+
+
 positive_float = _checked(float, lambda v: bool(np.isfinite(v) and v > 0), "a positive number")
 probability = _checked(float, lambda v: 0 <= v <= 1, "a probability in [0, 1]")
 seed = _checked(int, lambda v: 0 <= v < 2**63, "a seed in [0, 2^63)")
 non_negative_int = _checked(int, lambda v: v >= 0, ">= 0")
 non_negative_float = _checked(float, lambda v: bool(np.isfinite(v) and v >= 0), "a number >= 0")
 coverage = _checked(float, lambda v: 0 < v <= 1, "a fraction in (0, 1]")
+
+
+def depth_unit(text: str) -> float:
+    """``--depth-unit``: metres per raw depth unit within :data:`thor.camera.DEPTH_UNIT_RANGE`."""
+    from thor.camera import DEPTH_UNIT_RANGE  # only when the option is given
+
+    lo, hi = DEPTH_UNIT_RANGE
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text[:40]!r} is not a number of metres per raw depth unit") from None
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(
+            f"{text[:40]} must be in [{lo:g}, {hi:g}] metres per raw depth unit (0.001: millimetres, 1: metres)"
+        )
+    return v
 
 
 def novelty_threshold(text: str) -> float | str:
@@ -199,9 +233,9 @@ def add_depth_unit(p: argparse.ArgumentParser) -> None:
     """``--depth-unit``: metres per raw depth unit, ``None`` when not given (the camera file's)."""
     p.add_argument(
         "--depth-unit",
-        type=positive_float,
+        type=depth_unit,
         default=None,
-        help="metres per raw depth unit (default: 1/depth_scale of the intrinsics JSON, else 0.001: mm)",
+        help="metres per raw depth unit, 1e-6 to 10 (default: 1/depth_scale of the intrinsics JSON, else 0.001: mm)",
     )
 
 
@@ -232,7 +266,9 @@ def add_recognition_options(p: argparse.ArgumentParser, workers: int | None) -> 
         p.add_argument("--top-k", type=positive_int, default=None, help="(class, probability) pairs per instance"),
         lambda: _recognizer().top_k,
     )
-    a = p.add_argument("--workers", type=positive_int, default=workers, help="worker processes over instances")
+    a = p.add_argument(
+        "--workers", type=worker_count, default=workers, help="worker processes over instances (at most the CPUs)"
+    )
     if workers is None:
         config_default(a, lambda: _recognizer().max_workers)
 
