@@ -87,7 +87,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         p.add_argument("-o", "--output", type=Path, help="output folder (library/, scenes/, report/)"),
         lambda: DemoParams().output,
     )
-    p.add_argument("--quick", action="store_true", help="coarse library and few scenes: under a minute")
+    p.add_argument("--quick", action="store_true", help="coarse library and few scenes (times: README, Measured times)")
     config_default(
         p.add_argument("--seeds", type=positive_int, help="scene seeds (folds)"),
         lambda: f"{len(DemoParams().seeds)}; --quick {len(DemoParams(quick=True).seeds)}",
