@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from _library import CLASSES, box_view
-from thor.errors import FrameError, InvalidParameterError, WorkerError
+from thor.errors import FrameError, InvalidParameterError, LibraryChangedError
 from thor.groups import GROUPS
 from thor.library import Library
 from thor.normalize import NormalizedView
@@ -231,16 +231,18 @@ def test_requested_ids_absent_from_the_labels_are_a_frame_error(library: Library
         rec.recognize_frame(f.depth, f.labels, f.intrinsics, instance_ids=[present[0], 77])
 
 
-def test_a_worker_that_cannot_load_the_library_is_a_worker_error(library: Library, scene_frame, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_a_library_broken_after_loading_starts_no_worker(library: Library, scene_frame, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     import shutil
 
     copy = tmp_path / "lib"
     shutil.copytree(library.path, copy)
     moved = Library.load(copy)
-    (copy / "manifest.json").write_text("{}")  # the workers load a broken library
+    (copy / "manifest.json").write_text("{}")  # the workers would load a broken library
     f = scene_frame
+    # The recognizer checks the folder against the library it loaded before a pool starts
+    # (issue 27: one server, one library), so no worker ever loads the broken one.
     with Recognizer(moved, RecognizerParams(max_workers=2)) as rec:
-        with pytest.raises(WorkerError, match="max_workers=1"):
+        with pytest.raises(LibraryChangedError, match="can no longer be read.*load the library again"):
             rec.recognize_frame(f.depth, f.labels, f.intrinsics)
 
 

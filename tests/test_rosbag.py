@@ -384,7 +384,7 @@ def test_serve_answers_a_bag_request(scenes: Scenes, small_library: Library, tmp
     assert all(i["status"] in ("ok", "unknown", "failed") for d in lines[:2] for i in d["instances"])
     assert lines[2]["error_type"] == "RecordingError" and "no depth topic '/nope'" in lines[2]["error"]
     assert DEPTH in lines[2]["error"] and "pass --depth-topic one of them" in lines[2]["error"]
-    assert lines[3]["error"].startswith("request key 'every': expected a number")
+    assert lines[3]["error"].startswith("request key 'every': expected a finite number")
     assert [d["error"] for d in lines[4:]] == [
         "request keys ['depth', 'instance_ids'] do not apply to a \"bag\": it names its topics"
     ]
